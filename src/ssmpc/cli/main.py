@@ -1,0 +1,56 @@
+"""The ``ssmpc`` command line. Each sub-command lives in its own module with a ``register``.
+
+Errors a user can cause (bad files, bad options) print one line ``ssmpc: error: ...`` and exit 2;
+no traceback. ``SSMPC_DEBUG=1`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Sequence
+
+from ssmpc import __version__
+
+#: Sub-command modules; each defines ``register(subparsers)``.
+COMMAND_MODULES = (
+    "ssmpc.cli.testbed_commands",
+)
+
+
+class CommandError(Exception):
+    """A command failed for a reason the user can fix; the message is shown as is."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ssmpc",
+        description="Motion compensation with soft laser manipulators using data-driven surrogate models.",
+    )
+    parser.add_argument("--version", action="version", version=f"ssmpc {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except KeyboardInterrupt:
+        print("ssmpc: interrupted", file=sys.stderr)
+        return 130
+    except (CommandError, ValueError, TypeError, KeyError, FileNotFoundError, PermissionError, OSError) as error:
+        if os.environ.get("SSMPC_DEBUG"):
+            raise
+        message = str(error) if not isinstance(error, KeyError) else str(error.args[0])
+        print(f"ssmpc: error: {message}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,292 @@
+"""Reading and writing datasets (lists of trajectories).
+
+Formats
+-------
+* **HDF5** (``.h5``, ``.hdf5``), ssmpc's own. Root attributes ``format = "ssmpc-dataset"``,
+  ``schema_version`` (see :data:`SCHEMA_VERSION`) and ``metadata`` (JSON). Group
+  ``trajectories/NNNNNN`` per trajectory with datasets ``time`` (samples,),
+  ``measurements`` (samples, channels), optional ``inputs`` (samples, inputs), and attributes
+  ``measurement_names``, ``input_names``, ``units``, ``metadata`` (all JSON).
+* **CSV** (``.csv``): a header row; column ``time``; an optional ``trajectory`` column
+  (integer id) splitting the file into several trajectories; input columns are named
+  ``input:NAME``; every other column is a measurement channel.
+* **Real NPZ** (``.npz``): the layout of ``shared/data/sorolaser_real`` (see its README), read by
+  :func:`ssmpc.datasets.real.read_real_npz`.
+
+Writers are atomic: they write a temporary file beside the target and rename it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from ssmpc.datasets.trajectory import Trajectory
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "DatasetFormatError",
+    "atomic_path",
+    "read_trajectories",
+    "write_trajectories",
+    "read_hdf5",
+    "write_hdf5",
+    "read_csv",
+    "write_csv",
+    "read_dataset_metadata",
+]
+
+SCHEMA_VERSION = 1
+FORMAT_NAME = "ssmpc-dataset"
+
+
+class DatasetFormatError(ValueError):
+    """A dataset file is malformed, truncated, or of an unknown version."""
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, target)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"metadata value of type {type(value).__name__} is not JSON-serialisable: {value!r}")
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(value, default=_json_default, sort_keys=True)
+
+
+# ---------------------------------------------------------------------------------- HDF5
+def write_hdf5(
+    path: str | os.PathLike[str],
+    trajectories: Sequence[Trajectory],
+    metadata: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write ``trajectories`` to an ssmpc HDF5 dataset at ``path`` (atomically)."""
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as file:
+            file.attrs["format"] = FORMAT_NAME
+            file.attrs["schema_version"] = SCHEMA_VERSION
+            file.attrs["metadata"] = _dumps(dict(metadata or {}))
+            group = file.create_group("trajectories")
+            for index, trajectory in enumerate(trajectories):
+                item = group.create_group(f"{index:06d}")
+                item.create_dataset("time", data=trajectory.time)
+                item.create_dataset("measurements", data=trajectory.measurements)
+                if trajectory.inputs is not None:
+                    item.create_dataset("inputs", data=trajectory.inputs)
+                item.attrs["measurement_names"] = _dumps(list(trajectory.measurement_names))
+                item.attrs["input_names"] = _dumps(list(trajectory.input_names))
+                item.attrs["units"] = _dumps(dict(trajectory.units))
+                item.attrs["metadata"] = _dumps(dict(trajectory.metadata))
+    return Path(path)
+
+
+def _plain(value: Any) -> Any:
+    """HDF5 attributes come back as NumPy scalars or bytes; make them plain Python values."""
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _open_checked(path: Path) -> h5py.File:
+    try:
+        file = h5py.File(path, "r")
+    except OSError as error:
+        raise DatasetFormatError(f"{path}: not a readable HDF5 file ({error})") from error
+    fmt = _plain(file.attrs.get("format"))
+    if fmt != FORMAT_NAME:
+        file.close()
+        raise DatasetFormatError(f"{path}: attribute `format` must be {FORMAT_NAME!r}; received {fmt!r}")
+    version = _plain(file.attrs.get("schema_version"))
+    if version != SCHEMA_VERSION:
+        file.close()
+        raise DatasetFormatError(
+            f"{path}: `schema_version` must be {SCHEMA_VERSION}; received {version!r} "
+            "(written by another version of ssmpc)"
+        )
+    return file
+
+
+def _json_attr(path: Path, node: h5py.Group, name: str, default: Any) -> Any:
+    raw = node.attrs.get(name)
+    if raw is None:
+        return default
+    try:
+        return json.loads(raw)
+    except (TypeError, json.JSONDecodeError) as error:
+        raise DatasetFormatError(f"{path}: attribute `{name}` of {node.name} is not valid JSON") from error
+
+
+def read_dataset_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The root metadata of an ssmpc HDF5 dataset."""
+    path = Path(path)
+    with _open_checked(path) as file:
+        return dict(_json_attr(path, file, "metadata", {}))
+
+
+def read_hdf5(path: str | os.PathLike[str]) -> list[Trajectory]:
+    """Read every trajectory of an ssmpc HDF5 dataset."""
+    path = Path(path)
+    trajectories = []
+    with _open_checked(path) as file:
+        if "trajectories" not in file:
+            raise DatasetFormatError(f"{path}: group `trajectories` is missing")
+        for key in sorted(file["trajectories"]):
+            item = file["trajectories"][key]
+            where = f"{path}: trajectory {key}"
+            for required in ("time", "measurements"):
+                if required not in item:
+                    raise DatasetFormatError(f"{where}: dataset `{required}` is missing")
+            try:
+                trajectories.append(
+                    Trajectory(
+                        time=item["time"][()],
+                        measurements=item["measurements"][()],
+                        inputs=item["inputs"][()] if "inputs" in item else None,
+                        measurement_names=tuple(_json_attr(path, item, "measurement_names", [])),
+                        input_names=tuple(_json_attr(path, item, "input_names", [])),
+                        units=_json_attr(path, item, "units", {}),
+                        metadata=_json_attr(path, item, "metadata", {}),
+                    )
+                )
+            except (OSError, KeyError) as error:
+                raise DatasetFormatError(f"{where}: damaged ({error})") from error
+            except ValueError as error:
+                raise DatasetFormatError(f"{where}: {error}") from error
+    return trajectories
+
+
+# ----------------------------------------------------------------------------------- CSV
+INPUT_PREFIX = "input:"
+
+
+def write_csv(path: str | os.PathLike[str], trajectories: Sequence[Trajectory]) -> Path:
+    """Write trajectories to one CSV file with a ``trajectory`` id column (atomically)."""
+    if not trajectories:
+        raise ValueError("`trajectories` must hold at least one trajectory; received none")
+    first = trajectories[0]
+    for index, trajectory in enumerate(trajectories):
+        if (trajectory.measurement_names, trajectory.input_names) != (
+            first.measurement_names,
+            first.input_names,
+        ):
+            raise ValueError(
+                f"CSV needs the same channels in every trajectory; trajectory {index} has "
+                f"{trajectory.measurement_names}/{trajectory.input_names}, trajectory 0 has "
+                f"{first.measurement_names}/{first.input_names}"
+            )
+    header = ["trajectory", "time", *first.measurement_names]
+    header += [INPUT_PREFIX + name for name in first.input_names]
+    blocks = []
+    for index, trajectory in enumerate(trajectories):
+        columns = [np.full(trajectory.n_samples, index), trajectory.time, trajectory.measurements]
+        if trajectory.inputs is not None:
+            columns.append(trajectory.inputs)
+        blocks.append(np.column_stack(columns))
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, np.vstack(blocks), delimiter=",", header=",".join(header), comments="", fmt="%.10g")
+    return Path(path)
+
+
+def read_csv(path: str | os.PathLike[str], metadata: Mapping[str, Any] | None = None) -> list[Trajectory]:
+    """Read a CSV file of trajectories (see the module docstring for the columns)."""
+    path = Path(path)
+    try:
+        with open(path, encoding="utf-8") as handle:
+            header = [name.strip() for name in handle.readline().strip().split(",")]
+    except UnicodeDecodeError as error:
+        raise DatasetFormatError(f"{path}: not a UTF-8 text CSV file ({error})") from error
+    if "time" not in header:
+        raise DatasetFormatError(f"{path}: header must have a `time` column; received {header}")
+    try:
+        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, encoding="utf-8")
+    except (ValueError, UnicodeDecodeError) as error:
+        raise DatasetFormatError(f"{path}: not a numeric CSV table ({error})") from error
+    if table.shape[0] == 0:
+        raise DatasetFormatError(f"{path}: no data rows below the header")
+    if table.shape[1] != len(header):
+        raise DatasetFormatError(
+            f"{path}: rows must have {len(header)} columns like the header; received {table.shape[1]}"
+        )
+    column = {name: i for i, name in enumerate(header)}
+    input_names = [n[len(INPUT_PREFIX):] for n in header if n.startswith(INPUT_PREFIX)]
+    measurement_names = [n for n in header if n not in ("time", "trajectory") and not n.startswith(INPUT_PREFIX)]
+    ids = table[:, column["trajectory"]] if "trajectory" in column else np.zeros(len(table))
+    trajectories = []
+    for ident in dict.fromkeys(ids.tolist()):
+        rows = table[ids == ident]
+        try:
+            trajectories.append(
+                Trajectory(
+                    time=rows[:, column["time"]],
+                    measurements=rows[:, [column[n] for n in measurement_names]],
+                    inputs=rows[:, [column[INPUT_PREFIX + n] for n in input_names]] if input_names else None,
+                    measurement_names=tuple(measurement_names),
+                    input_names=tuple(input_names),
+                    metadata=dict(metadata or {}, source=str(path), trajectory_id=ident),
+                )
+            )
+        except ValueError as error:
+            raise DatasetFormatError(f"{path}: trajectory {ident:g}: {error}") from error
+    return trajectories
+
+
+# ------------------------------------------------------------------------------ dispatch
+def read_trajectories(path: str | os.PathLike[str], **options: Any) -> list[Trajectory]:
+    """Read a dataset from any supported format, chosen by the file suffix."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"dataset file not found: {path}")
+    suffix = path.suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        return read_hdf5(path)
+    if suffix == ".csv":
+        return read_csv(path)
+    if suffix == ".npz":
+        from ssmpc.datasets.real import read_real_npz
+
+        return read_real_npz(path, **options)
+    raise DatasetFormatError(
+        f"{path}: unknown dataset suffix {suffix!r}; expected one of .h5, .hdf5, .csv, .npz"
+    )
+
+
+def write_trajectories(
+    path: str | os.PathLike[str],
+    trajectories: Sequence[Trajectory],
+    metadata: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write a dataset; the format follows the suffix (.h5/.hdf5 or .csv)."""
+    suffix = Path(path).suffix.lower()
+    if suffix in (".h5", ".hdf5"):
+        return write_hdf5(path, trajectories, metadata)
+    if suffix == ".csv":
+        return write_csv(path, trajectories)
+    raise ValueError(f"cannot write datasets with suffix {suffix!r}; expected .h5, .hdf5 or .csv")

@@ -1,0 +1,111 @@
+"""Reader for the NPZ layout of the real manipulator's measurements (shared/data/sorolaser_real).
+
+``decays.npz`` holds ``decayNN_t`` (s) and ``decayNN_pose`` (samples, 7: x_mm, y_mm, z_mm, q1..q4),
+logged at 1 kHz with the ~40 Hz tracker frames held. ``forced.npz`` holds ``runN_t``,
+``runN_u`` (samples, 2: y_motor_cmd, z_motor_cmd) and ``runN_pose``, logged at 100 Hz.
+Poses are minus the equilibrium pose. Files are opened with ``allow_pickle=False``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ssmpc.datasets.io import DatasetFormatError
+from ssmpc.datasets.resample import resample_held
+from ssmpc.datasets.trajectory import TIP_CHANNELS, Trajectory
+
+__all__ = ["read_real_npz", "REAL_POSE_COLUMNS"]
+
+REAL_POSE_COLUMNS = ("x_mm", "y_mm", "z_mm", "q1", "q2", "q3", "q4")
+_QUATERNION_CHANNELS = ("q1", "q2", "q3", "q4")
+_CHANNEL_SETS = ("position", "pose")
+
+
+def read_real_npz(
+    path: str | os.PathLike[str],
+    channels: str = "position",
+    resample: bool = True,
+    rate_hz: float | None = None,
+) -> list[Trajectory]:
+    """Read decays or forced runs of the real manipulator.
+
+    Parameters
+    ----------
+    channels : ``"position"`` (tip_x, tip_y, tip_z in mm) or ``"pose"`` (plus q1..q4).
+    resample : recover the held tracker frames and resample uniformly (needed before
+        differentiating); ``False`` returns the log as recorded.
+    rate_hz : resampling rate; ``None`` uses the frame rate detected in each record.
+    """
+    path = Path(path)
+    if channels not in _CHANNEL_SETS:
+        raise ValueError(f"`channels` must be one of {_CHANNEL_SETS}; received {channels!r}")
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise DatasetFormatError(f"{path}: not a readable NPZ archive ({error})") from error
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise DatasetFormatError(f"{path}: a single .npy array, not an NPZ archive of named arrays")
+    with archive:
+        keys = set(archive.files)
+        names = sorted({m.group(1) for k in keys if (m := re.fullmatch(r"(.+)_pose", k))})
+        if not names:
+            raise DatasetFormatError(
+                f"{path}: no `<name>_pose` arrays; expected the sorolaser_real layout "
+                f"(decayNN_t/decayNN_pose or runN_t/runN_u/runN_pose); received keys {sorted(keys)}"
+            )
+        trajectories = []
+        for name in names:
+            where = f"{path}: record `{name}`"
+            if f"{name}_t" not in keys:
+                raise DatasetFormatError(f"{where}: array `{name}_t` is missing")
+            try:
+                time = np.asarray(archive[f"{name}_t"], dtype=float)
+                pose = np.asarray(archive[f"{name}_pose"], dtype=float)
+                inputs = np.asarray(archive[f"{name}_u"], dtype=float) if f"{name}_u" in keys else None
+            except (ValueError, zipfile.BadZipFile, OSError) as error:
+                raise DatasetFormatError(f"{where}: damaged array ({error})") from error
+            if pose.ndim != 2 or pose.shape[1] != len(REAL_POSE_COLUMNS):
+                raise DatasetFormatError(
+                    f"{where}: `{name}_pose` must be (samples, {len(REAL_POSE_COLUMNS)}); "
+                    f"received shape {pose.shape}"
+                )
+            if not np.all(np.isfinite(pose)):
+                raise DatasetFormatError(f"{where}: `{name}_pose` holds NaN or inf")
+            if channels == "position":
+                measurements, measurement_names = pose[:, :3], TIP_CHANNELS
+            else:
+                measurements, measurement_names = pose, TIP_CHANNELS + _QUATERNION_CHANNELS
+            input_names = ()
+            if inputs is not None:
+                input_names = tuple(str(c) for c in archive["input_columns"]) if "input_columns" in keys else ()
+            units = {n: "mm" for n in TIP_CHANNELS} | {n: "1" for n in _QUATERNION_CHANNELS}
+            units |= {n: "motor units" for n in input_names}
+            kind = "decay" if name.startswith("decay") else "forced"
+            try:
+                trajectory = Trajectory(
+                    time=time,
+                    measurements=measurements,
+                    inputs=inputs,
+                    measurement_names=measurement_names,
+                    input_names=input_names,
+                    units={n: units[n] for n in (*measurement_names, *input_names) if n in units},
+                    metadata={
+                        "kind": kind,
+                        "name": name,
+                        "source": str(path),
+                        "design": "sorolaser_real",
+                        "relative_to_equilibrium": True,
+                        "log_rate_hz": 1.0 / float(np.median(np.diff(time))),
+                    },
+                )
+            except ValueError as error:
+                raise DatasetFormatError(f"{where}: {error}") from error
+            if resample:
+                trajectory = resample_held(trajectory, rate_hz=rate_hz)
+            trajectories.append(trajectory)
+    return trajectories

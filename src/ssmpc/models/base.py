@@ -1,0 +1,154 @@
+"""The small interface every surrogate model (SSM, Koopman, constant curvature) offers.
+
+The controller sees only this interface. Conventions:
+
+* arrays are ``(samples, channels)``; model functions are **batched**: ``x`` may be ``(n_state,)``
+  or ``(batch, n_state)`` and ``u`` likewise, and results keep the leading batch axis. The MPC
+  evaluates a whole horizon in one call, so no per-stage Python loop is needed.
+* ``u`` is the physical input (e.g. cable tensions in N) exactly as in the training data; a
+  model that needs an offset (the input at rest) handles it inside.
+* A model is continuous-time (``time_domain == "continuous"``: it implements ``rhs`` and
+  ``rhs_jacobians``) or discrete-time (``"discrete"``: ``transition`` and
+  ``transition_jacobians`` at its fixed sample period ``dt_``). :func:`ssmpc.models.discretize`
+  turns either into the discrete map the MPC needs.
+* The encoder maps the latest ``n_history_`` measurements (oldest first) to the model state.
+* ``rhs_symbolic`` / ``transition_symbolic`` evaluate the same dynamics on CasADi symbols, so the
+  same optimal control problem can be handed to IPOPT as a reference (tests and benchmarks only;
+  casadi is imported lazily inside those methods).
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+
+from ssmpc.datasets.trajectory import Trajectory
+
+__all__ = ["SurrogateModel", "NotFittedError"]
+
+
+class NotFittedError(RuntimeError):
+    """A model was used before ``fit`` (or ``from_arrays``)."""
+
+
+class SurrogateModel(abc.ABC):
+    """Base class: hyper-parameters in ``__init__``, fitted attributes end in ``_``.
+
+    Fitted attributes every model sets: ``measurement_names_``, ``input_names_``,
+    ``n_state_``, ``n_input_``, ``n_history_`` (measurements the encoder needs), ``dt_``
+    (sample period of the training data, s).
+    """
+
+    #: Name used in model files and on the command line ("ssm", "koopman", "cc").
+    kind: ClassVar[str]
+    time_domain: ClassVar[Literal["continuous", "discrete"]]
+
+    # ---------------------------------------------------------------- fitting
+    @abc.abstractmethod
+    def fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory] = ()) -> SurrogateModel:
+        """Learn from free decays (autonomous dynamics) and forced runs (input effect)."""
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "n_state_"):
+            raise NotFittedError(f"{type(self).__name__} is not fitted; call fit() first")
+
+    # --------------------------------------------------------------- dynamics
+    def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Continuous-time dynamics dx/dt = f(x, u) (batched)."""
+        raise TypeError(f"{type(self).__name__} is a {self.time_domain}-time model; it has no rhs()")
+
+    def rhs_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(df/dx, df/du), shapes (..., n_state, n_state) and (..., n_state, n_input)."""
+        raise TypeError(f"{type(self).__name__} is a {self.time_domain}-time model; it has no rhs_jacobians()")
+
+    def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Discrete-time map x[k+1] = F(x[k], u[k]) at ``dt_`` (batched)."""
+        raise TypeError(f"{type(self).__name__} is a {self.time_domain}-time model; it has no transition()")
+
+    def transition_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dF/dx, dF/du) of :meth:`transition`."""
+        raise TypeError(
+            f"{type(self).__name__} is a {self.time_domain}-time model; it has no transition_jacobians()"
+        )
+
+    def rhs_symbolic(self, x: Any, u: Any) -> Any:
+        """:meth:`rhs` on CasADi symbols (column vectors); used to check our solver against IPOPT."""
+        raise TypeError(f"{type(self).__name__} has no symbolic rhs (it is {self.time_domain}-time)")
+
+    def transition_symbolic(self, x: Any, u: Any) -> Any:
+        """:meth:`transition` on CasADi symbols (column vectors)."""
+        raise TypeError(f"{type(self).__name__} has no symbolic transition (it is {self.time_domain}-time)")
+
+    # ----------------------------------------------------- encoder / decoder
+    @abc.abstractmethod
+    def encode(self, window: np.ndarray) -> np.ndarray:
+        """State from the latest ``n_history_`` measurements, shape (n_history_, channels)."""
+
+    def encode_sequence(self, measurements: np.ndarray) -> np.ndarray:
+        """States along a measurement sequence (samples, channels) -> (samples, n_state).
+
+        Used to map a reference into model coordinates in advance. The first samples, which
+        lack history, repeat the first measurement.
+        """
+        self._check_fitted()
+        z = np.asarray(measurements, dtype=float)
+        h = self.n_history_
+        padded = np.vstack([np.repeat(z[:1], h - 1, axis=0), z]) if h > 1 else z
+        return np.stack([self.encode(padded[k : k + h]) for k in range(z.shape[0])])
+
+    @abc.abstractmethod
+    def decode(self, x: np.ndarray) -> np.ndarray:
+        """Measurements predicted from the state (batched): (..., n_state) -> (..., channels)."""
+
+    # ------------------------------------------------------------- prediction
+    def simulate(self, x0: np.ndarray, inputs: np.ndarray, dt: float) -> np.ndarray:
+        """Open-loop states (samples, n_state) from ``x0`` under ``inputs`` (samples, n_input)."""
+        from ssmpc.models.discretization import discretize
+
+        step = discretize(self, dt)
+        inputs = np.asarray(inputs, dtype=float)
+        states = np.empty((inputs.shape[0], self.n_state_))
+        states[0] = x0
+        for k in range(inputs.shape[0] - 1):
+            states[k + 1] = step.step(states[k], inputs[k])
+        return states
+
+    def predict(self, trajectory: Trajectory, horizon: float | None = None) -> Trajectory:
+        """Open-loop prediction of a trajectory's measurements from its own inputs.
+
+        Starts from the encoded first window; with ``horizon`` (s), restarts from the measured
+        state every ``horizon`` seconds. Returns a trajectory of predicted measurements on the
+        same time stamps (the first ``n_history_ - 1`` samples copy the measurements).
+        """
+        from ssmpc.models.prediction import predict_trajectory
+
+        return predict_trajectory(self, trajectory, horizon)
+
+    # ------------------------------------------------------------------ files
+    @abc.abstractmethod
+    def get_config(self) -> dict[str, Any]:
+        """Hyper-parameters as a JSON-serialisable dict (``type(self)(**config)`` rebuilds it)."""
+
+    @abc.abstractmethod
+    def fitted_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """Fitted state as (JSON-serialisable scalars/lists, named NumPy arrays)."""
+
+    @abc.abstractmethod
+    def load_fitted(self, values: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        """Restore the fitted state written by :meth:`fitted_arrays`."""
+
+    def summary(self) -> dict[str, Any]:
+        """Short JSON-serialisable description (kind, dimensions, fit figures)."""
+        self._check_fitted()
+        return {
+            "kind": self.kind,
+            "n_state": int(self.n_state_),
+            "n_input": int(self.n_input_),
+            "n_history": int(self.n_history_),
+            "dt": float(self.dt_),
+            "measurement_names": list(self.measurement_names_),
+            "input_names": list(self.input_names_),
+        }

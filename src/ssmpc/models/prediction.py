@@ -1,0 +1,85 @@
+"""Open-loop prediction of trajectories and the error metrics used throughout ssmpc."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ssmpc.datasets.trajectory import TIP_CHANNELS, Trajectory
+
+if TYPE_CHECKING:
+    from ssmpc.models.base import SurrogateModel
+
+__all__ = ["predict_trajectory", "prediction_errors", "nmte_percent"]
+
+
+def predict_trajectory(model: SurrogateModel, trajectory: Trajectory, horizon: float | None = None) -> Trajectory:
+    """See :meth:`SurrogateModel.predict`."""
+    from ssmpc.models.discretization import discretize
+
+    model._check_fitted()
+    if tuple(trajectory.measurement_names) != tuple(model.measurement_names_):
+        raise ValueError(
+            f"trajectory channels must match the model's {list(model.measurement_names_)}; "
+            f"received {list(trajectory.measurement_names)}"
+        )
+    if model.n_input_ and trajectory.n_inputs != model.n_input_:
+        raise ValueError(
+            f"trajectory must have the model's {model.n_input_} inputs {list(model.input_names_)}; "
+            f"received {trajectory.n_inputs}"
+        )
+    if not trajectory.is_uniform():
+        raise ValueError(f"prediction needs uniformly sampled data; {trajectory!r} is not (resample it first)")
+    dt = trajectory.sample_period
+    h = model.n_history_
+    if trajectory.n_samples <= h:
+        raise ValueError(f"trajectory needs more than {h} samples to predict; received {trajectory.n_samples}")
+    step = discretize(model, dt) if model.time_domain == "continuous" else discretize(model, model.dt_)
+    z = trajectory.measurements
+    inputs = trajectory.inputs if trajectory.inputs is not None else np.zeros((trajectory.n_samples, model.n_input_))
+    restart = trajectory.n_samples if horizon is None else max(1, int(round(horizon / dt)))
+    predicted = np.array(z, dtype=float)
+    x = None
+    for k in range(h - 1, trajectory.n_samples):
+        if (k - (h - 1)) % restart == 0:
+            x = model.encode(z[k - h + 1 : k + 1])
+        else:
+            x = step.step(x, inputs[k - 1])
+        predicted[k] = model.decode(x)
+    return trajectory.replace(measurements=predicted, metadata=dict(trajectory.metadata, predicted_by=model.kind))
+
+
+def nmte_percent(measured: np.ndarray, predicted: np.ndarray) -> float:
+    """Normalised mean trajectory error: mean_k ||y_k - yhat_k|| / max_k ||y_k||, in percent."""
+    scale = np.max(np.linalg.norm(measured, axis=1))
+    if scale == 0:
+        raise ValueError("NMTE is undefined for a trajectory that is zero everywhere")
+    return float(100.0 * np.mean(np.linalg.norm(measured - predicted, axis=1)) / scale)
+
+
+def prediction_errors(
+    measured: Sequence[Trajectory], predicted: Sequence[Trajectory], skip: int = 0
+) -> dict[str, float]:
+    """Tip-position errors over several trajectories (samples pooled).
+
+    ``mean_error_mm``: mean Euclidean tip error; ``rmse_mm``: root mean square of the Euclidean
+    tip error; ``nmte_percent``: NMTE of the tip, averaged over trajectories (relative to each
+    trajectory's equilibrium-centred amplitude); ``n_samples``.
+    """
+    errors, nmtes = [], []
+    for y, yhat in zip(measured, predicted, strict=True):
+        tip, tip_hat = y.channels(TIP_CHANNELS)[skip:], yhat.channels(TIP_CHANNELS)[skip:]
+        keep = np.all(np.isfinite(tip), axis=1)
+        tip, tip_hat = tip[keep], tip_hat[keep]
+        errors.append(np.linalg.norm(tip - tip_hat, axis=1))
+        centre = tip[-1] if y.metadata.get("kind") == "decay" else np.mean(tip, axis=0)
+        nmtes.append(nmte_percent(tip - centre, tip_hat - centre))
+    pooled = np.concatenate(errors)
+    return {
+        "mean_error_mm": float(np.mean(pooled)),
+        "rmse_mm": float(np.sqrt(np.mean(pooled**2))),
+        "nmte_percent": float(np.mean(nmtes)),
+        "n_samples": int(pooled.size),
+    }
