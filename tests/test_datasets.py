@@ -44,7 +44,9 @@ def test_trajectory_rejects_bad_time_with_the_field_named() -> None:
         Trajectory(time=[0.0, 0.1, 0.1], measurements=np.zeros((3, 1)))
     with pytest.raises(ValueError, match=r"`time` must be finite"):
         Trajectory(time=[0.0, np.nan], measurements=np.zeros((2, 1)))
-    with pytest.raises(ValueError, match=r"`measurements` must have one row per time stamp \(3\); received 2"):
+    with pytest.raises(
+        ValueError, match=r"`measurements` must have one row per time stamp \(3\); received 2"
+    ):
         Trajectory(time=[0.0, 0.1, 0.2], measurements=np.zeros((2, 1)))
     with pytest.raises(ValueError, match=r"`measurements` must not hold inf"):
         Trajectory(time=[0.0, 0.1], measurements=[[0.0], [np.inf]])
@@ -204,7 +206,9 @@ def test_real_reader_rejects_foreign_archives(tmp_path: Path) -> None:
     with pytest.raises(DatasetFormatError, match="no `<name>_pose` arrays"):
         read_real_npz(tmp_path / "other.npz")
     np.savez(tmp_path / "short.npz", run0_t=np.arange(5.0), run0_pose=np.zeros((5, 3)))
-    with pytest.raises(DatasetFormatError, match=r"`run0_pose` must be \(samples, 7\); received shape \(5, 3\)"):
+    with pytest.raises(
+        DatasetFormatError, match=r"`run0_pose` must be \(samples, 7\); received shape \(5, 3\)"
+    ):
         read_real_npz(tmp_path / "short.npz")
     np.savez(tmp_path / "pickled.npz", run0_t=np.array([object()], dtype=object), run0_pose=np.zeros((1, 7)))
     with pytest.raises(DatasetFormatError, match="damaged array"):
@@ -220,11 +224,16 @@ def test_real_reader_rejects_foreign_archives(tmp_path: Path) -> None:
     channels=st.integers(1, 4),
     data=st.data(),
 )
-def test_hdf5_round_trip_property(tmp_path_factory: pytest.TempPathFactory, samples: int, channels: int, data) -> None:
+def test_hdf5_round_trip_property(
+    tmp_path_factory: pytest.TempPathFactory, samples: int, channels: int, data
+) -> None:
     steps = data.draw(st.lists(st.floats(1e-4, 10.0), min_size=samples, max_size=samples))
     values = data.draw(
-        st.lists(st.floats(-1e6, 1e6) | st.just(float("nan")), min_size=samples * channels,
-                 max_size=samples * channels)
+        st.lists(
+            st.floats(-1e6, 1e6) | st.just(float("nan")),
+            min_size=samples * channels,
+            max_size=samples * channels,
+        )
     )
     trajectory = Trajectory(time=np.cumsum(steps), measurements=np.reshape(values, (samples, channels)))
     path = write_hdf5(tmp_path_factory.mktemp("h5") / "p.h5", [trajectory])

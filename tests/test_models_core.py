@@ -42,7 +42,7 @@ class Duffing(SurrogateModel):
         p = x[..., 0]
         A = np.zeros(x.shape[:-1] + (2, 2))
         A[..., 0, 1] = 1.0
-        A[..., 1, 0] = -self.omega**2 - 3 * self.k3 * p**2
+        A[..., 1, 0] = -(self.omega**2) - 3 * self.k3 * p**2
         A[..., 1, 1] = -2 * self.zeta * self.omega
         B = np.zeros(x.shape[:-1] + (2, 1))
         B[..., 1, 0] = self.b
@@ -110,8 +110,14 @@ def test_prediction_of_its_own_decay_is_exact(duffing: Duffing) -> None:
     dt = 0.025
     states = duffing.simulate(np.array([2.0, 0.0]), np.zeros((80, 1)), dt)
     time = np.arange(80) * dt
-    decay = Trajectory(time=time, measurements=duffing.decode(states), measurement_names=duffing.measurement_names_,
-                       inputs=np.zeros((80, 1)), input_names=("u",), metadata={"kind": "decay"})
+    decay = Trajectory(
+        time=time,
+        measurements=duffing.decode(states),
+        measurement_names=duffing.measurement_names_,
+        inputs=np.zeros((80, 1)),
+        input_names=("u",),
+        metadata={"kind": "decay"},
+    )
     predicted = duffing.predict(decay)
     np.testing.assert_allclose(predicted.measurements, decay.measurements, atol=1e-12)
     errors = prediction_errors([decay], [predicted])

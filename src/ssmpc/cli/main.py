@@ -17,6 +17,10 @@ from ssmpc import __version__
 #: Sub-command modules; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
     "ssmpc.cli.testbed_commands",
+    "ssmpc.cli.model_commands",
+    "ssmpc.cli.bench_commands",
+    "ssmpc.cli.compare_commands",
+    "ssmpc.cli.track_commands",
 )
 
 
@@ -44,7 +48,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ssmpc: interrupted", file=sys.stderr)
         return 130
-    except (CommandError, ValueError, TypeError, KeyError, FileNotFoundError, PermissionError, OSError) as error:
+    except (
+        CommandError,
+        ValueError,
+        TypeError,
+        KeyError,
+        FileNotFoundError,
+        PermissionError,
+        OSError,
+    ) as error:
         if os.environ.get("SSMPC_DEBUG"):
             raise
         message = str(error) if not isinstance(error, KeyError) else str(error.args[0])

@@ -236,8 +236,10 @@ def read_csv(path: str | os.PathLike[str], metadata: Mapping[str, Any] | None = 
             f"{path}: rows must have {len(header)} columns like the header; received {table.shape[1]}"
         )
     column = {name: i for i, name in enumerate(header)}
-    input_names = [n[len(INPUT_PREFIX):] for n in header if n.startswith(INPUT_PREFIX)]
-    measurement_names = [n for n in header if n not in ("time", "trajectory") and not n.startswith(INPUT_PREFIX)]
+    input_names = [n[len(INPUT_PREFIX) :] for n in header if n.startswith(INPUT_PREFIX)]
+    measurement_names = [
+        n for n in header if n not in ("time", "trajectory") and not n.startswith(INPUT_PREFIX)
+    ]
     ids = table[:, column["trajectory"]] if "trajectory" in column else np.zeros(len(table))
     trajectories = []
     for ident in dict.fromkeys(ids.tolist()):

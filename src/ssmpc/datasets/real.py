@@ -82,7 +82,9 @@ def read_real_npz(
                 measurements, measurement_names = pose, TIP_CHANNELS + _QUATERNION_CHANNELS
             input_names = ()
             if inputs is not None:
-                input_names = tuple(str(c) for c in archive["input_columns"]) if "input_columns" in keys else ()
+                input_names = (
+                    tuple(str(c) for c in archive["input_columns"]) if "input_columns" in keys else ()
+                )
             units = {n: "mm" for n in TIP_CHANNELS} | {n: "1" for n in _QUATERNION_CHANNELS}
             units |= {n: "motor units" for n in input_names}
             kind = "decay" if name.startswith("decay") else "forced"

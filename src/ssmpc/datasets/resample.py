@@ -79,9 +79,7 @@ def resample_held(
         frames = frames.replace(
             time=np.append(frames.time, trajectory.time[-1]),
             measurements=np.vstack([frames.measurements, measurements[-1]]),
-            inputs=None
-            if trajectory.inputs is None
-            else np.vstack([frames.inputs, trajectory.inputs[-1]]),
+            inputs=None if trajectory.inputs is None else np.vstack([frames.inputs, trajectory.inputs[-1]]),
         )
     out = resample_uniform(frames, detected if rate_hz is None else rate_hz)
     if trajectory.inputs is not None:

@@ -45,6 +45,9 @@ class SurrogateModel(abc.ABC):
     #: Name used in model files and on the command line ("ssm", "koopman", "cc").
     kind: ClassVar[str]
     time_domain: ClassVar[Literal["continuous", "discrete"]]
+    #: Input dead time in samples: the input applied at sample k acts from sample k + input_delay_.
+    #: Set by :func:`ssmpc.models.delay.fit_with_input_delay`; 0 for a model fitted directly.
+    input_delay_: int = 0
 
     # ---------------------------------------------------------------- fitting
     @abc.abstractmethod
@@ -62,7 +65,9 @@ class SurrogateModel(abc.ABC):
 
     def rhs_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(df/dx, df/du), shapes (..., n_state, n_state) and (..., n_state, n_input)."""
-        raise TypeError(f"{type(self).__name__} is a {self.time_domain}-time model; it has no rhs_jacobians()")
+        raise TypeError(
+            f"{type(self).__name__} is a {self.time_domain}-time model; it has no rhs_jacobians()"
+        )
 
     def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Discrete-time map x[k+1] = F(x[k], u[k]) at ``dt_`` (batched)."""
@@ -84,8 +89,22 @@ class SurrogateModel(abc.ABC):
 
     # ----------------------------------------------------- encoder / decoder
     @abc.abstractmethod
-    def encode(self, window: np.ndarray) -> np.ndarray:
-        """State from the latest ``n_history_`` measurements, shape (n_history_, channels)."""
+    def encode(self, window: np.ndarray, inputs: np.ndarray | None = None) -> np.ndarray:
+        """State from the latest ``n_history_`` measurements, shape (n_history_, channels).
+
+        ``inputs`` (samples, n_input), oldest first, are the inputs applied up to the latest
+        measurement; a model whose state holds input dynamics (an actuator lag) uses them, the
+        others ignore them.
+        """
+
+    def tracking_mask(self) -> np.ndarray:
+        """(n_state,) 1 for the state coordinates a tracking cost should weigh, 0 for the others.
+
+        All coordinates by default; a model whose state also carries auxiliary coordinates
+        (input-lag states, lifted basis functions) weighs only those that describe the pose.
+        """
+        self._check_fitted()
+        return np.ones(self.n_state_)
 
     def encode_sequence(self, measurements: np.ndarray) -> np.ndarray:
         """States along a measurement sequence (samples, channels) -> (samples, n_state).
@@ -121,8 +140,15 @@ class SurrogateModel(abc.ABC):
 
         Starts from the encoded first window; with ``horizon`` (s), restarts from the measured
         state every ``horizon`` seconds. Returns a trajectory of predicted measurements on the
-        same time stamps (the first ``n_history_ - 1`` samples copy the measurements).
+        same time stamps (the first ``n_history_ - 1`` samples copy the measurements). The
+        model's input dead time (``input_delay_`` samples) is applied to the inputs first.
         """
+        from ssmpc.models.delay import delay_inputs
+
+        return self._predict(delay_inputs(trajectory, self.input_delay_), horizon)
+
+    def _predict(self, trajectory: Trajectory, horizon: float | None) -> Trajectory:
+        """:meth:`predict` on inputs that already carry the dead time; models may override it."""
         from ssmpc.models.prediction import predict_trajectory
 
         return predict_trajectory(self, trajectory, horizon)
@@ -148,6 +174,7 @@ class SurrogateModel(abc.ABC):
             "n_state": int(self.n_state_),
             "n_input": int(self.n_input_),
             "n_history": int(self.n_history_),
+            "input_delay": int(self.input_delay_),
             "dt": float(self.dt_),
             "measurement_names": list(self.measurement_names_),
             "input_names": list(self.input_names_),

@@ -23,7 +23,14 @@ import numpy as np
 from ssmpc.datasets.io import atomic_path
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["MODEL_KINDS", "MODEL_SCHEMA_VERSION", "ModelFormatError", "save_model", "load_model", "model_class"]
+__all__ = [
+    "MODEL_KINDS",
+    "MODEL_SCHEMA_VERSION",
+    "ModelFormatError",
+    "save_model",
+    "load_model",
+    "model_class",
+]
 
 MODEL_SCHEMA_VERSION = 1
 FORMAT_NAME = "ssmpc-model"
@@ -67,9 +74,12 @@ def save_model(path: str | os.PathLike[str], model: SurrogateModel) -> Path:
         "config": model.get_config(),
         "values": values,
         "summary": model.summary(),
+        "input_delay": int(model.input_delay_),
         "arrays": {name: _digest(array) for name, array in arrays.items()},
     }
-    text = json.dumps(manifest, sort_keys=True, default=lambda v: v.item() if isinstance(v, np.generic) else str(v))
+    text = json.dumps(
+        manifest, sort_keys=True, default=lambda v: v.item() if isinstance(v, np.generic) else str(v)
+    )
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"model files end in .npz; received {path.name!r}")
@@ -99,7 +109,9 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     except json.JSONDecodeError as error:
         raise ModelFormatError(f"{path}: `manifest` is not valid JSON ({error})") from error
     if manifest.get("format") != FORMAT_NAME:
-        raise ModelFormatError(f"{path}: `format` must be {FORMAT_NAME!r}; received {manifest.get('format')!r}")
+        raise ModelFormatError(
+            f"{path}: `format` must be {FORMAT_NAME!r}; received {manifest.get('format')!r}"
+        )
     if manifest.get("schema_version") != MODEL_SCHEMA_VERSION:
         raise ModelFormatError(
             f"{path}: `schema_version` must be {MODEL_SCHEMA_VERSION}; received "
@@ -129,6 +141,10 @@ def load_model(path: str | os.PathLike[str], kind: str | None = None) -> Surroga
     try:
         model = cls(**manifest.get("config", {}))
         model.load_fitted(manifest.get("values", {}), arrays)
+        delay = manifest.get("input_delay", 0)
+        if not (isinstance(delay, int) and delay >= 0):
+            raise ValueError(f"`input_delay` must be an integer >= 0; received {delay!r}")
+        model.input_delay_ = delay
     except (TypeError, KeyError, ValueError) as error:
         raise ModelFormatError(f"{path}: cannot rebuild the {found} model ({error})") from error
     return model

@@ -15,7 +15,9 @@ if TYPE_CHECKING:
 __all__ = ["predict_trajectory", "prediction_errors", "nmte_percent"]
 
 
-def predict_trajectory(model: SurrogateModel, trajectory: Trajectory, horizon: float | None = None) -> Trajectory:
+def predict_trajectory(
+    model: SurrogateModel, trajectory: Trajectory, horizon: float | None = None
+) -> Trajectory:
     """See :meth:`SurrogateModel.predict`."""
     from ssmpc.models.discretization import discretize
 
@@ -25,20 +27,28 @@ def predict_trajectory(model: SurrogateModel, trajectory: Trajectory, horizon: f
             f"trajectory channels must match the model's {list(model.measurement_names_)}; "
             f"received {list(trajectory.measurement_names)}"
         )
-    if model.n_input_ and trajectory.n_inputs != model.n_input_:
+    if model.n_input_ and trajectory.inputs is not None and trajectory.n_inputs != model.n_input_:
         raise ValueError(
             f"trajectory must have the model's {model.n_input_} inputs {list(model.input_names_)}; "
             f"received {trajectory.n_inputs}"
         )
     if not trajectory.is_uniform():
-        raise ValueError(f"prediction needs uniformly sampled data; {trajectory!r} is not (resample it first)")
+        raise ValueError(
+            f"prediction needs uniformly sampled data; {trajectory!r} is not (resample it first)"
+        )
     dt = trajectory.sample_period
     h = model.n_history_
     if trajectory.n_samples <= h:
-        raise ValueError(f"trajectory needs more than {h} samples to predict; received {trajectory.n_samples}")
+        raise ValueError(
+            f"trajectory needs more than {h} samples to predict; received {trajectory.n_samples}"
+        )
     step = discretize(model, dt) if model.time_domain == "continuous" else discretize(model, model.dt_)
     z = trajectory.measurements
-    inputs = trajectory.inputs if trajectory.inputs is not None else np.zeros((trajectory.n_samples, model.n_input_))
+    if trajectory.inputs is not None:
+        inputs = trajectory.inputs
+    else:  # a free decay without recorded inputs: hold the model's rest input (zeros if it has none)
+        rest = np.asarray(getattr(model, "input_offset_", np.zeros(model.n_input_)), dtype=float)
+        inputs = np.broadcast_to(rest, (trajectory.n_samples, model.n_input_))
     restart = trajectory.n_samples if horizon is None else max(1, int(round(horizon / dt)))
     predicted = np.array(z, dtype=float)
     x = None
@@ -48,7 +58,9 @@ def predict_trajectory(model: SurrogateModel, trajectory: Trajectory, horizon: f
         else:
             x = step.step(x, inputs[k - 1])
         predicted[k] = model.decode(x)
-    return trajectory.replace(measurements=predicted, metadata=dict(trajectory.metadata, predicted_by=model.kind))
+    return trajectory.replace(
+        measurements=predicted, metadata=dict(trajectory.metadata, predicted_by=model.kind)
+    )
 
 
 def nmte_percent(measured: np.ndarray, predicted: np.ndarray) -> float:

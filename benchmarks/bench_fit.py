@@ -1,0 +1,139 @@
+"""Fit-time benchmark of a surrogate model on 18 decays + forced runs.
+
+Default data: the real robot's 10 decays, extended to 18 by reusing 8 of them with 0.01 mm
+noise, plus both 120 s forced runs. ``--decays/--forced`` take any dataset files instead (e.g.
+those written by ``ssmpc collect``). Prints a table, or JSON with ``--json``.
+
+    /work/venv/bin/python benchmarks/bench_fit.py [--kind ssm] [--repeat 3] [--set key=value] [--json]
+        [--decays PATH ... --forced PATH ...] [--holdout] [--truth-decays PATH --truth-forced PATH]
+        [--trim SECONDS]
+
+``--holdout`` also fits on every decay but every third and on every other forced run and
+reports the open-loop errors of the held-out ones (whole trajectories and restarted every 0.5 s);
+``--truth-*`` (the same runs recorded by a noise-free tracker) scores the predictions against the
+truth; ``--trim`` drops the first seconds of every decay (release transient) before all of it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ssmpc.cli.model_commands import parse_settings
+from ssmpc.datasets import Trajectory, read_real_npz, read_trajectories
+from ssmpc.models import model_class, prediction_errors
+
+REAL = Path("/work/shared/data/sorolaser_real")
+
+
+def default_data(n_decays: int = 18) -> tuple[list, list]:
+    decays = read_real_npz(REAL / "decays.npz")
+    rng = np.random.default_rng(0)
+    extra = [
+        d.replace(measurements=d.measurements + rng.normal(0, 0.01, d.measurements.shape))
+        for d in decays[: max(0, n_decays - len(decays))]
+    ]
+    return decays + extra, read_real_npz(REAL / "forced.npz")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--kind", default="ssm")
+    parser.add_argument("--decays", nargs="*", default=None)
+    parser.add_argument("--forced", nargs="*", default=None)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--set", action="append", default=[], dest="settings")
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--holdout", action="store_true")
+    parser.add_argument("--truth-decays", default=None)
+    parser.add_argument("--truth-forced", default=None)
+    parser.add_argument("--trim", type=float, default=0.0)
+    args = parser.parse_args(argv)
+    if args.decays:
+        decays = [t for p in args.decays for t in read_trajectories(p)]
+        forced = [t for p in (args.forced or []) for t in read_trajectories(p)]
+        source = "files"
+    else:
+        decays, forced = default_data()
+        source = "sorolaser_real (10 decays + 8 noisy copies, 2 forced runs)"
+    truth_decays = read_trajectories(args.truth_decays) if args.truth_decays else None
+    truth_forced = read_trajectories(args.truth_forced) if args.truth_forced else None
+    if args.trim > 0:
+
+        def trim(t: Trajectory) -> Trajectory:
+            return t.slice(int(np.searchsorted(t.time, t.time[0] + args.trim - 1e-9)))
+
+        decays = [trim(t) for t in decays]
+        truth_decays = [trim(t) for t in truth_decays] if truth_decays else None
+    config = parse_settings(args.settings, args.kind)
+    times = []
+    model = None
+    for _ in range(args.repeat):
+        model = model_class(args.kind)(**config)
+        start = time.perf_counter()
+        model.fit(decays, forced)
+        times.append(time.perf_counter() - start)
+    result = {
+        "kind": args.kind,
+        "data": source,
+        "n_decays": len(decays),
+        "n_forced": len(forced),
+        "n_samples": int(sum(t.n_samples for t in decays + forced)),
+        "config": config,
+        "fit_seconds_min": float(np.min(times)),
+        "fit_seconds_median": float(np.median(times)),
+        "repeat": args.repeat,
+        "summary": model.summary() if model is not None else None,
+        "machine": platform.processor() or platform.machine(),
+    }
+    if args.holdout:
+        result["holdout"] = holdout(args.kind, config, decays, forced, truth_decays, truth_forced)
+    if args.json:
+        print(json.dumps(result, indent=2, default=str))
+    else:
+        print(
+            f"{args.kind}: fit on {len(decays)} decays + {len(forced)} forced runs "
+            f"({result['n_samples']} samples): "
+            f"min {result['fit_seconds_min']:.2f} s, median {result['fit_seconds_median']:.2f} s"
+        )
+        for name, figures in result.get("holdout", {}).items():
+            if name.startswith("held_out"):
+                print(f"  {name}: " + ", ".join(f"{k} {v:.4g}" for k, v in figures.items()))
+    return 0
+
+
+def holdout(
+    kind: str, config: dict, decays: list, forced: list, truth_decays: list | None, truth_forced: list | None
+) -> dict:
+    """Fit on all but every third decay and every other forced run; errors of the held-out ones."""
+    test_d = list(range(0, len(decays), 3))
+    train_d = [i for i in range(len(decays)) if i % 3]
+    test_f = list(range(0, len(forced), 2))
+    train_f = [i for i in range(len(forced)) if i % 2]
+    start = time.perf_counter()
+    model = model_class(kind)(**config).fit([decays[i] for i in train_d], [forced[i] for i in train_f])
+    out = {"fit_seconds": time.perf_counter() - start, "summary": model.summary()}
+    skip = model.n_history_
+    for name, data, truth, index in (
+        ("decays", decays, truth_decays, test_d),
+        ("forced", forced, truth_forced, test_f),
+    ):
+        if not index:
+            continue
+        held = [data[i] for i in index]
+        for horizon in (None, 0.5):
+            predicted = [model.predict(t, horizon=horizon) for t in held]
+            tag = f"held_out_{name}" + ("" if horizon is None else f"_horizon_{horizon:g}s")
+            out[tag] = prediction_errors(held, predicted, skip=skip)
+            if truth is not None:
+                out[tag + "_vs_truth"] = prediction_errors([truth[i] for i in index], predicted, skip=skip)
+    return out
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

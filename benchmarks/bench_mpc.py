@@ -1,0 +1,31 @@
+"""MPC step benchmark: ssmpc RTI / converged vs CasADi sqpmethod+qrqp RTI and IPOPT, one core.
+
+Thin wrapper around :func:`ssmpc.control.benchmark.run_mpc_benchmark` (the same code as
+``ssmpc bench mpc``); prints a table, or JSON rows with ``--json``.
+
+    /work/venv/bin/python benchmarks/bench_mpc.py [--model MODEL.npz] [--horizons 10 20 50]
+        [--steps 200] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from ssmpc.cli.bench_commands import register  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bench_mpc")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = parser.parse_args(["bench", "mpc", *(sys.argv[1:] if argv is None else argv)])
+    return int(args.handler(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

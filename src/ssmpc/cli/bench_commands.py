@@ -1,0 +1,89 @@
+"""``ssmpc bench mpc``: time the MPC step against CasADi on one core (see ssmpc.control.benchmark)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ssmpc.cli.common import print_json
+
+__all__ = ["register"]
+
+
+def _bench_mpc(args: argparse.Namespace) -> int:
+    from ssmpc.control.benchmark import BENCH_SOLVERS, run_mpc_benchmark
+
+    model = None
+    if args.model is not None:
+        from ssmpc.models import load_model
+
+        model = load_model(args.model)
+    solvers = args.solvers or list(BENCH_SOLVERS)
+    options = {
+        key: value
+        for key, value in (
+            ("u_min", args.u_min),
+            ("u_max", args.u_max),
+            ("u_rest", args.u_rest),
+            ("R", args.input_weight),
+            ("R_rate", args.rate_weight),
+        )
+        if value is not None
+    }
+    progress = None if args.json else (lambda line: print(line, file=sys.stderr))
+    rows = run_mpc_benchmark(
+        model,
+        horizons=args.horizons,
+        steps=args.steps,
+        warmup=args.warmup,
+        solvers=solvers,
+        progress=progress,
+        problem_options=options,
+        derivatives=args.derivatives,
+    )
+    if args.json:
+        print_json(rows)
+        return 0
+    print(f"{'solver':<18} {'N':>4} {'median ms':>10} {'p99 ms':>9} {'cost':>12}")
+    for row in rows:
+        print(
+            f"{row['solver']:<18} {row['horizon']:>4} {row['median_ms']:>10.3f} {row['p99_ms']:>9.3f} "
+            f"{row['cost']:>12.6g}"
+        )
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``bench mpc`` to the ``ssmpc`` command line."""
+    bench = subparsers.add_parser("bench", help="benchmarks")
+    bench_sub = bench.add_subparsers(dest="bench_command", metavar="COMMAND", required=True)
+    mpc = bench_sub.add_parser(
+        "mpc", help="time the MPC step (median, p99, one core) against CasADi sqpmethod+qrqp RTI and IPOPT"
+    )
+    mpc.add_argument("--model", help="model file (.npz from `ssmpc fit`); default: the synthetic test model")
+    mpc.add_argument(
+        "--horizons", type=int, nargs="+", default=[10, 20, 50], help="horizons (default 10 20 50)"
+    )
+    mpc.add_argument(
+        "--steps", type=int, default=200, help="timed closed-loop steps per horizon (default 200)"
+    )
+    mpc.add_argument("--warmup", type=int, default=10, help="untimed first steps (default 10)")
+    mpc.add_argument(
+        "--solvers",
+        nargs="+",
+        default=None,
+        help="subset of ssmpc-rti ssmpc-converged casadi-qrqp-rti ipopt (default all)",
+    )
+    mpc.add_argument("--u-min", type=float, help="lower input bound (default 0.5 N)")
+    mpc.add_argument("--u-max", type=float, help="upper input bound (default 8 N)")
+    mpc.add_argument("--u-rest", type=float, help="input at rest (default: the lower bound)")
+    mpc.add_argument("--input-weight", type=float, help="weight R on (u - u_rest)^2 (default 1e-3)")
+    mpc.add_argument("--rate-weight", type=float, help="weight on input steps (default 1e-3)")
+    mpc.add_argument(
+        "--derivatives",
+        choices=["numpy", "casadi"],
+        default="numpy",
+        help="how our solver evaluates the model's derivatives (default numpy; casadi: compiled)",
+    )
+    mpc.add_argument("--json", action="store_true", help="print a JSON list of rows")
+    mpc.set_defaults(handler=_bench_mpc)

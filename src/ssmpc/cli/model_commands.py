@@ -1,0 +1,187 @@
+"""``ssmpc fit KIND`` and ``ssmpc predict``: learn a surrogate model from datasets, predict open loop.
+
+Datasets are anything :func:`ssmpc.datasets.read_trajectories` reads: a file written by
+``ssmpc collect`` (.h5/.hdf5/.csv) or the real robot's NPZ files (resampled to the tracker rate).
+``fit`` works for every kind in :data:`ssmpc.models.MODEL_KINDS`; ``--set key=value`` overrides a
+hyper-parameter (the value is parsed as JSON when it can be, e.g. ``--set n_state=4``,
+``--set order='"cv"'`` or simply ``--set order=cv``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ssmpc.cli.common import print_json
+from ssmpc.cli.main import CommandError
+from ssmpc.datasets import read_trajectories
+from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.models.delay import fit_model
+from ssmpc.models import MODEL_KINDS, load_model, model_class, prediction_errors, save_model
+
+__all__ = ["register", "parse_settings"]
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    fit = subparsers.add_parser("fit", help="fit a surrogate model to decays and forced runs")
+    fit.add_argument("kind", choices=sorted(MODEL_KINDS), help="model kind")
+    fit.add_argument("--decays", required=True, nargs="+", metavar="PATH", help="dataset(s) of free decays")
+    fit.add_argument("--forced", nargs="*", default=[], metavar="PATH", help="dataset(s) of forced runs")
+    fit.add_argument("--out", required=True, metavar="MODEL", help="model file to write (.npz)")
+    fit.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", dest="settings", help="hyper-parameter"
+    )
+    fit.add_argument(
+        "--input-delay",
+        default="auto",
+        type=_input_delay,
+        metavar="auto|N",
+        help="input dead time in samples, or 'auto' to choose it by held-out forced-run prediction",
+    )
+    fit.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    fit.set_defaults(handler=run_fit)
+
+    predict = subparsers.add_parser("predict", help="predict datasets open loop with a fitted model")
+    predict.add_argument("--model", required=True, metavar="MODEL", help="model file (.npz)")
+    predict.add_argument("--data", required=True, nargs="+", metavar="PATH", help="dataset(s) to predict")
+    predict.add_argument(
+        "--horizon",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="restart from the measured state every SECONDS (default: whole trajectories open loop)",
+    )
+    predict.add_argument("--plot", metavar="PNG", default=None, help="plot the first trajectory's prediction")
+    predict.add_argument("--json", action="store_true", help="print the errors as JSON on stdout")
+    predict.set_defaults(handler=run_predict)
+
+
+def _input_delay(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or an integer >= 0; received {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or an integer >= 0; received {text!r}")
+    return value
+
+
+def parse_settings(settings: list[str], kind: str) -> dict[str, Any]:
+    """``["key=value", ...]`` -> hyper-parameters, checked against the kind's ``get_config`` keys."""
+    known = model_class(kind)().get_config()
+    out: dict[str, Any] = {}
+    for item in settings:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise CommandError(f"`--set` expects KEY=VALUE; received {item!r}")
+        if key not in known:
+            raise CommandError(
+                f"`--set {key}`: unknown hyper-parameter of {kind!r}; expected one of {sorted(known)}"
+            )
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out[key] = value
+    return out
+
+
+def _read(paths: list[str], what: str) -> list[Trajectory]:
+    trajectories: list[Trajectory] = []
+    for path in paths:
+        found = read_trajectories(path)
+        if not found:
+            raise CommandError(f"`--{what}` {path}: the dataset holds no trajectories")
+        trajectories.extend(found)
+    return trajectories
+
+
+def _name(trajectory: Trajectory, index: int) -> str:
+    meta = trajectory.metadata
+    return str(meta.get("name", meta.get("trajectory_id", index)))
+
+
+def run_fit(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        raise CommandError(f"`--out` must end in .npz; received {out.name!r}")
+    config = parse_settings(args.settings, args.kind)
+    decays = _read(args.decays, "decays")
+    forced = _read(args.forced, "forced")
+    start = time.perf_counter()
+    model, delay_report = fit_model(args.kind, decays, forced, config, input_delay=args.input_delay)
+    seconds = time.perf_counter() - start
+    save_model(out, model)
+    result = {
+        "kind": args.kind,
+        "model": str(out),
+        "fit_seconds": seconds,
+        "n_decays": len(decays),
+        "n_forced": len(forced),
+        "config": model.get_config(),
+        "input_delay": delay_report,
+        "summary": model.summary(),
+    }
+    if args.json:
+        print_json(result)
+    else:
+        print(
+            f"fitted a {args.kind} model on {len(decays)} decays and {len(forced)} forced runs "
+            f"in {seconds:.2f} s"
+        )
+        print(f"  state dimension {model.n_state_}, wrote {out}")
+    return 0
+
+
+def run_predict(args: argparse.Namespace) -> int:
+    if args.horizon is not None and not (np.isfinite(args.horizon) and args.horizon > 0):
+        raise CommandError(f"`--horizon` must be a positive number of seconds; received {args.horizon}")
+    model = load_model(args.model)
+    data = _read(args.data, "data")
+    predicted, rows = [], []
+    for index, trajectory in enumerate(data):
+        try:
+            p = model.predict(trajectory, horizon=args.horizon)
+        except ValueError as error:
+            if "inf" in str(error):
+                raise CommandError(
+                    f"the {model.kind} model's open-loop prediction of trajectory "
+                    f"{_name(trajectory, index)!r} "
+                    "diverged; try a shorter --horizon or a lower model order"
+                ) from error
+            raise
+        predicted.append(p)
+        one = prediction_errors([trajectory], [p], skip=model.n_history_)
+        rows.append({"name": _name(trajectory, index), **one})
+    errors = prediction_errors(data, predicted, skip=model.n_history_)
+    result = {
+        **errors,
+        "n_trajectories": len(data),
+        "horizon_s": args.horizon,
+        "model_kind": model.kind,
+        "trajectories": rows,
+    }
+    if args.plot:
+        from ssmpc.models.ssm.plots import plot_prediction
+
+        fig, ax = plot_prediction(data[0], predicted[0])
+        ax.set_title(f"{model.kind}: {rows[0]['name']} (mean error {rows[0]['mean_error_mm']:.2f} mm)")
+        fig.savefig(args.plot, dpi=120)
+        result["plot"] = str(args.plot)
+    if args.json:
+        print_json(result)
+    else:
+        print(
+            f"{len(data)} trajectories, {errors['n_samples']} samples: "
+            f"mean error {errors['mean_error_mm']:.3f} mm, "
+            f"RMSE {errors['rmse_mm']:.3f} mm, NMTE {errors['nmte_percent']:.2f} %"
+        )
+    return 0

@@ -1,0 +1,121 @@
+"""``ssmpc track``: closed-loop tracking of a reference on the testbed with a fitted model."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from ssmpc.cli.common import print_json
+from ssmpc.cli.main import CommandError
+from ssmpc.closed_loop.loop import track
+from ssmpc.closed_loop.settings import TrackingSettings
+from ssmpc.datasets import write_hdf5
+from ssmpc.models import load_model
+
+#: The figures ``ssmpc track --json`` prints (at least).
+TRACK_KEYS = (
+    "mean_error_mm",
+    "measured_mean_error_mm",
+    "p95_error_mm",
+    "max_error_mm",
+    "solve_ms_median",
+    "solve_ms_p99",
+    "deadline_misses",
+    "bound_violations",
+    "dropped_frames",
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "track",
+        help="track a reference on the testbed with the MPC of a fitted model",
+        description=(
+            "Closed loop at the tracker rate: simulated Aurora -> encoder -> MPC (tailored SQP) -> cable "
+            "tensions. The tracking error is the mean distance between the true tip point and the "
+            "reference after the first period."
+        ),
+    )
+    parser.add_argument("--model", required=True, metavar="MODEL", help="model file (.npz) of any kind")
+    parser.add_argument("--design", default="diamond_70A", help="design name or design file (TOML)")
+    parser.add_argument(
+        "--reference",
+        required=True,
+        metavar="NAME_OR_PATH",
+        help="reference name (circle_2s ... figure8_8s) or a dataset path, optionally PATH::NAME",
+    )
+    parser.add_argument("--duration", type=float, default=None, help="seconds (default: three periods)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the plant's noise")
+    parser.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"controller setting, one of {[f for f in TrackingSettings().to_dict()]}",
+    )
+    parser.add_argument("--out", metavar="LOG", default=None, help="write the step-by-step log (HDF5)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
+    parser.set_defaults(handler=run_track)
+
+
+def parse_tracking_settings(items: list[str]) -> TrackingSettings:
+    """``["horizon=10", "r_weight=1"]`` -> validated :class:`TrackingSettings`."""
+    values: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip():
+            raise CommandError(f"`--set` expects KEY=VALUE; received {item!r}")
+        try:
+            values[key.strip()] = json.loads(text)
+        except json.JSONDecodeError:
+            values[key.strip()] = text
+    return TrackingSettings.from_dict(values)
+
+
+def run_track(args: argparse.Namespace) -> int:
+    from ssmpc.testbed import TestbedPlant, load_reference
+
+    settings = parse_tracking_settings(args.settings)
+    model = load_model(args.model)
+    plant = TestbedPlant(args.design, seed=args.seed)
+    reference = load_reference(args.reference, plant.design, seed=args.seed)
+    if args.duration is not None and args.duration <= 0:
+        raise CommandError(f"`--duration` must be positive seconds; received {args.duration}")
+    result = track(
+        plant,
+        model,
+        reference,
+        settings,
+        duration=args.duration,
+        seed=args.seed,
+        latency_s=plant.design.sensor.latency_s,
+        progress=not args.no_progress and not args.json,
+    )
+    if args.out:
+        write_hdf5(Path(args.out), [result.log], metadata={"design": plant.design.name, "model": args.model})
+    figures = {key: result.metrics[key] for key in TRACK_KEYS}
+    summary = {
+        "model": args.model,
+        "model_kind": model.kind,
+        "design": plant.design.name,
+        "reference": result.log.metadata.get("reference", args.reference),
+        "duration_s": result.metrics["steps"] * plant.sample_period,
+        **figures,
+        "settings": settings.to_dict(),
+        "log": args.out,
+    }
+    if args.json:
+        print_json(summary)
+    else:
+        print(
+            f"{model.kind}-MPC on {plant.design.name}, {summary['reference']}: mean error "
+            f"{figures['mean_error_mm']:.3f} mm (measured {figures['measured_mean_error_mm']:.3f} mm), "
+            f"p95 {figures['p95_error_mm']:.3f} mm, solve {figures['solve_ms_median']:.2f} ms median / "
+            f"{figures['solve_ms_p99']:.2f} ms p99, {figures['deadline_misses']} deadline misses, "
+            f"{figures['bound_violations']} bound violations"
+        )
+    return 0

@@ -1,0 +1,288 @@
+"""The closed loop: plant -> sensor -> encoder -> MPC -> actuators, at the tracker rate.
+
+``u = controller.step(x_estimate, x_reference_horizon)``; ``measurement = plant.step(u)``.
+Every step is logged (measurement, true tip, reference, state estimate, command, applied tension,
+solve time, status) as one :class:`~ssmpc.datasets.Trajectory` whose measurement channels are named
+``meas:<ch>``, ``true:<ch>``, ``ref:<ch>``, ``x<i>``, ``applied:<input>``, ``solve_ms``, ``status``,
+``dropped``; its inputs are the commanded tensions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time as _time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+
+from ssmpc.closed_loop.settings import TrackingSettings, build_controller
+from ssmpc.control import MPCController
+from ssmpc.control.sqp import SolveStatus
+from ssmpc.datasets.trajectory import TIP_CHANNELS, Trajectory
+from ssmpc.models.base import SurrogateModel
+
+#: Solver status -> the integer logged in the ``status`` channel.
+STATUS_CODES = {status: code for code, status in enumerate(SolveStatus)}
+
+__all__ = [
+    "STATUS_CODES",
+    "Plant",
+    "ClosedLoopResult",
+    "run_closed_loop",
+    "reference_states",
+    "track",
+    "tracking_metrics",
+]
+
+#: Commands remembered for encoders that estimate input-lag states (1 s at 40 Hz).
+INPUT_HISTORY = 40
+
+
+class Plant(Protocol):
+    """What the closed loop needs of a plant (the MuJoCo testbed or a real robot)."""
+
+    measurement_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    input_lower: np.ndarray
+    input_upper: np.ndarray
+    sample_period: float
+
+    def reset(self, seed: int | None = None) -> np.ndarray: ...
+
+    def step(self, command: np.ndarray) -> np.ndarray: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopResult:
+    """A closed-loop run: its log and the tracking figures."""
+
+    log: Trajectory
+    metrics: dict[str, float]
+
+
+def reference_states(
+    model: SurrogateModel, reference: Trajectory, sample_period: float, delay_s: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reference measurements on the control grid, mapped to model states in advance.
+
+    Returns ``(z_ref (samples, channels), x_ref (samples, n_state))``. For a periodic reference
+    (``metadata['period_s']``) one period is returned, taken from the last full period of the record
+    (the open-loop drive's transient has decayed there) and wrapped, so index ``k % samples`` is
+    the reference at step ``k``. ``delay_s`` delays the reference by the tracker latency: a
+    measurement taken now shows the tip ``delay_s`` ago, so the *measured* tip must follow the
+    reference ``delay_s`` late for the *true* tip to be on time.
+    """
+    names = tuple(model.measurement_names_)
+    z = reference.channels(names)
+    period = reference.metadata.get("period_s")
+    if period:
+        period = float(period)
+        n = max(2, int(round(period / sample_period)))
+        start = max(reference.time[0], reference.time[-1] - period)
+        times = start + np.arange(n) * sample_period - delay_s
+        times = start + np.mod(times - start, period)
+        z_grid = np.column_stack([np.interp(times, reference.time, column) for column in z.T])
+        h = model.n_history_
+        wrapped = np.vstack([z_grid[len(z_grid) - (h - 1) :], z_grid]) if h > 1 else z_grid
+        x_ref = model.encode_sequence(wrapped)[h - 1 :]
+        return z_grid, x_ref
+    n = max(2, int(round(reference.duration / sample_period)) + 1)
+    times = np.clip(reference.time[0] + np.arange(n) * sample_period - delay_s, reference.time[0], None)
+    z_grid = np.column_stack([np.interp(times, reference.time, column) for column in z.T])
+    return z_grid, model.encode_sequence(z_grid)
+
+
+def tracking_metrics(tip: np.ndarray, reference_tip: np.ndarray, skip: int) -> dict[str, float]:
+    """Mean / p95 / max Euclidean tip error after ``skip`` samples (dropped frames left out)."""
+    error = np.linalg.norm(tip[skip:] - reference_tip[skip:], axis=1)
+    error = error[np.isfinite(error)]
+    if error.size == 0:
+        return {"mean_error_mm": float("nan"), "p95_error_mm": float("nan"), "max_error_mm": float("nan")}
+    return {
+        "mean_error_mm": float(np.mean(error)),
+        "p95_error_mm": float(np.percentile(error, 95)),
+        "max_error_mm": float(np.max(error)),
+    }
+
+
+def run_closed_loop(
+    plant: Plant,
+    model: SurrogateModel,
+    controller: MPCController,
+    z_ref: np.ndarray,
+    x_ref: np.ndarray,
+    duration: float,
+    seed: int = 0,
+    true_measurement: Callable[[], np.ndarray] | None = None,
+    z_ref_true: np.ndarray | None = None,
+    progress: bool = False,
+    metadata: dict[str, Any] | None = None,
+) -> ClosedLoopResult:
+    """Run the loop for ``duration`` seconds on a periodic reference given on the control grid.
+
+    ``z_ref``/``x_ref`` (period samples, ...) are what the *measurement* should follow (see
+    :func:`reference_states`); ``z_ref_true`` is what the *true* tip should follow (defaults to
+    ``z_ref``). ``controller.step(x0, x_ref)`` gets the state estimate and ``horizon + 1``
+    reference states. ``true_measurement`` (a simulated plant's noise-free tip points) gives the
+    true tracking error; without it only the measured one is reported.
+    """
+    if tuple(plant.measurement_names) != tuple(model.measurement_names_):
+        raise ValueError(
+            f"plant measurements {list(plant.measurement_names)} must match the model's "
+            f"{list(model.measurement_names_)}"
+        )
+    if len(plant.input_names) != model.n_input_:
+        raise ValueError(
+            f"plant has {len(plant.input_names)} inputs {list(plant.input_names)}; the model expects "
+            f"{model.n_input_} {list(model.input_names_)}"
+        )
+    dt = float(plant.sample_period)
+    z_ref_true = z_ref if z_ref_true is None else z_ref_true
+    period_samples = z_ref.shape[0]
+    horizon = int(controller.problem.horizon)
+    steps = int(round(duration / dt))
+    tip_index = [model.measurement_names_.index(c) for c in TIP_CHANNELS]
+    lower, upper = np.asarray(plant.input_lower, float), np.asarray(plant.input_upper, float)
+
+    z = plant.reset(seed=seed)
+    window = np.repeat(np.asarray(z, float)[None], model.n_history_, axis=0)
+    u = np.clip(np.asarray(getattr(model, "input_offset_", lower), float), lower, upper)
+    # Dead time: the last `delay` commands have been sent but do not show in the measurement yet.
+    delay = int(model.input_delay_)
+    input_history = np.repeat(u[None], INPUT_HISTORY + delay, axis=0)
+    discrete = controller.problem.discrete
+    controller.reset()
+
+    n_ch, n_x, n_u = len(model.measurement_names_), model.n_state_, model.n_input_
+    log_meas = np.full((steps, n_ch), np.nan)
+    log_true = np.full((steps, n_ch), np.nan)
+    log_ref = np.empty((steps, n_ch))
+    log_ref_true = np.empty((steps, n_ch))
+    log_x = np.empty((steps, n_x))
+    log_u = np.empty((steps, n_u))
+    log_applied = np.full((steps, n_u), np.nan)
+    log_solve = np.empty(steps)
+    log_status = np.empty(steps)
+    log_dropped = np.zeros(steps)
+    violations = 0
+
+    iterator: Any = range(steps)
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, desc="closed loop", unit="step", leave=False)
+    for k in iterator:
+        z = np.asarray(z, float)
+        if np.all(np.isfinite(z)):
+            window = np.vstack([window[1:], z])
+        else:
+            log_dropped[k] = 1.0  # hold the last valid window
+        x = model.encode(window, inputs=input_history[:INPUT_HISTORY])
+        for pending in input_history[INPUT_HISTORY:]:
+            x = discrete.step(x, pending)  # predict over the dead time with the inputs already sent
+        index = (k + delay + np.arange(horizon + 1)) % period_samples
+        started = _time.perf_counter()
+        result = controller.step(x, x_ref[index])
+        solve = _time.perf_counter() - started
+        u = np.asarray(result.u, float)
+        if np.any(u < lower - 1e-9) or np.any(u > upper + 1e-9) or not np.all(np.isfinite(u)):
+            violations += 1
+            u = np.clip(np.nan_to_num(u, nan=float(lower[0])), lower, upper)
+        log_meas[k], log_x[k], log_u[k] = z, x, u
+        log_ref[k], log_ref_true[k] = z_ref[k % period_samples], z_ref_true[k % period_samples]
+        log_solve[k] = 1e3 * solve
+        log_status[k] = float(STATUS_CODES[result.status])
+        if true_measurement is not None:
+            log_true[k] = true_measurement()
+        z = plant.step(u)
+        input_history = np.vstack([input_history[1:], u])
+        applied = getattr(plant, "applied_tensions", None)
+        if applied is not None:
+            log_applied[k] = applied
+
+    skip = period_samples if steps > 2 * period_samples else 0
+    measured_tip = log_meas[:, tip_index]
+    true_tip = log_true[:, tip_index] if true_measurement is not None else measured_tip
+    metrics = tracking_metrics(true_tip, log_ref_true[:, tip_index], skip)
+    metrics["measured_mean_error_mm"] = tracking_metrics(measured_tip, log_ref[:, tip_index], skip)[
+        "mean_error_mm"
+    ]
+    metrics |= {
+        "solve_ms_median": float(np.median(log_solve)),
+        "solve_ms_p99": float(np.percentile(log_solve, 99)),
+        "deadline_misses": int(np.sum(log_solve > 1e3 * dt)),
+        "bound_violations": int(violations),
+        "dropped_frames": int(log_dropped.sum()),
+        "steps": steps,
+        "skipped_samples": skip,
+    }
+    names = (
+        [f"meas:{c}" for c in model.measurement_names_]
+        + [f"true:{c}" for c in model.measurement_names_]
+        + [f"ref:{c}" for c in model.measurement_names_]
+        + [f"ref_meas:{c}" for c in model.measurement_names_]
+        + [f"x{i}" for i in range(n_x)]
+        + [f"applied:{c}" for c in plant.input_names]
+        + ["solve_ms", "status", "dropped"]
+    )
+    log = Trajectory(
+        time=np.arange(steps) * dt,
+        measurements=np.column_stack(
+            [log_meas, log_true, log_ref_true, log_ref, log_x, log_applied, log_solve, log_status, log_dropped]
+        ),
+        inputs=log_u,
+        measurement_names=tuple(names),
+        input_names=tuple(plant.input_names),
+        metadata={"kind": "closed_loop", "seed": seed, "model": model.kind, "metrics": metrics}
+        | dict(metadata or {}),
+    )
+    return ClosedLoopResult(log=log, metrics=metrics)
+
+
+def track(
+    plant: Plant,
+    model: SurrogateModel,
+    reference: Trajectory,
+    settings: TrackingSettings | None = None,
+    duration: float | None = None,
+    seed: int = 0,
+    latency_s: float | None = None,
+    progress: bool = False,
+) -> ClosedLoopResult:
+    """Build the MPC of ``model`` with ``settings`` and track ``reference`` on ``plant``.
+
+    ``latency_s`` is the tracker latency the reference is delayed by (``None``: the plant's
+    ``latency_s`` attribute, or 0); ``settings.compensate_latency=False`` disables it.
+    ``duration`` defaults to three periods of the reference.
+    """
+    settings = settings or TrackingSettings()
+    dt = float(plant.sample_period)
+    if latency_s is None:
+        latency_s = float(getattr(plant, "latency_s", 0.0))
+    delay = latency_s if settings.compensate_latency else 0.0
+    z_ref_true, _ = reference_states(model, reference, dt, 0.0)
+    z_ref, x_ref = reference_states(model, reference, dt, delay)
+    period = float(reference.metadata.get("period_s") or reference.duration)
+    duration = 3.0 * period if duration is None else float(duration)
+    z0 = plant.reset(seed=seed)
+    x_rest = model.encode(np.repeat(np.asarray(z0, float)[None], model.n_history_, axis=0))
+    controller = build_controller(model, settings, dt, plant.input_lower, plant.input_upper, x_ref, x_rest)
+    true_measurement = getattr(plant, "true_measurement", None)
+    return run_closed_loop(
+        plant,
+        model,
+        controller,
+        z_ref,
+        x_ref,
+        duration,
+        seed=seed,
+        true_measurement=true_measurement,
+        z_ref_true=z_ref_true,
+        progress=progress,
+        metadata={
+            "reference": reference.metadata.get("name", ""),
+            "settings": settings.to_dict(),
+            "latency_compensation_s": delay,
+        },
+    )

@@ -1,0 +1,105 @@
+"""One tuning procedure for every controller (SSM-MPC, LK-MPC, CC-MPC).
+
+A small grid over :class:`~ssmpc.closed_loop.settings.TrackingSettings` is run in closed loop on a
+*tuning* reference that is not in the evaluation set (a 3 s circle of another amplitude), and the
+setting with the smallest tracking error *as the tracker measures it* is kept (the true tip is not
+observable on a real robot, so it is not used to choose). Every controller gets the same grid, the
+same reference, the same duration and the same seed; the chosen settings are recorded beside the
+results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from ssmpc.closed_loop.loop import Plant, track
+from ssmpc.closed_loop.settings import TrackingSettings
+from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.models.base import SurrogateModel
+
+__all__ = ["DEFAULT_GRID", "TuningResult", "settings_grid", "tune_controller", "tuning_reference"]
+
+#: The grid every controller is tuned over.
+DEFAULT_GRID: Mapping[str, Sequence[Any]] = {
+    "horizon": (10, 20),
+    "r_weight": (0.1, 0.3, 1.0, 3.0),
+}
+#: What the tuning minimises (available on a real robot too).
+OBJECTIVE = "measured_mean_error_mm"
+
+
+@dataclasses.dataclass(frozen=True)
+class TuningResult:
+    """The chosen settings and every setting's figures."""
+
+    best: TrackingSettings
+    table: list[dict[str, Any]]
+    reference: str
+    objective: str = OBJECTIVE
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "best": self.best.to_dict(),
+            "reference": self.reference,
+            "objective": self.objective,
+            "table": self.table,
+        }
+
+
+def settings_grid(grid: Mapping[str, Sequence[Any]], base: TrackingSettings | None = None) -> list[TrackingSettings]:
+    """Every combination of ``grid`` values on top of ``base`` (validated)."""
+    base = base or TrackingSettings()
+    known = set(base.to_dict())
+    unknown = sorted(set(grid) - known)
+    if unknown:
+        raise ValueError(f"unknown tuning parameter(s) {unknown}; expected some of {sorted(known)}")
+    for key, values in grid.items():
+        if len(values) == 0:
+            raise ValueError(f"tuning grid `{key}` must list at least one value; received none")
+    keys = list(grid)
+    return [
+        dataclasses.replace(base, **dict(zip(keys, combo, strict=True)))
+        for combo in itertools.product(*(grid[k] for k in keys))
+    ]
+
+
+def tuning_reference(design: Any, seed: int = 0) -> Trajectory:
+    """The tuning reference of a testbed design: a 3 s circle at 0.3 of the tension range."""
+    from ssmpc.testbed.references import ReferenceSpec, generate_reference
+
+    spec = ReferenceSpec(name="tuning_circle_3s", shape="circle", period_s=3.0, amplitude=0.3)
+    return generate_reference(spec, design, seed=seed)
+
+
+def tune_controller(
+    plant: Plant,
+    model: SurrogateModel,
+    reference: Trajectory,
+    grid: Mapping[str, Sequence[Any]] = DEFAULT_GRID,
+    base: TrackingSettings | None = None,
+    duration: float | None = None,
+    seed: int = 0,
+    latency_s: float | None = None,
+) -> TuningResult:
+    """Run every setting of ``grid`` on ``reference`` and keep the best by the measured error."""
+    table = []
+    best: tuple[float, TrackingSettings] | None = None
+    for settings in settings_grid(grid, base):
+        try:
+            metrics = track(plant, model, reference, settings, duration, seed, latency_s).metrics
+            score = float(metrics[OBJECTIVE])
+        except (ValueError, FloatingPointError, ArithmeticError) as error:
+            metrics, score = {"error": str(error)}, math.inf
+        if not math.isfinite(score):
+            score = math.inf
+        row = {"settings": settings.to_dict(), "score": score}
+        row |= {k: metrics[k] for k in ("mean_error_mm", "p95_error_mm", "solve_ms_median") if k in metrics}
+        table.append(row)
+        if best is None or score < best[0]:
+            best = (score, settings)
+    assert best is not None  # settings_grid never returns an empty list
+    return TuningResult(best=best[1], table=table, reference=str(reference.metadata.get("name", "")))

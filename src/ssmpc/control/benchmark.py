@@ -1,0 +1,240 @@
+"""Time the MPC step side by side with CasADi (``ssmpc bench mpc``).
+
+The sequence is closed-loop-like: the model itself is the plant, the reference moves (the
+model's own response to smooth periodic cable tensions, so it is reachable), and every solver
+keeps its own warm start between steps. The state sequence comes from one closed loop run by
+the converged controller; all solvers see the same states and references, taking turns in
+blocks of 20 steps so that load on the machine affects them alike. Everything runs on one
+core: BLAS threads are limited to one and the process is pinned to a single CPU while timing.
+
+Solvers: ``ssmpc-rti`` (one Gauss-Newton iteration per step), ``ssmpc-converged`` (to
+``tol=1e-8``), ``casadi-qrqp-rti`` (``sqpmethod`` + ``qrqp``, ``max_iter=1``, exact Hessian,
+warm-started primal and dual) and ``ipopt`` (tolerance 1e-8, primal warm start). Our time is
+the whole ``MPCController.step`` (validation, warm-start shift, solve); CasADi's is its solver
+call alone. ``cost`` is the mean, over the timed steps, of the objective of each solver's
+returned plan with the states simulated from the measured state (no gaps), so the columns are
+comparable.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+import numpy as np
+
+from ssmpc.control.controller import MPCController
+from ssmpc.control.problem import MPCProblem
+from ssmpc.models.base import SurrogateModel
+
+__all__ = ["BENCH_SOLVERS", "run_mpc_benchmark", "default_problem", "reachable_reference", "single_core"]
+
+BENCH_SOLVERS = ("ssmpc-rti", "ssmpc-converged", "casadi-qrqp-rti", "ipopt")
+
+
+@contextlib.contextmanager
+def single_core() -> Iterator[None]:
+    """Limit BLAS/OpenMP threads to one and pin the process to one CPU (restored afterwards)."""
+    stack = contextlib.ExitStack()
+    try:
+        from threadpoolctl import threadpool_limits
+
+        stack.enter_context(threadpool_limits(1))
+    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
+        pass
+    affinity = None
+    if hasattr(os, "sched_getaffinity"):
+        affinity = os.sched_getaffinity(0)
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, {min(affinity)})
+    try:
+        with stack:
+            yield
+    finally:
+        if affinity is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, affinity)
+
+
+def default_problem(model: SurrogateModel, horizon: int, **overrides: Any) -> MPCProblem:
+    """The benchmark's problem: unit state weights, 5x at the end, R = R_rate = 1e-3, [0.5, 8] N.
+
+    ``overrides`` replace any :class:`MPCProblem` field (e.g. ``u_min``, ``u_max``, ``u_rest``,
+    ``R`` for a model whose inputs are not cable tensions in N).
+    """
+    n = int(model.n_state_)
+    fields: dict[str, Any] = {
+        "dt": float(model.dt_) if model.time_domain == "discrete" else 0.025,
+        "Q": np.eye(n),
+        "Qf": 5.0 * np.eye(n),
+        "R": 1e-3,
+        "R_rate": 1e-3,
+        "u_min": 0.5,
+        "u_max": 8.0,
+    }
+    fields.update(overrides)
+    return MPCProblem(model, horizon=horizon, **fields)
+
+
+def reachable_reference(problem: MPCProblem, samples: int, period_s: float = 4.0) -> np.ndarray:
+    """States (samples, n) of the model driven by smooth periodic tensions within the bounds."""
+    t = np.arange(samples) * problem.dt
+    m = problem.n_input
+    phases = 2 * np.pi * np.arange(m) / m
+    mid, amp = 0.5 * (problem.u_min + problem.u_max), 0.3 * (problem.u_max - problem.u_min)
+    envelope = 1 + 0.3 * np.sin(4 * np.pi * t[:, None] / period_s)
+    u = mid + amp * np.sin(2 * np.pi * t[:, None] / period_s + phases) * envelope
+    u = np.clip(u, problem.u_min, problem.u_max)
+    x = np.empty((samples, problem.n_state))
+    x[0] = problem.x_rest
+    for k in range(samples - 1):
+        x[k + 1] = problem.discrete.step(x[k], u[k])
+    return x
+
+
+def _percentile_ms(times: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(times) * 1e3, q))
+
+
+def run_mpc_benchmark(
+    model: SurrogateModel | None = None,
+    horizons: Sequence[int] = (10, 20, 50),
+    steps: int = 200,
+    warmup: int = 10,
+    solvers: Sequence[str] = BENCH_SOLVERS,
+    progress: Callable[[str], None] | None = None,
+    block: int = 20,
+    problem_options: dict[str, Any] | None = None,
+    derivatives: str = "numpy",
+) -> list[dict[str, Any]]:
+    """Rows ``{"solver", "horizon", "median_ms", "p99_ms", "cost"}`` for every solver and horizon.
+
+    Solvers take turns every ``block`` steps (``block=1`` interleaves them step by step, which
+    also measures each with caches cooled by the others). ``problem_options`` override fields
+    of :func:`default_problem` (the control period is 0.025 s, the tracker's 40 Hz, unless given);
+    ``derivatives`` is passed to our solvers (``"casadi"``: CasADi-compiled model derivatives).
+    """
+    if not (isinstance(block, int) and block >= 1):
+        raise ValueError(f"`block` must be an integer >= 1; received {block!r}")
+    unknown = set(solvers) - set(BENCH_SOLVERS)
+    if unknown:
+        raise ValueError(f"unknown solver(s) {sorted(unknown)}; expected some of {list(BENCH_SOLVERS)}")
+    if not (isinstance(steps, int) and steps >= 2):
+        raise ValueError(f"`steps` must be an integer >= 2; received {steps!r}")
+    if not (isinstance(warmup, int) and 0 <= warmup):
+        raise ValueError(f"`warmup` must be an integer >= 0; received {warmup!r}")
+    for horizon in horizons:
+        if not (isinstance(horizon, int) and horizon >= 1):
+            raise ValueError(f"every horizon must be an integer >= 1; received {horizon!r}")
+    if model is None:
+        from ssmpc.control.testing import PolynomialTestModel
+
+        model = PolynomialTestModel().fit()
+    rows: list[dict[str, Any]] = []
+    with single_core():
+        for horizon in horizons:
+            rows.extend(
+                _bench_horizon(
+                    model,
+                    int(horizon),
+                    steps,
+                    warmup,
+                    list(solvers),
+                    progress,
+                    block,
+                    dict(problem_options or {}),
+                    derivatives,
+                )
+            )
+    return rows
+
+
+def _bench_horizon(
+    model: SurrogateModel,
+    horizon: int,
+    steps: int,
+    warmup: int,
+    solvers: list[str],
+    progress: Callable[[str], None] | None,
+    block: int,
+    problem_options: dict[str, Any],
+    derivatives: str = "numpy",
+) -> list[dict[str, Any]]:
+    problem = default_problem(model, horizon, **problem_options)
+    total = warmup + steps
+    ref = reachable_reference(problem, total + horizon + 1)
+    # the state sequence: one closed loop with the converged controller, the model as the plant
+    driver = MPCController(problem, "converged", tol=1e-8)
+    states = np.empty((total, problem.n_state))
+    x = problem.x_rest.copy()
+    for k in range(total):
+        states[k] = x
+        x = problem.discrete.step(x, driver.step(x, ref[k : k + horizon + 1]).u)
+
+    # each call returns (plan, input applied before, seconds): our whole controller step (shift,
+    # validation and solve) against CasADi's solver call alone (its Python-side argument
+    # packing and warm-start shifting are not counted)
+    calls: dict[str, Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None, float]]] = {}
+    for name in solvers:
+        if name.startswith("ssmpc-"):
+            controller = MPCController(
+                problem, name.removeprefix("ssmpc-"), tol=1e-8, derivatives=derivatives
+            )
+
+            def call(x0: np.ndarray, x_ref: np.ndarray, c: MPCController = controller) -> Any:
+                u_prev = c.u_prev_
+                start = time.perf_counter()
+                plan = c.step(x0, x_ref).u_plan
+                return plan, u_prev, time.perf_counter() - start
+
+        else:
+            from ssmpc.control.casadi_reference import CasadiReference
+
+            ref_solver = CasadiReference(
+                problem, "qrqp-rti" if name == "casadi-qrqp-rti" else "ipopt", tol=1e-8
+            )
+            # the same cold start as our controller: one converged solve at the first step
+            starter = CasadiReference(problem, "ipopt", tol=1e-10)
+
+            def call(x0: np.ndarray, x_ref: np.ndarray, r: Any = ref_solver, s: Any = starter) -> Any:
+                u_prev = r.u_prev_
+                if r._w is None:
+                    first = s.solve(x0, x_ref, u_prev=u_prev)
+                    out = r.solve(x0, x_ref, u_init=first["u"], x_init=first["x"], u_prev=u_prev)
+                else:
+                    out = r.solve(x0, x_ref, u_prev=u_prev)
+                r.u_prev_ = out["u"][0].copy()
+                return out["u"], u_prev, out["solve_time_s"]
+
+        calls[name] = call
+    times: dict[str, list[float]] = {name: [] for name in solvers}
+    costs: dict[str, list[float]] = {name: [] for name in solvers}
+    # solvers take turns in blocks of `block` steps: load on the machine hits them alike, and
+    # within a block each runs with warm caches as in a loop that only controls
+    plans: dict[str, list[tuple[np.ndarray, np.ndarray | None]]] = {name: [] for name in solvers}
+    for first in range(0, total, block):
+        for name in solvers:
+            for k in range(first, min(first + block, total)):
+                u_plan, u_prev, elapsed = calls[name](states[k], ref[k : k + horizon + 1])
+                if k >= warmup:
+                    times[name].append(elapsed)
+                    plans[name].append((u_plan, u_prev))
+    for name in solvers:
+        for k, (u_plan, u_prev) in enumerate(plans[name], start=warmup):
+            costs[name].append(problem.simulated_cost(states[k], u_plan, ref[k : k + horizon + 1], u_prev))
+    rows = []
+    for name in solvers:
+        row = {
+            "solver": name,
+            "horizon": horizon,
+            "median_ms": _percentile_ms(times[name], 50),
+            "p99_ms": _percentile_ms(times[name], 99),
+            "cost": float(np.mean(costs[name])),
+        }
+        rows.append(row)
+        if progress is not None:
+            progress(f"N={horizon} {name}: median {row['median_ms']:.3f} ms, p99 {row['p99_ms']:.3f} ms")
+    return rows

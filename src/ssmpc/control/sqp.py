@@ -1,0 +1,453 @@
+"""Gauss-Newton SQP for :class:`~ssmpc.control.problem.MPCProblem` (multiple shooting, condensed).
+
+One iteration at the linearisation point ``(xbar, ubar)`` (``xbar_0 = x0``):
+
+1. the discrete map and its Jacobians along the whole horizon in one batched call;
+2. **condensing**: with ``M`` the block lower-bidiagonal matrix ``I - subdiag(A_1..A_{N-1})``,
+   solving ``M [G | e] = [blockdiag(B) | c]`` (by recursive doubling: ceil(log2 N) batched
+   products) gives the prediction matrix ``G`` (state deviations per input deviation) and the
+   predicted tracking error ``e`` (it includes the shooting gaps); weighted by ``W^{1/2}`` (``Q``
+   per stage, ``Qf`` at the end), one symmetric product gives the Gauss-Newton Hessian ``G'WG``
+   and gradient ``G'We``;
+3. the box-constrained QP in the ``N m`` input deviations (:func:`~ssmpc.control.qp.solve_box_qp`,
+   warm-started with the previous active set; rate limits go to :func:`~ssmpc.control.qp.solve_qp`);
+4. the step: full in RTI mode; in converged mode backtracking on the l1 merit function
+   ``cost + mu * ||gaps||_1`` (``mu`` above the dynamics multipliers), until the step and the gaps
+   are below ``tol``.
+
+The returned inputs always satisfy the box: the QP's answer is clipped as a last resort (and
+``clipped`` says so when that changed anything beyond rounding).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import time
+from typing import Any, Literal
+
+import numpy as np
+from numpy.lib.stride_tricks import as_strided
+from scipy.linalg.blas import dtrsv
+
+from ssmpc.control.linearization import make_casadi_linearizer, make_linearizer
+from ssmpc.control.problem import MPCProblem
+from ssmpc.control.qp import QPStatus, solve_box_qp, solve_qp
+
+__all__ = ["SQPSolver", "SQPResult", "SolveStatus", "MODES", "DERIVATIVES"]
+
+MODES = ("rti", "converged")
+DERIVATIVES = ("numpy", "casadi")
+
+
+class SolveStatus(enum.StrEnum):
+    """Outcome of one :meth:`SQPSolver.solve`."""
+
+    #: converged mode: step and gaps below tolerance
+    SOLVED = "solved"
+    #: RTI mode: the requested iteration(s) were done and every QP was solved
+    RTI_STEP = "rti_step"
+    MAX_ITERATIONS = "max_iterations"
+    LINE_SEARCH_FAILED = "line_search_failed"
+    QP_FAILED = "qp_failed"
+    NONFINITE = "nonfinite"
+
+    @property
+    def ok(self) -> bool:
+        return self in (SolveStatus.SOLVED, SolveStatus.RTI_STEP)
+
+
+@dataclasses.dataclass
+class SQPResult:
+    """The plan: inputs (N, m) within the bounds, states (N + 1, n) as the QP predicted them."""
+
+    u: np.ndarray
+    x: np.ndarray
+    status: SolveStatus
+    iterations: int
+    qp_iterations: int
+    clipped: bool
+    #: per input variable (N m,): -1 lower bound active, +1 upper, 0 free (warm start of the next QP)
+    active: np.ndarray
+    #: per rate-limit row (N m,; block k is u_k - u_{k-1}): the same coding, zeros without limits
+    active_rows: np.ndarray
+    #: the last input step (N, m) and the shooting gaps it started from (N, n)
+    last_step: np.ndarray | None
+    last_gaps: np.ndarray | None
+    solve_time_s: float
+    x_ref: np.ndarray
+    u_prev: np.ndarray | None
+    problem: MPCProblem = dataclasses.field(repr=False)
+
+    @property
+    def step_norm(self) -> float:
+        """Largest input change of the last iteration (N); small means converged."""
+        return float("nan") if self.last_step is None else float(np.abs(self.last_step).max())
+
+    @property
+    def gap_norm(self) -> float:
+        """Largest shooting gap at the last linearisation point."""
+        return float("nan") if self.last_gaps is None else float(np.abs(self.last_gaps).max())
+
+    @property
+    def cost(self) -> float:
+        """Objective at the returned (multiple-shooting) states and inputs."""
+        return self.problem.cost(self.x, self.u, self.x_ref, self.u_prev)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "status": self.status.value,
+            "iterations": self.iterations,
+            "qp_iterations": self.qp_iterations,
+            "clipped": self.clipped,
+            "step_norm": self.step_norm,
+            "gap_norm": self.gap_norm,
+            "solve_time_s": self.solve_time_s,
+            "cost": self.cost,
+        }
+
+
+def _block_view(
+    buffer: np.ndarray, offset_elems: int, shape: tuple[int, int, int], strides: tuple[int, ...]
+) -> Any:
+    item = buffer.itemsize
+    return as_strided(
+        buffer.reshape(-1)[offset_elems:], shape=shape, strides=tuple(s * item for s in strides)
+    )
+
+
+class SQPSolver:
+    """Gauss-Newton SQP on a fixed :class:`MPCProblem`; keeps its work buffers between calls.
+
+    Parameters
+    ----------
+    problem : the MPC problem.
+    mode : ``"rti"`` (one iteration per call, the real-time iteration) or ``"converged"``.
+    max_iterations : SQP iterations in converged mode (RTI does ``rti_iterations``).
+    tol : converged mode stops when the input step (inf-norm, N) and the gaps are below ``tol``.
+    rti_iterations : iterations per call in RTI mode (1 = the classic RTI).
+    qp_max_iterations : PDAS iterations before the safe fallback.
+    derivatives : ``"numpy"`` (the model's batched ``rhs``/``rhs_jacobians``, the default) or
+        ``"casadi"`` (optional accelerator: the discrete map and its Jacobians compiled by CasADi
+        from ``rhs_symbolic``/``transition_symbolic``; pays off for models whose NumPy
+        evaluation is slow, e.g. ~3x on the fitted SSM; needs casadi).
+    """
+
+    def __init__(
+        self,
+        problem: MPCProblem,
+        mode: Literal["rti", "converged"] = "rti",
+        max_iterations: int = 100,
+        tol: float = 1e-10,
+        rti_iterations: int = 1,
+        qp_max_iterations: int = 30,
+        derivatives: Literal["numpy", "casadi"] = "numpy",
+    ) -> None:
+        if not isinstance(problem, MPCProblem):
+            raise TypeError(f"`problem` must be an MPCProblem; received {type(problem).__name__}")
+        if mode not in MODES:
+            raise ValueError(f"`mode` must be one of {MODES}; received {mode!r}")
+        for name, value in (
+            ("max_iterations", max_iterations),
+            ("rti_iterations", rti_iterations),
+            ("qp_max_iterations", qp_max_iterations),
+        ):
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"`{name}` must be an integer >= 1; received {value!r}")
+        if not (isinstance(tol, int | float) and tol > 0):
+            raise ValueError(f"`tol` must be a positive number; received {tol!r}")
+        if derivatives not in DERIVATIVES:
+            raise ValueError(f"`derivatives` must be one of {DERIVATIVES}; received {derivatives!r}")
+        self.problem = problem
+        self.mode = mode
+        self.max_iterations = max_iterations
+        self.tol = float(tol)
+        self.rti_iterations = rti_iterations
+        self.qp_max_iterations = qp_max_iterations
+        self.derivatives = derivatives
+        self._setup()
+
+    # ----------------------------------------------------------------- setup
+    def _setup(self) -> None:
+        p = self.problem
+        N, n, m = p.horizon, p.n_state, p.n_input
+        self._N, self._n, self._m = N, n, m
+        Nn, Nm = N * n, N * m
+        self._lin = (
+            make_casadi_linearizer(p.discrete)
+            if self.derivatives == "casadi"
+            else make_linearizer(p.discrete)
+        )
+        # M' (C order; its transpose is M in Fortran order for BLAS), used for the multipliers of
+        # the dynamics in converged mode: unit upper block-bidiagonal, block (i-1, i) = -A_i'
+        self._MT = np.zeros((Nn, Nn))
+        self._MT[np.diag_indices(Nn)] = 1.0
+        self._MT_sub = _block_view(self._MT, n, (N - 1, n, n), (n * Nn + n, 1, Nn)) if N > 1 else None
+        # right-hand side / solution [blockdiag(B) | c] as block rows (N, n, Nm + 1)
+        self._Y = np.zeros((N, n, Nm + 1))
+        self._Y_B = _block_view(self._Y, 0, (N, n, m), (n * (Nm + 1) + m, Nm + 1, 1))
+        self._P = np.empty((N, n, n))
+        self._P2 = np.empty((N, n, n))
+        # doubling offsets 1, 2, 4, ... < N for the block recurrence Y_i += A_i Y_{i-1}
+        self._offsets = [1 << k for k in range(max(N - 1, 1).bit_length()) if (1 << k) < N]
+
+        # weights: W_i = Wh_i' Wh_i (Q for i < N, Qf for i = N)
+        def sqrt_psd(W: np.ndarray) -> np.ndarray:
+            vals, vecs = np.linalg.eigh(W)
+            return np.sqrt(np.clip(vals, 0.0, None))[:, None] * vecs.T
+
+        Wh = np.empty((N, n, n))
+        Wh[:] = sqrt_psd(p.Q)
+        Wh[-1] = sqrt_psd(p.Qf)
+        self._Wh = Wh
+        self._WhT = np.ascontiguousarray(Wh.transpose(0, 2, 1))
+        self._Z = np.empty((N, n, Nm + 1))
+        self._Haug = np.empty((Nm + 1, Nm + 1))
+        # input weights: R around u_rest, R_rate on differences (with / without the previous input)
+        D = np.eye(Nm) - np.eye(Nm, k=-m)  # rows: u_k - u_{k-1}, first row u_0 (- u_prev)
+        S = np.kron(np.eye(N), p.R_rate)
+        Rblk = np.kron(np.eye(N), p.R)
+        self._R_with_prev = Rblk + D.T @ S @ D
+        D1 = D[m:]
+        self._R_no_prev = Rblk + D1.T @ S[m:, m:] @ D1
+        self._c_rest = Rblk @ np.tile(p.u_rest, N)
+        self._lb = np.tile(p.u_min, N)
+        self._ub = np.tile(p.u_max, N)
+        self._span = np.maximum(self._ub - self._lb, 1.0)
+        self._H = np.empty((Nm, Nm))
+        if p.rate_limit is not None:
+            self._D_full, self._D_inner = D, D1
+            self._r_full, self._r_inner = np.tile(p.rate_limit, N), np.tile(p.rate_limit, N - 1)
+
+    # ----------------------------------------------------------------- pieces
+    def _condense(
+        self, xbar: np.ndarray, ubar: np.ndarray, x_ref: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Linearise at (xbar, ubar); returns (A, [G | e] as (N n, N m + 1), gaps).
+
+        Solves ``M Y = [blockdiag(B) | c]`` (``Y_i = X_i + A_i Y_{i-1}``) by recursive doubling:
+        ceil(log2 N) rounds of batched products instead of a triangular solve or a loop over N.
+        """
+        N, n = self._N, self._n
+        F, A, B = self._lin(xbar[:-1], ubar)
+        Y = self._Y
+        Y[...] = 0.0
+        self._Y_B[...] = B
+        c = Y[:, :, -1]
+        np.subtract(F, x_ref[1:], out=c)
+        if N > 1:
+            delta = xbar[1:-1] - x_ref[1:-1]
+            c[1:] -= (A[1:] @ delta[:, :, None])[:, :, 0]
+            # P_i holds the product of the last s transition matrices ending at stage i; only the
+            # entries i >= s are ever read, so two buffers take turns without copies
+            P, Pn = A, self._P
+            for s in self._offsets:
+                Y[s:] += P[s:] @ Y[:-s]
+                if 2 * s < N:
+                    np.matmul(P[2 * s :], P[s:-s], out=Pn[2 * s :])
+                    P, Pn = Pn, (self._P2 if Pn is self._P else self._P)
+        return A, Y.reshape(N * n, -1), F - xbar[1:]
+
+    def _qp_data(
+        self, sol: np.ndarray, ubar: np.ndarray, u_prev: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        N, n, m = self._N, self._n, self._m
+        Nm = N * m
+        np.matmul(self._Wh, self._Y, out=self._Z)
+        Zr = self._Z.reshape(N * n, Nm + 1)
+        np.matmul(Zr.T, Zr, out=self._Haug)
+        Rw = self._R_no_prev if u_prev is None else self._R_with_prev
+        H = np.add(self._Haug[:Nm, :Nm], Rw, out=self._H)
+        ub_flat = ubar.reshape(-1)
+        h = self._Haug[:Nm, Nm] + Rw @ ub_flat - self._c_rest
+        if u_prev is not None:
+            h[:m] -= self.problem.R_rate @ u_prev
+        return H, h
+
+    def _solve_qp(
+        self,
+        H: np.ndarray,
+        h: np.ndarray,
+        ubar: np.ndarray,
+        u_prev: np.ndarray | None,
+        active: np.ndarray | None,
+        active_rows: np.ndarray | None,
+    ) -> tuple[np.ndarray, QPStatus, int, np.ndarray, np.ndarray | None]:
+        """QP in the input deviations; rate rows (N m of them, block k is u_k - u_{k-1}) if limited."""
+        m = self._m
+        ub_flat = ubar.reshape(-1)
+        lb, ub = self._lb - ub_flat, self._ub - ub_flat
+        if self.problem.rate_limit is None or (u_prev is None and self._N == 1):
+            res = solve_box_qp(H, h, lb, ub, active, self.qp_max_iterations)
+            return res.x, res.status, res.iterations, res.active, None
+        if u_prev is None:
+            C, r = self._D_inner, self._r_inner
+            offset = C @ ub_flat
+            rows_ws = None if active_rows is None else active_rows[m:]
+        else:
+            C, r = self._D_full, self._r_full
+            offset = C @ ub_flat
+            offset[:m] -= u_prev
+            rows_ws = active_rows
+        if rows_ws is None or not rows_ws.any():
+            # often the rate limits are not binding: try the (fast, warm-started) box QP first
+            res = solve_box_qp(H, h, lb, ub, active, self.qp_max_iterations)
+            if res.ok and np.all(np.abs(C @ res.x + offset) <= r * (1.0 + 1e-12)):
+                return res.x, res.status, res.iterations, res.active, np.zeros(self._N * m, np.int8)
+        res = solve_qp(H, h, lb, ub, C, -r - offset, r - offset, active, rows_ws)
+        rows = (
+            res.active_rows if u_prev is not None else np.concatenate([np.zeros(m, np.int8), res.active_rows])
+        )
+        return res.x, res.status, res.iterations, res.active, rows
+
+    def _merit(
+        self, x: np.ndarray, u: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None, mu: float
+    ) -> tuple[float, float]:
+        gaps = self.problem.discrete.step(x[:-1], u) - x[1:]
+        gap1 = float(np.abs(gaps).sum())
+        return self.problem.cost(x, u, x_ref, u_prev) + mu * gap1, gap1
+
+    # ------------------------------------------------------------------ solve
+    def solve(
+        self,
+        x0: np.ndarray,
+        x_ref: np.ndarray,
+        u_init: np.ndarray | None = None,
+        x_init: np.ndarray | None = None,
+        u_prev: np.ndarray | None = None,
+        active_init: np.ndarray | None = None,
+        check: bool = True,
+        active_rows_init: np.ndarray | None = None,
+    ) -> SQPResult:
+        """Solve from state ``x0`` for the reference ``x_ref`` (N + 1, n).
+
+        ``u_init`` (N, m) and ``x_init`` (N + 1, n) are the linearisation point (the shifted
+        previous solution); missing, inputs start at ``u_rest`` and states at the rollout from
+        ``x0``. ``u_prev`` is the input applied last (for ``R_rate`` and ``rate_limit``);
+        ``active_init`` the previous QP's active set (and ``active_rows_init`` that of the rate rows).
+        ``check=False`` skips input validation.
+        """
+        start = time.perf_counter()
+        p = self.problem
+        N, n, m = self._N, self._n, self._m
+        if check:
+            x0 = p.check_state(x0)
+            x_ref = p.check_reference(x_ref)
+            if u_prev is not None:
+                u_prev = np.asarray(u_prev, dtype=float)
+                if u_prev.shape != (m,) or not np.all(np.isfinite(u_prev)):
+                    raise ValueError(f"`u_prev` must be a finite vector of {m}; received {u_prev!r}")
+        if u_init is None:
+            ubar = np.tile(p.u_rest, (N, 1))
+        else:
+            ubar = np.minimum(np.maximum(u_init, p.u_min), p.u_max)
+            if ubar.shape != (N, m):
+                raise ValueError(f"`u_init` must have shape {(N, m)}; received {ubar.shape}")
+        if x_init is None:
+            xbar = p.rollout(x0, ubar)
+        else:
+            xbar = np.array(x_init, dtype=float)
+            if xbar.shape != (N + 1, n):
+                raise ValueError(f"`x_init` must have shape {(N + 1, n)}; received {xbar.shape}")
+        xbar[0] = x0
+        if p.rate_limit is not None and u_prev is not None and check:
+            if np.any(np.abs(u_prev - np.clip(u_prev, p.u_min, p.u_max)) > 0):
+                raise ValueError(f"`u_prev` must lie within the bounds; received {u_prev.tolist()}")
+        active = active_init
+        active_rows = active_rows_init
+        converged_mode = self.mode == "converged"
+        iterations = self.max_iterations if converged_mode else self.rti_iterations
+        status = SolveStatus.RTI_STEP if not converged_mode else SolveStatus.MAX_ITERATIONS
+        qp_iterations = 0
+        du = gaps = None
+        mu = 0.0
+        it = 0
+        for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
+            A, sol, gaps = self._condense(xbar, ubar, x_ref)
+            H, h = self._qp_data(sol, ubar, u_prev)
+            du, qp_status, qp_it, active, active_rows = self._solve_qp(
+                H, h, ubar, u_prev, active, active_rows
+            )
+            qp_iterations += qp_it
+            if qp_status is not QPStatus.SOLVED and qp_status is not QPStatus.FALLBACK:
+                status = SolveStatus.QP_FAILED
+                break
+            pred = sol[:, :-1] @ du
+            pred += sol[:, -1]
+            x_new = pred.reshape(N, n)
+            x_new += x_ref[1:]
+            du = du.reshape(N, m)
+            if not converged_mode:
+                xbar[1:] = x_new
+                ubar += du
+                continue
+            step_norm = float(np.abs(du).max())
+            gap_norm = float(np.abs(gaps).max())
+            dx = x_new - xbar[1:]
+            # l1 merit: mu above the multipliers of the dynamics (M' lam = W (predicted error))
+            Zr = self._Z.reshape(N * n, N * m + 1)
+            werr = np.matmul(self._WhT, (Zr[:, :-1] @ du.reshape(-1) + Zr[:, -1]).reshape(N, n, 1))
+            if N > 1:
+                np.negative(A[1:], out=self._MT_sub)
+            lam = dtrsv(self._MT.T, werr.reshape(-1), lower=1, trans=1, diag=1)
+            mu = max(mu, 4.0 * float(np.abs(lam).max()) + 1e-6)
+            phi0, gap1 = self._merit(xbar, ubar, x_ref, u_prev, mu)
+            # directional derivative of the merit along the step (the linearised gaps vanish)
+            gx, gu = p.cost_gradient(xbar, ubar, x_ref, u_prev)
+            slope = float((gx[1:] * dx).sum() + (gu * du).sum()) - mu * gap1
+            alpha, accepted = 1.0, False
+            scale = 1.0 + float(np.abs(ubar).max())
+            if -slope <= 1e-12 * (1.0 + abs(phi0)) or step_norm <= 1e-7 * scale:
+                # at this size the merit function is dominated by round-off; Gauss-Newton is in its
+                # region of local convergence, take the full step
+                x_try = xbar.copy()
+                x_try[1:] += dx
+                u_try = ubar + du
+                accepted = True
+            while not accepted and alpha >= 1e-10:
+                x_try = xbar.copy()
+                x_try[1:] += alpha * dx
+                u_try = ubar + alpha * du
+                phi, _ = self._merit(x_try, u_try, x_ref, u_prev, mu)
+                if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * max(1.0, abs(phi0)):
+                    accepted = True
+                    break
+                alpha *= 0.5
+            if not accepted:
+                status = SolveStatus.LINE_SEARCH_FAILED
+                break
+            xbar, ubar = x_try, u_try
+            if (
+                alpha == 1.0
+                and step_norm <= self.tol * scale
+                and gap_norm <= self.tol * (1.0 + float(np.abs(xbar).max()))
+            ):
+                status = SolveStatus.SOLVED
+                break
+        u_out = np.minimum(np.maximum(ubar, p.u_min), p.u_max)
+        clipped = False
+        if not np.isfinite(u_out.sum()):
+            u_out = np.tile(p.u_rest, (N, 1))
+            status = SolveStatus.NONFINITE
+        elif not np.array_equal(u_out, ubar):
+            clipped = bool(np.abs(u_out - ubar).max() > 1e-9 * self._span.max())
+        if active is None:
+            active = np.zeros(N * m, np.int8)
+        if active_rows is None:
+            active_rows = np.zeros(N * m, np.int8)
+        return SQPResult(
+            u=u_out,
+            x=xbar,
+            status=status,
+            iterations=it,
+            qp_iterations=qp_iterations,
+            clipped=clipped,
+            active=active,
+            active_rows=active_rows,
+            last_step=du,
+            last_gaps=gaps,
+            solve_time_s=time.perf_counter() - start,
+            x_ref=x_ref,
+            u_prev=u_prev,
+            problem=p,
+        )

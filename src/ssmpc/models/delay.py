@@ -1,0 +1,107 @@
+"""Input dead time, the same for every surrogate.
+
+A tracker that reports 30 ms late and lead screws that lag the command make the measured tip
+answer a tension command a few samples late. A polynomial or linear model without memory of past
+inputs cannot represent a dead time, so it is added outside the model: the model is fitted on
+forced runs whose inputs are shifted by ``d`` samples (the input applied at sample ``k`` is taken
+to act from ``k + d``), ``model.input_delay_ = d`` records it, predictions shift their inputs the
+same way, and the closed loop predicts the state ``d`` samples ahead with the inputs already
+sent before it plans (see :mod:`ssmpc.closed_loop.loop`). ``d`` is chosen by the held-out
+open-loop prediction error of the forced runs, the same procedure for every model kind.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.models.base import SurrogateModel
+
+__all__ = ["delay_inputs", "fit_with_input_delay", "select_input_delay"]
+
+
+def delay_inputs(trajectory: Trajectory, steps: int) -> Trajectory:
+    """The trajectory with inputs delayed by ``steps`` samples (the first input held before)."""
+    if not (isinstance(steps, int | np.integer) and steps >= 0):
+        raise ValueError(f"`steps` must be an integer >= 0; received {steps!r}")
+    if steps == 0 or trajectory.inputs is None:
+        return trajectory
+    inputs = trajectory.inputs
+    shifted = np.vstack([np.repeat(inputs[:1], min(steps, len(inputs)), axis=0), inputs[: len(inputs) - steps]])
+    return trajectory.replace(inputs=shifted[: len(inputs)])
+
+
+def fit_with_input_delay(
+    model: SurrogateModel,
+    decays: Sequence[Trajectory],
+    forced: Sequence[Trajectory],
+    steps: int,
+) -> SurrogateModel:
+    """Fit ``model`` with its forced runs' inputs delayed by ``steps`` samples; records the delay."""
+    model.fit(list(decays), [delay_inputs(t, steps) for t in forced])
+    model.input_delay_ = int(steps)
+    return model
+
+
+def select_input_delay(
+    make_model: Callable[[], SurrogateModel],
+    decays: Sequence[Trajectory],
+    forced: Sequence[Trajectory],
+    candidates: Sequence[int] = (0, 1, 2, 3),
+    horizon: float | None = 1.0,
+) -> tuple[SurrogateModel, dict[str, Any]]:
+    """Choose the dead time by held-out forced-run prediction, then refit on all data.
+
+    The forced runs are split in two halves (every other run); each candidate is fitted on one
+    half and scored on the other (open loop, restarted every ``horizon`` s), and the reverse.
+    Returns the model refitted on everything with the best delay and a report of the scores.
+    """
+    from ssmpc.models.prediction import prediction_errors
+
+    forced = list(forced)
+    if len(forced) < 2:
+        raise ValueError(f"choosing an input delay needs at least 2 forced runs; received {len(forced)}")
+    folds = [(forced[0::2], forced[1::2]), (forced[1::2], forced[0::2])]
+    scores: dict[int, float] = {}
+    for steps in candidates:
+        errors = []
+        for train, test in folds:
+            try:
+                model = fit_with_input_delay(make_model(), decays, train, int(steps))
+                predicted = [model.predict(t, horizon=horizon) for t in test]
+                errors.append(prediction_errors(test, predicted)["mean_error_mm"])
+            except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+                errors.append(float("inf"))
+        scores[int(steps)] = float(np.mean(errors))
+    best = min(scores, key=lambda d: scores[d])
+    model = fit_with_input_delay(make_model(), decays, forced, best)
+    return model, {"input_delay": best, "scores_mm": scores, "horizon_s": horizon}
+
+
+def fit_model(
+    kind: str,
+    decays: Sequence[Trajectory],
+    forced: Sequence[Trajectory],
+    config: dict[str, Any] | None = None,
+    input_delay: int | str = "auto",
+) -> tuple[SurrogateModel, dict[str, Any]]:
+    """Fit a surrogate of ``kind`` the way every controller's model is fitted.
+
+    ``input_delay="auto"`` chooses the dead time by :func:`select_input_delay` (needs two or more
+    forced runs; without forced runs the delay is 0); an integer fixes it.
+    """
+    from ssmpc.models.io import model_class
+
+    cls = model_class(kind)
+    config = dict(config or {})
+    if input_delay == "auto":
+        if len(forced) >= 2:
+            return select_input_delay(lambda: cls(**config), decays, forced)
+        input_delay = 0
+    if not (isinstance(input_delay, int) and not isinstance(input_delay, bool) and input_delay >= 0):
+        raise ValueError(f"`input_delay` must be 'auto' or an integer >= 0; received {input_delay!r}")
+    model = fit_with_input_delay(cls(**config), decays, forced, input_delay)
+    return model, {"input_delay": input_delay, "scores_mm": {}, "horizon_s": None}

@@ -1,0 +1,1008 @@
+"""The SSM surrogate model (the paper's Steps 1-3) as an estimator.
+
+Pipeline (:meth:`SSMModel.fit`):
+
+1. The equilibrium measurement is the mean of the decays' last samples and the rest input the
+   mean of the decays' inputs (zeros when the decays have none); everything below works relative
+   to them, so absolute (testbed) and equilibrium-relative (real) data are handled alike.
+2. **Delay embedding** (causal, ``delays`` past samples, oldest first) of the decays and an
+   **SVD chart**: ``x = V^T (y_embedded - y_eq_embedded)`` with the leading ``n_state`` right
+   singular vectors (``n_state`` fixed, ``"svd"``: from the singular values, ``"cv"``: from the
+   cross-validated prediction error of the decays).
+3. **Reduced dynamics** ``x' = R1 x + R x^{2:nr}`` by ridge regression on monomials of the scaled
+   state ``x / state_scale_`` (O(1) features), derivatives by finite differences. Order ``nr`` and
+   ridge ``alpha`` by leave-one-trajectory-out CV over the decays. Every eigenvalue of R1 has a
+   damping ratio >= ``min_damping`` (so a negative real part): projection of the linear part and a
+   refit of the nonlinear terms when the unconstrained fit violates it.
+4. **Control**: ``C_r`` by ridge regression of the residual ``x' - r(x)`` of the forced runs on
+   ``u - u_rest`` (scaled), giving ``x' = r(x) + C_r (u - u_rest)`` (the paper). By default
+   (``control_fit="simulation"``) that estimate is then refined by Gauss-Newton on the forced runs'
+   simulated measurement error over ``control_horizon`` segments (multiple shooting), and an
+   input lag (actuator dynamics, tracker latency) is chosen from ``input_lag_grid`` (0 = none):
+   with a lag ``tau`` the state is ``[x, a]`` with ``a' = (u_s - a) / tau`` and
+   ``x' = r(x) + C_r a`` (``u_s`` the scaled ``u - u_rest``). ``input_lag=0`` and
+   ``control_fit="derivative"`` give exactly the paper's model.
+5. **Decoder** (parametrisation): polynomial ``x -> y`` (current measurement), fitted on all data.
+6. **Encoder** ``v_z`` (the paper's Eq. 3): polynomial map from the current, non-delayed
+   measurement to ``x``, fitted on all data.
+
+Which encoder is used where: :meth:`encode` (the measured initial state of predictions and of the
+MPC) uses the delay embedding, which sees the velocity through the delayed sample; the non-delayed
+:meth:`encode_measurement` (``v_z``) cannot see velocities and is a static map, so it is used, as
+in the paper, only for references (:meth:`encode_sequence` with ``reference_encoder="vz"``):
+a reference is a path of positions, and ``v_z`` maps it to the state that rests on the manifold
+at that position. ``reference_encoder="embedding"`` uses the delay embedding for references too.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ssmpc.datasets.resample import resample_uniform
+from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.models.base import SurrogateModel
+from ssmpc.models.ssm.chart import SVDChart
+from ssmpc.models.ssm.embedding import DERIVATIVE_METHODS, delay_embed, embed_window, time_derivative
+from ssmpc.models.ssm.features import PolynomialFeatures
+from ssmpc.models.ssm.regression import (
+    TrajectoryBlock,
+    fit_reduced_dynamics,
+    loto_cross_validate,
+    max_real_eigenvalue,
+    refine_control_by_simulation,
+    ridge,
+    simulate_scaled,
+    simulation_error,
+)
+
+__all__ = ["SSMModel"]
+
+_REFERENCE_ENCODERS = ("vz", "embedding")
+_CV_METRICS = ("prediction", "derivative")
+_CONTROL_FITS = ("simulation", "derivative")
+_EQUILIBRIA = ("decay_ends", "zero")
+_INPUT_FEATURES = ("linear", "abs")
+#: smoothing of |v| in the "abs" input features: sqrt(v^2 + d^2) - d on scaled inputs
+_ABS_SMOOTHING = 0.05
+
+
+def _input_features(v: np.ndarray, kind: str) -> np.ndarray:
+    if kind == "linear":
+        return v
+    return np.concatenate([v, np.sqrt(v * v + _ABS_SMOOTHING**2) - _ABS_SMOOTHING], axis=-1)
+
+
+def _input_feature_jacobian(v: np.ndarray, kind: str) -> np.ndarray:
+    """d features / d v: (..., features, m)."""
+    m = v.shape[-1]
+    eye = np.broadcast_to(np.eye(m), v.shape[:-1] + (m, m))
+    if kind == "linear":
+        return eye
+    return np.concatenate([eye, eye * (v / np.sqrt(v * v + _ABS_SMOOTHING**2))[..., None, :]], axis=-2)
+
+
+def _on_rate(trajectory: Trajectory, rate: float) -> Trajectory:
+    """The trajectory on the common sample rate, dropped frames (NaN rows) interpolated linearly."""
+    y = trajectory.measurements
+    bad = ~np.all(np.isfinite(y), axis=1)
+    if np.any(bad):
+        if np.sum(~bad) < 2:
+            raise ValueError(f"{trajectory!r} has fewer than 2 complete samples")
+        good = ~bad
+        filled = np.column_stack([np.interp(trajectory.time, trajectory.time[good], c[good]) for c in y.T])
+        trajectory = trajectory.replace(measurements=filled)
+    if abs(trajectory.sample_period * rate - 1.0) <= 1e-3:
+        return trajectory
+    return resample_uniform(trajectory, rate)
+
+
+def _fill_window(window: np.ndarray) -> np.ndarray:
+    """Dropped frames (NaN rows) in windows (..., h, c) replaced by the nearest complete row."""
+    w = np.array(window, dtype=float)
+    flat = w.reshape((-1,) + w.shape[-2:])
+    for k in range(flat.shape[0]):
+        ok = np.flatnonzero(np.all(np.isfinite(flat[k]), axis=1))
+        if ok.size == 0 or ok.size == flat.shape[1]:
+            continue
+        for row in np.flatnonzero(~np.all(np.isfinite(flat[k]), axis=1)):
+            flat[k, row] = flat[k, ok[np.argmin(np.abs(ok - row))]]
+    return flat.reshape(w.shape)
+
+
+def _check_int(name: str, value: Any, low: int, high: int | None = None) -> None:
+    ok = isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= low
+    if ok and high is not None:
+        ok = value <= high
+    if not ok:
+        bound = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise ValueError(f"`{name}` must be an integer {bound}; received {value!r}")
+
+
+def _check_positive(name: str, value: Any, allow_zero: bool = True) -> None:
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (value >= 0 if allow_zero else value > 0)
+    if not ok:
+        raise ValueError(
+            f"`{name}` must be a finite number {'>= 0' if allow_zero else '> 0'}; received {value!r}"
+        )
+
+
+class SSMModel(SurrogateModel):
+    """Spectral-submanifold surrogate: delay embedding, SVD chart, polynomial reduced dynamics.
+
+    Parameters
+    ----------
+    n_state : chart dimension ``n`` (the paper: 3), ``"svd"`` (smallest n holding ``energy`` of the
+        squared singular values) or ``"cv"`` (best LOTO decay prediction over ``n_state_grid``).
+    delays : number of past samples in the causal delay embedding (the paper: 1).
+    order : polynomial order ``nr`` of the reduced dynamics, or ``"cv"`` (over ``order_grid``).
+    alpha : ridge parameter (relative to the number of samples), or ``"cv"`` (over ``alpha_grid``).
+    decoder_order, encoder_order : polynomial orders of the decoder x -> y and of v_z: y -> x.
+    control_alpha, map_alpha : ridge parameters of C_r and of the decoder/encoder regressions.
+    min_damping : every eigenvalue of R1 gets a damping ratio >= this (> 0 real part).
+    derivative : ``"fd4"`` (fourth-order central differences) or ``"central"``.
+    control_fit : ``"derivative"`` (the paper: ridge on the residual x' - r(x)) or ``"simulation"``
+        (that fit refined by Gauss-Newton on the open-loop simulation error of the forced runs;
+        better when the forced response is slow and derivatives are noisy, as on the real robot).
+    control_horizon : with ``control_fit="simulation"``, the length (s) of the segments simulated
+        from measured states (multiple shooting, like the MPC's horizon); None: whole runs.
+    input_lag : time constant (s) of a first-order lag between the input and its effect (actuator
+        dynamics, tracker latency); 0 (the paper) applies ``u`` directly, ``"cv"`` picks it from
+        ``input_lag_grid`` by the forced runs' prediction error. With a lag the state is
+        ``[x, a]``: the chart coordinates and ``n_input_`` lagged scaled inputs
+        ``a' = ((u - u_rest) / input_scale_ - a) / input_lag`` (see :meth:`lag_states`).
+    decay_trim : seconds dropped at the start of every decay before fitting (a release transient,
+        e.g. the cable tension still relaxing, is not on the SSM).
+    input_features : ``"linear"`` (the paper: ``C_r u``) or ``"abs"``: ``C_r [v, |v|]`` with ``v`` the
+        (lagged) scaled input and ``|v|`` smoothed (``sqrt(v^2 + 0.05^2) - 0.05``); for signed
+        commands of antagonistic cable pairs, where pulling either way shortens the manipulator.
+    reference_encoder : ``"vz"`` or ``"embedding"``; what :meth:`encode_sequence` uses.
+    cv_metric : ``"prediction"`` (held-out open-loop simulation) or ``"derivative"``.
+    energy : fraction of squared singular values for ``n_state="svd"``.
+    equilibrium : ``"decay_ends"`` (the mean of the last ``equilibrium_samples`` samples of the
+        decays; the decays must come to rest) or ``"zero"`` (the data are already relative to it).
+    equilibrium_samples : last samples of each decay averaged to estimate the equilibrium.
+
+    Fitted attributes (besides the base class's): ``n_chart_`` (chart dimension), ``input_lag_``
+    (s, 0 = none; then ``n_state_ = n_chart_``, else ``n_chart_ + n_input_``), ``order_``,
+    ``alpha_``, ``equilibrium_``, ``input_offset_``, ``basis_``, ``singular_values_``,
+    ``state_scale_``, ``input_scale_``, ``linear_part_`` (R1), ``control_matrix_`` (C_r),
+    ``fit_info_`` (unconstrained and final largest real part of R1's eigenvalues, whether it was
+    stabilised), ``cv_`` (cross-validation scores).
+    """
+
+    kind: ClassVar[str] = "ssm"
+    time_domain: ClassVar[str] = "continuous"
+
+    def __init__(
+        self,
+        n_state: int | str = "svd",
+        delays: int = 1,
+        order: int | str = "cv",
+        alpha: float | str = "cv",
+        decoder_order: int = 2,
+        encoder_order: int = 2,
+        control_alpha: float = 1e-6,
+        map_alpha: float = 1e-8,
+        min_damping: float = 0.01,
+        derivative: str = "fd4",
+        control_fit: str = "simulation",
+        control_horizon: float | None = 0.5,
+        input_lag: float | str = "cv",
+        input_lag_grid: Sequence[float] = (0.0, 0.025, 0.05, 0.1, 0.15),
+        decay_trim: float = 0.0,
+        input_features: str = "linear",
+        reference_encoder: str = "vz",
+        cv_metric: str = "prediction",
+        energy: float = 0.99,
+        equilibrium: str = "decay_ends",
+        equilibrium_samples: int = 5,
+        order_grid: Sequence[int] = (1, 2, 3),
+        alpha_grid: Sequence[float] = (1e-8, 1e-6, 1e-4, 1e-2),
+        n_state_grid: Sequence[int] = (2, 3, 4, 5, 6),
+    ) -> None:
+        self.n_state = n_state
+        self.delays = delays
+        self.order = order
+        self.alpha = alpha
+        self.decoder_order = decoder_order
+        self.encoder_order = encoder_order
+        self.control_alpha = control_alpha
+        self.map_alpha = map_alpha
+        self.min_damping = min_damping
+        self.derivative = derivative
+        self.control_fit = control_fit
+        self.control_horizon = control_horizon
+        self.input_lag = input_lag
+        self.input_lag_grid = input_lag_grid
+        self.decay_trim = decay_trim
+        self.input_features = input_features
+        self.reference_encoder = reference_encoder
+        self.cv_metric = cv_metric
+        self.energy = energy
+        self.equilibrium = equilibrium
+        self.equilibrium_samples = equilibrium_samples
+        self.order_grid = order_grid
+        self.alpha_grid = alpha_grid
+        self.n_state_grid = n_state_grid
+
+    # ------------------------------------------------------------------ config
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "n_state": self.n_state,
+            "delays": self.delays,
+            "order": self.order,
+            "alpha": self.alpha,
+            "decoder_order": self.decoder_order,
+            "encoder_order": self.encoder_order,
+            "control_alpha": self.control_alpha,
+            "map_alpha": self.map_alpha,
+            "min_damping": self.min_damping,
+            "derivative": self.derivative,
+            "control_fit": self.control_fit,
+            "control_horizon": self.control_horizon,
+            "input_lag": self.input_lag,
+            "input_lag_grid": [float(v) for v in self.input_lag_grid],
+            "decay_trim": self.decay_trim,
+            "input_features": self.input_features,
+            "reference_encoder": self.reference_encoder,
+            "cv_metric": self.cv_metric,
+            "energy": self.energy,
+            "equilibrium": self.equilibrium,
+            "equilibrium_samples": self.equilibrium_samples,
+            "order_grid": [int(v) for v in self.order_grid],
+            "alpha_grid": [float(v) for v in self.alpha_grid],
+            "n_state_grid": [int(v) for v in self.n_state_grid],
+        }
+
+    def _validate_config(self) -> None:
+        if not (self.n_state in ("svd", "cv") or isinstance(self.n_state, int | np.integer)):
+            raise ValueError(f"`n_state` must be an integer >= 1, 'svd' or 'cv'; received {self.n_state!r}")
+        if not isinstance(self.n_state, str):
+            _check_int("n_state", self.n_state, 1)
+        _check_int("delays", self.delays, 0)
+        if self.order != "cv":
+            _check_int("order", self.order, 1, 7)
+        if self.alpha != "cv":
+            _check_positive("alpha", self.alpha)
+        _check_int("decoder_order", self.decoder_order, 1, 7)
+        _check_int("encoder_order", self.encoder_order, 1, 7)
+        _check_positive("control_alpha", self.control_alpha)
+        _check_positive("map_alpha", self.map_alpha)
+        if not (isinstance(self.min_damping, int | float) and 0 <= self.min_damping < 1):
+            raise ValueError(f"`min_damping` must be a number in [0, 1); received {self.min_damping!r}")
+        if self.derivative not in DERIVATIVE_METHODS:
+            raise ValueError(
+                f"`derivative` must be one of {DERIVATIVE_METHODS}; received {self.derivative!r}"
+            )
+        if self.control_horizon is not None:
+            _check_positive("control_horizon", self.control_horizon, allow_zero=False)
+        if self.input_lag != "cv":
+            _check_positive("input_lag", self.input_lag)
+        if len(self.input_lag_grid) == 0:
+            raise ValueError(
+                f"`input_lag_grid` must hold at least one value; received {list(self.input_lag_grid)!r}"
+            )
+        for value in self.input_lag_grid:
+            _check_positive("input_lag_grid", value)
+        _check_positive("decay_trim", self.decay_trim)
+        if self.input_features not in _INPUT_FEATURES:
+            raise ValueError(
+                f"`input_features` must be one of {_INPUT_FEATURES}; received {self.input_features!r}"
+            )
+        if self.control_fit not in _CONTROL_FITS:
+            raise ValueError(f"`control_fit` must be one of {_CONTROL_FITS}; received {self.control_fit!r}")
+        if self.reference_encoder not in _REFERENCE_ENCODERS:
+            raise ValueError(
+                f"`reference_encoder` must be one of {_REFERENCE_ENCODERS}; "
+                f"received {self.reference_encoder!r}"
+            )
+        if self.cv_metric not in _CV_METRICS:
+            raise ValueError(f"`cv_metric` must be one of {_CV_METRICS}; received {self.cv_metric!r}")
+        if not (isinstance(self.energy, int | float) and 0 < self.energy <= 1):
+            raise ValueError(f"`energy` must be a number in (0, 1]; received {self.energy!r}")
+        if self.equilibrium not in _EQUILIBRIA:
+            raise ValueError(f"`equilibrium` must be one of {_EQUILIBRIA}; received {self.equilibrium!r}")
+        _check_int("equilibrium_samples", self.equilibrium_samples, 1)
+        for name, grid in (("order_grid", self.order_grid), ("n_state_grid", self.n_state_grid)):
+            if len(grid) == 0:
+                raise ValueError(f"`{name}` must hold at least one value; received {list(grid)!r}")
+            for value in grid:
+                _check_int(f"{name}` entry `{value}", value, 1, 7 if name == "order_grid" else None)
+        if len(self.alpha_grid) == 0:
+            raise ValueError(f"`alpha_grid` must hold at least one value; received {list(self.alpha_grid)!r}")
+        for value in self.alpha_grid:
+            _check_positive("alpha_grid", value)
+
+    # ----------------------------------------------------------------- fitting
+    def fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory] = ()) -> SSMModel:
+        """Learn the chart and reduced dynamics from ``decays``, the control matrix from ``forced``."""
+        self._validate_config()
+        decays, forced = list(decays), list(forced)
+        self._validate_data(decays, forced)
+        # one common sample period: trajectories off by more than 0.1 % are resampled linearly, and
+        # dropped tracker frames (NaN rows) are interpolated so derivatives and simulations see no gaps
+        rate = 1.0 / float(np.median([t.sample_period for t in decays + forced]))
+        decays, forced = ([_on_rate(t, rate) for t in group] for group in (decays, forced))
+        if self.decay_trim > 0:  # drop the release transient (not yet on the SSM)
+            decays = [
+                t.slice(int(np.searchsorted(t.time, t.time[0] + self.decay_trim - 1e-9))) for t in decays
+            ]
+            short = [i for i, t in enumerate(decays) if t.n_samples < 5]
+            if short:
+                raise ValueError(
+                    f"`decay_trim` = {self.decay_trim} s leaves fewer than 5 samples in decays {short}"
+                )
+        first = decays[0]
+        self.measurement_names_ = tuple(first.measurement_names)
+        n_channels = first.n_channels
+        self.dt_ = 1.0 / rate
+        self.n_history_ = int(self.delays) + 1
+        input_names = next((t.input_names for t in forced if t.n_inputs), None) or next(
+            (t.input_names for t in decays if t.n_inputs), ()
+        )
+        self.input_names_ = tuple(input_names)
+        self.n_input_ = len(self.input_names_)
+        # 1. equilibrium and rest input
+        if self.equilibrium == "zero":
+            self.equilibrium_ = np.zeros(n_channels)
+        else:
+            ends = [np.nanmean(t.measurements[-int(self.equilibrium_samples) :], axis=0) for t in decays]
+            self.equilibrium_ = np.nanmean(np.stack(ends), axis=0)
+        with_inputs = [t.inputs for t in decays if t.inputs is not None]
+        self.input_offset_ = (
+            np.mean(np.vstack(with_inputs), axis=0) if with_inputs else np.zeros(self.n_input_)
+        )
+        # 2. embedding and chart
+        decay_emb = [self._embed(t) for t in decays]
+        forced_emb = [self._embed(t) for t in forced]
+        offset = np.tile(self.equilibrium_, self.n_history_)
+        snapshots = np.vstack([e[np.all(np.isfinite(e), axis=1)] for e in decay_emb])
+        if snapshots.shape[0] < 3:
+            raise ValueError(
+                f"the decays hold {snapshots.shape[0]} complete embedded samples; need at least 3"
+            )
+        embed_dim = n_channels * self.n_history_
+        self.cv_ = {}
+        for name in ("order_", "alpha_", "n_state_", "n_chart_", "input_lag_"):  # a refit starts from scratch
+            if hasattr(self, name):
+                delattr(self, name)
+        if self.n_state == "cv":
+            n_state = self._choose_n_state(decay_emb, snapshots, offset, embed_dim)
+        else:
+            n_state = None if self.n_state == "svd" else int(self.n_state)
+            if n_state is not None and n_state > embed_dim:
+                raise ValueError(
+                    f"`n_state` must be <= the embedding dimension {embed_dim} "
+                    f"({n_channels} channels x {self.n_history_} samples); received {n_state}"
+                )
+        chart = SVDChart(n_state, float(self.energy)).fit(snapshots, offset)
+        self.basis_ = chart.basis_
+        self.embedding_offset_ = offset
+        self.singular_values_ = chart.singular_values_
+        self.n_chart_ = chart.n_state_
+        self.input_lag_ = 0.0
+        decay_x = [self._chart(e) for e in decay_emb]
+        forced_x = [self._chart(e) for e in forced_emb]
+        finite_x = np.vstack([x[np.all(np.isfinite(x), axis=1)] for x in decay_x])
+        scale = np.max(np.abs(finite_x), axis=0)
+        self.state_scale_ = np.where(scale > 0, scale, 1.0)
+        # decoder (x -> y) and encoder v_z (y -> x), fitted on all data
+        pairs_x, pairs_y = [], []
+        for emb, x in zip(decay_emb + forced_emb, decay_x + forced_x, strict=True):
+            keep = np.all(np.isfinite(emb), axis=1)
+            pairs_x.append(x[keep] / self.state_scale_)
+            pairs_y.append(emb[keep, -n_channels:] - self.equilibrium_)
+        xs_all, y_all = np.vstack(pairs_x), np.vstack(pairs_y)
+        meas_scale = np.max(np.abs(y_all), axis=0)
+        self.measurement_scale_ = np.where(meas_scale > 0, meas_scale, 1.0)
+        self._build_libraries()
+        self.decoder_coefficients_ = ridge(
+            self._decoder_lib.transform(xs_all), y_all, float(self.map_alpha)
+        ).T
+        self.encoder_coefficients_ = ridge(
+            self._encoder_lib.transform(y_all / self.measurement_scale_), xs_all, float(self.map_alpha)
+        ).T
+        # 3. reduced dynamics
+        blocks = [self._block(x) for x in decay_x]
+        blocks = [b for b in blocks if b is not None]
+        if not blocks:
+            raise ValueError(
+                "no decay is long enough to estimate derivatives (need at least 5 complete samples)"
+            )
+        self.input_scale_ = self._input_scale(forced)
+        forced_data = self._forced_data(forced, forced_x) if (forced and self.n_input_) else []
+        order, alpha = self.order, self.alpha
+        candidates = [(int(order) if order != "cv" else None, float(alpha) if alpha != "cv" else None)]
+        if order == "cv" or alpha == "cv":
+            orders = list(self.order_grid) if order == "cv" else [int(order)]
+            alphas = list(self.alpha_grid) if alpha == "cv" else [float(alpha)]
+            if len(blocks) >= 2:
+                result = loto_cross_validate(
+                    blocks, self.n_chart_, orders, alphas, float(self.min_damping), self.cv_metric
+                )
+                scores = result["scores"]
+                self.cv_.update(
+                    {"orders": result["orders"], "alphas": result["alphas"], "scores": scores.tolist()}
+                )
+                # per order its best alpha; the forced runs then arbitrate between orders
+                candidates = [(o, alphas[int(np.argmin(scores[i]))]) for i, o in enumerate(orders)]
+                decay_scores = [float(np.min(scores[i])) for i in range(len(orders))]
+            else:
+                candidates = [(orders[0], alphas[0])]
+                decay_scores = [0.0]
+        else:
+            decay_scores = [0.0]
+        fits, totals, forced_scores = [], [], []
+        for (cand_order, cand_alpha), decay_score in zip(candidates, decay_scores, strict=True):
+            library = PolynomialFeatures(self.n_chart_, cand_order)
+            coefficients, info = fit_reduced_dynamics(blocks, library, cand_alpha, float(self.min_damping))
+            control = self._fit_control(library, coefficients, forced_data, refine=False)
+            forced_score = 0.0
+            if len(candidates) > 1 and forced_data:
+                forced_score = float(
+                    np.mean(
+                        [
+                            simulation_error(coefficients, library, xs, self.dt_, control, self._features(us))
+                            for xs, us, _, _, _ in forced_data
+                        ]
+                    )
+                )
+            forced_scores.append(forced_score)
+            totals.append(decay_score + forced_score)
+            fits.append((cand_order, cand_alpha, coefficients, info, control))
+        # parsimony: the lowest order within 5 % of the best score (higher orders extrapolate badly)
+        best_total = min(totals)
+        chosen = next(i for i, total in enumerate(totals) if total <= 1.05 * best_total + 1e-12)
+        best = (totals[chosen], *fits[chosen])
+        if len(candidates) > 1 and forced_data:
+            self.cv_["forced_scores"] = forced_scores
+        _, self.order_, self.alpha_, self.dynamics_coefficients_, info, self.control_coefficients_ = best
+        self.order_, self.alpha_ = int(self.order_), float(self.alpha_)
+        self.fit_info_ = dict(info)
+        self._build_libraries()
+        if forced_data and (self.control_fit == "simulation" or self.input_lag != 0):
+            lags = (
+                [float(v) for v in self.input_lag_grid] if self.input_lag == "cv" else [float(self.input_lag)]
+            )
+            results = [
+                self._fit_control(self._dynamics_lib, self.dynamics_coefficients_, forced_data, lag=lag)
+                for lag in lags
+            ]
+            costs = [cost for _, cost in results]
+            best_lag = int(np.nanargmin(costs)) if np.any(np.isfinite(costs)) else 0
+            self.control_coefficients_, self.input_lag_ = results[best_lag][0], lags[best_lag]
+            if len(lags) > 1:
+                self.cv_.update({"input_lags": lags, "input_lag_costs": costs})
+        self.n_state_ = self.n_chart_ + (self.n_input_ if self.input_lag_ > 0 else 0)
+        self._build_libraries()
+        return self
+
+    def _validate_data(self, decays: list[Trajectory], forced: list[Trajectory]) -> None:
+        if not decays:
+            raise ValueError("`decays` must hold at least one trajectory; received none")
+        for group, trajectories in (("decays", decays), ("forced", forced)):
+            for i, t in enumerate(trajectories):
+                if not isinstance(t, Trajectory):
+                    raise TypeError(f"`{group}[{i}]` must be a Trajectory; received {type(t).__name__}")
+                if t.measurement_names != decays[0].measurement_names:
+                    raise ValueError(
+                        f"`{group}[{i}]` channels must be {list(decays[0].measurement_names)}; "
+                        f"received {list(t.measurement_names)}"
+                    )
+                if t.n_samples < 3 or not t.is_uniform():
+                    raise ValueError(
+                        f"`{group}[{i}]` must be uniformly sampled with at least 3 samples "
+                        f"(resample it first); received {t!r}"
+                    )
+                if group == "forced" and t.inputs is None:
+                    raise ValueError(f"`forced[{i}]` must have inputs; received a trajectory without inputs")
+        periods = np.array([t.sample_period for t in decays + forced])
+        reference = float(np.median(periods))
+        if np.any(np.abs(periods - reference) > 0.1 * reference):
+            raise ValueError(
+                "all trajectories must share one sample period within 10 % (resample them first); received "
+                f"periods from {periods.min():.6g} s to {periods.max():.6g} s"
+            )
+        counts = {t.n_inputs for t in decays + forced if t.inputs is not None}
+        if len(counts) > 1:
+            raise ValueError(
+                f"all trajectories with inputs must have the same number of inputs; received {sorted(counts)}"
+            )
+
+    def _embed(self, trajectory: Trajectory) -> np.ndarray:
+        if trajectory.n_samples <= self.delays:
+            raise ValueError(
+                f"a trajectory needs more than `delays` = {self.delays} samples; received {trajectory!r}"
+            )
+        return delay_embed(trajectory.measurements, int(self.delays))
+
+    def _chart(self, embedded: np.ndarray) -> np.ndarray:
+        return (embedded - self.embedding_offset_) @ self.basis_
+
+    def _block(self, x: np.ndarray, keep_index: bool = False) -> Any:
+        """Scaled states and derivatives of one trajectory (edge samples and NaN rows dropped)."""
+        if x.shape[0] < 5:
+            return None
+        xs = x / self.state_scale_
+        dxs = time_derivative(xs, self.dt_, self.derivative)
+        index = np.arange(1, x.shape[0] - 1)
+        keep = np.all(np.isfinite(xs[index]), axis=1) & np.all(np.isfinite(dxs[index]), axis=1)
+        index = index[keep]
+        if index.size < 2:
+            return None
+        block = TrajectoryBlock(xs[index], dxs[index], self.dt_)
+        return (block, index) if keep_index else block
+
+    def _input_scale(self, forced: list[Trajectory]) -> np.ndarray:
+        if not (forced and self.n_input_):
+            return np.ones(self.n_input_)
+        du = np.vstack([t.inputs - self.input_offset_ for t in forced])
+        scale = np.max(np.abs(du), axis=0)
+        return np.where(scale > 0, scale, 1.0)
+
+    def _forced_data(
+        self, forced: list[Trajectory], forced_x: list[np.ndarray]
+    ) -> list[tuple[np.ndarray, np.ndarray, TrajectoryBlock, np.ndarray, np.ndarray]]:
+        """Per forced run: scaled states, scaled inputs (aligned), derivative block, its rows and
+        the measurements relative to the equilibrium (aligned)."""
+        out = []
+        for t, x in zip(forced, forced_x, strict=True):
+            us = (t.inputs[self.delays :] - self.input_offset_) / self.input_scale_
+            block = self._block(x, keep_index=True)
+            if block is None:
+                continue
+            y = t.measurements[self.delays :] - self.equilibrium_
+            out.append((x / self.state_scale_, us, block[0], block[1], y))
+        return out
+
+    def _fit_control(
+        self,
+        library: PolynomialFeatures,
+        coefficients: np.ndarray,
+        forced_data: list[Any],
+        refine: bool = True,
+        lag: float = 0.0,
+    ) -> Any:
+        """C_r (scaled) by ridge regression of the forced runs' residual x' - r(x) on u - u_rest
+        (or on the lagged inputs), refined on the simulation error with ``control_fit="simulation"``.
+
+        With ``refine=False`` returns the matrix; otherwise (matrix, mean squared output error).
+        """
+        if not forced_data:
+            empty = np.zeros((self.n_chart_, self._n_features))
+            return empty if not refine else (empty, float("nan"))
+        stages = [self._features(self._lagged(us, lag)) for _, us, _, _, _ in forced_data]
+        states = np.vstack([b.states for _, _, b, _, _ in forced_data])
+        rates = np.vstack([b.derivatives for _, _, b, _, _ in forced_data])
+        inputs = np.vstack(
+            [st[index, 0] for st, (_, _, _, index, _) in zip(stages, forced_data, strict=True)]
+        )
+        residual = rates - library.transform(states) @ coefficients.T
+        control = ridge(inputs, residual, float(self.control_alpha)).T
+        if not refine:
+            return control
+        runs = [(xs, st, y) for st, (xs, _, _, _, y) in zip(stages, forced_data, strict=True)]
+        segment = None if self.control_horizon is None else max(1, round(self.control_horizon / self.dt_))
+        iterations = 6 if self.control_fit == "simulation" else 0
+        _, control, cost = refine_control_by_simulation(
+            coefficients, library, control, runs, self.dt_, self._decode_scaled, segment, iterations
+        )
+        return control, cost
+
+    def _lagged(self, us: np.ndarray, lag: float) -> np.ndarray:
+        """(T, 3, m): inputs (scaled) at the start, middle and end of each step, after a first-order
+        lag of ``lag`` s from a start at rest on the first input (exact for inputs held per step)."""
+        if lag <= 0:
+            return np.repeat(us[:, None, :], 3, axis=1)
+        out = np.empty((us.shape[0], 3, us.shape[1]))
+        a = us[0].copy()
+        half, full = np.exp(-0.5 * self.dt_ / lag), np.exp(-self.dt_ / lag)
+        for k in range(us.shape[0]):
+            out[k, 0] = a
+            out[k, 1] = us[k] + (a - us[k]) * half
+            a = us[k] + (a - us[k]) * full
+            out[k, 2] = a
+        return out
+
+    def lag_states(self, inputs: np.ndarray) -> np.ndarray:
+        """The lag states ``a`` after the input history ``inputs`` (samples, n_input_), oldest first,
+        each held for ``dt_``, starting at rest on the first input. Empty without an input lag.
+
+        An MPC that knows the inputs it applied can set the last ``n_input_`` entries of the state
+        with this instead of the quasi-static estimate :meth:`encode` makes.
+        """
+        self._check_fitted()
+        if self.input_lag_ <= 0:
+            return np.zeros(0)
+        us = self._inputs(np.atleast_2d(inputs))
+        return self._lagged(us, self.input_lag_)[-1, 2]
+
+    def _choose_n_state(
+        self, decay_emb: list[np.ndarray], snapshots: np.ndarray, offset: np.ndarray, embed_dim: int
+    ) -> int:
+        """n with the smallest LOTO decay prediction error in measurement space."""
+        candidates = [int(n) for n in self.n_state_grid if int(n) <= embed_dim]
+        if not candidates:
+            raise ValueError(f"`n_state_grid` must hold a value <= the embedding dimension {embed_dim}")
+        errors = []
+        order = int(self.order) if self.order != "cv" else max(int(o) for o in self.order_grid)
+        alpha = float(self.alpha) if self.alpha != "cv" else float(np.median(self.alpha_grid))
+        for n in candidates:
+            chart = SVDChart(n).fit(snapshots, offset)
+            xs_list = [(e - offset) @ chart.basis_ for e in decay_emb]
+            scale = np.max(np.abs(np.vstack([x[np.all(np.isfinite(x), axis=1)] for x in xs_list])), axis=0)
+            scale = np.where(scale > 0, scale, 1.0)
+            blocks, targets = [], []
+            for x, e in zip(xs_list, decay_emb, strict=True):
+                if x.shape[0] < 5 or not np.all(np.isfinite(e)):
+                    continue
+                xs = x / scale
+                blocks.append(
+                    TrajectoryBlock(xs[1:-1], time_derivative(xs, self.dt_, self.derivative)[1:-1], self.dt_)
+                )
+                targets.append(e[1:-1])
+            library = PolynomialFeatures(n, order)
+            fold = []
+            for k, held in enumerate(blocks):
+                train = [b for m, b in enumerate(blocks) if m != k]
+                if not train:
+                    continue
+                coefficients, _ = fit_reduced_dynamics(train, library, alpha, float(self.min_damping))
+                sim = simulate_scaled(coefficients, library, held.states[0], held.states.shape[0], self.dt_)
+                recon = (sim * scale) @ chart.basis_.T + offset
+                y, yhat = (
+                    targets[k][:, -snapshots.shape[1] // self.n_history_ :],
+                    recon[:, -snapshots.shape[1] // self.n_history_ :],
+                )
+                amplitude = np.max(np.linalg.norm(y - self.equilibrium_, axis=1)) or 1.0
+                err = float(np.mean(np.linalg.norm(y - yhat, axis=1)) / amplitude)
+                fold.append(err if np.isfinite(err) else np.inf)
+            errors.append(float(np.mean(fold)) if fold else np.inf)
+        self.cv_["n_state_grid"] = candidates
+        self.cv_["n_state_scores"] = errors
+        return candidates[int(np.argmin(errors))]
+
+    def _decode_scaled(self, xs: np.ndarray) -> np.ndarray:
+        """Decoder on scaled states, relative to the equilibrium."""
+        return self._decoder_lib.transform(xs) @ self.decoder_coefficients_.T
+
+    def _build_libraries(self) -> None:
+        if hasattr(self, "order_"):
+            self._dynamics_lib = PolynomialFeatures(self.n_chart_, self.order_)
+        self._decoder_lib = PolynomialFeatures(self.n_chart_, int(self.decoder_order))
+        self._encoder_lib = PolynomialFeatures(len(self.measurement_names_), int(self.encoder_order))
+        if hasattr(self, "control_coefficients_") and self.control_coefficients_.size:
+            # quasi-static lag states: the a that holds x at rest, B a = -A phi(x), least squares
+            self._control_pinv = np.linalg.pinv(self.control_coefficients_[:, : self.n_input_], rcond=1e-6)
+
+    @property
+    def _n_features(self) -> int:
+        return self.n_input_ * (2 if self.input_features == "abs" else 1)
+
+    def _features(self, v: np.ndarray) -> np.ndarray:
+        return _input_features(v, self.input_features)
+
+    @property
+    def _n_lag(self) -> int:
+        return self.n_input_ if getattr(self, "input_lag_", 0.0) > 0 else 0
+
+    # ---------------------------------------------------------------- dynamics
+    @property
+    def linear_part_(self) -> np.ndarray:
+        """R1 in physical chart coordinates (n_chart_, n_chart_)."""
+        self._check_fitted()
+        s = self.state_scale_
+        return s[:, None] * self.dynamics_coefficients_[:, : self.n_chart_] / s[None, :]
+
+    @property
+    def control_matrix_(self) -> np.ndarray:
+        """C_r (n_chart_, n_input): dx/dt per unit of (u - input_offset_) (of the lagged input with a
+        lag); with ``input_features="abs"`` the columns of the linear terms only."""
+        self._check_fitted()
+        linear = self.control_coefficients_[:, : self.n_input_]
+        return self.state_scale_[:, None] * linear / self.input_scale_[None, :]
+
+    def linear_eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of R1 (1/s), sorted by imaginary part magnitude then real part."""
+        values = np.linalg.eigvals(self.linear_part_)
+        return values[np.lexsort((values.real, np.abs(values.imag)))]
+
+    def _inputs(self, u: np.ndarray) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        if u.shape[-1:] != (self.n_input_,):
+            raise ValueError(
+                f"`u` must end with {self.n_input_} inputs {list(self.input_names_)}; "
+                f"received shape {u.shape}"
+            )
+        return (u - self.input_offset_) / self.input_scale_
+
+    def _states(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(scaled chart coordinates, lag states) of full states (..., n_state_)."""
+        x = np.asarray(x, dtype=float)
+        if x.shape[-1:] != (self.n_state_,):
+            raise ValueError(f"`x` must end with the {self.n_state_} model states; received shape {x.shape}")
+        return x[..., : self.n_chart_] / self.state_scale_, x[..., self.n_chart_ :]
+
+    def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        self._check_fitted()
+        xs, a = self._states(x)
+        us = self._inputs(u)
+        dxs = self._dynamics_lib.transform(xs) @ self.dynamics_coefficients_.T
+        if self.n_input_:
+            dxs = dxs + self._features(a if self._n_lag else us) @ self.control_coefficients_.T
+        dx = dxs * self.state_scale_
+        if not self._n_lag:
+            return dx
+        da = (us - a) / self.input_lag_
+        batch = np.broadcast_shapes(dx.shape[:-1], da.shape[:-1])
+        dx = np.broadcast_to(dx, batch + dx.shape[-1:])
+        da = np.broadcast_to(da, batch + da.shape[-1:])
+        return np.concatenate([dx, da], axis=-1)
+
+    def rhs_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self._check_fitted()
+        xs, a = self._states(x)
+        us = self._inputs(u)
+        _, dphi = self._dynamics_lib.transform_and_jacobian(xs)
+        s = self.state_scale_
+        batch = np.broadcast_shapes(xs.shape[:-1], us.shape[:-1])
+        nc, n, m = self.n_chart_, self.n_state_, self.n_input_
+        A = np.zeros(batch + (n, n))
+        B = np.zeros(batch + (n, m))
+        A[..., :nc, :nc] = (s[:, None] / s[None, :]) * (self.dynamics_coefficients_ @ dphi)
+        if not m:
+            return A, B
+        drive = a if self._n_lag else us
+        d_drive = s[:, None] * (
+            self.control_coefficients_ @ _input_feature_jacobian(drive, self.input_features)
+        )
+        if self._n_lag:
+            A[..., :nc, nc:] = d_drive
+            A[..., nc:, nc:] = -np.eye(m) / self.input_lag_
+            B[..., nc:, :] = np.diag(1.0 / (self.input_lag_ * self.input_scale_))
+        else:
+            B[..., :nc, :] = d_drive / self.input_scale_
+        return A, B
+
+    def rhs_symbolic(self, x: Any, u: Any) -> Any:
+        """:meth:`rhs` on CasADi column vectors (n_state_ x 1, n_input_ x 1)."""
+        self._check_fitted()
+        import casadi
+
+        nc = self.n_chart_
+        xs = casadi.vertcat(*[x[i] / float(self.state_scale_[i]) for i in range(nc)])
+        phi = casadi.vertcat(*self._dynamics_lib.symbolic(xs))
+        dxs = casadi.mtimes(casadi.DM(self.dynamics_coefficients_), phi)
+        us = None
+        if self.n_input_:
+            us = casadi.vertcat(
+                *[
+                    (u[j] - float(self.input_offset_[j])) / float(self.input_scale_[j])
+                    for j in range(self.n_input_)
+                ]
+            )
+            drive = casadi.vertcat(*[x[nc + j] for j in range(self.n_input_)]) if self._n_lag else us
+            if self.input_features == "abs":
+                d = _ABS_SMOOTHING
+                drive = casadi.vertcat(
+                    drive, *[casadi.sqrt(drive[j] ** 2 + d**2) - d for j in range(self.n_input_)]
+                )
+            dxs = dxs + casadi.mtimes(casadi.DM(self.control_coefficients_), drive)
+        out = [dxs[i] * float(self.state_scale_[i]) for i in range(nc)]
+        if self._n_lag:
+            out += [(us[j] - x[nc + j]) / float(self.input_lag_) for j in range(self.n_input_)]
+        return casadi.vertcat(*out)
+
+    # ---------------------------------------------------------- encode/decode
+    def _with_lag_states(self, chart: np.ndarray) -> np.ndarray:
+        """Append quasi-static lag states (the lagged inputs that hold the chart state at rest)."""
+        if not self._n_lag:
+            return chart
+        xs = chart / self.state_scale_
+        a = -(self._dynamics_lib.transform(xs) @ self.dynamics_coefficients_.T) @ self._control_pinv.T
+        return np.concatenate([chart, a], axis=-1)
+
+    def tracking_mask(self) -> np.ndarray:
+        """The chart coordinates; the input-lag states (if any) are not part of the pose."""
+        self._check_fitted()
+        mask = np.zeros(self.n_state_)
+        mask[: self.n_chart_] = 1.0
+        return mask
+
+    def encode(self, window: np.ndarray, inputs: np.ndarray | None = None) -> np.ndarray:
+        """State from the latest ``n_history_`` measurements (..., n_history_, channels), oldest first.
+
+        The chart coordinates come from the causal delay embedding. With an input lag, the lag
+        states come from ``inputs`` (the inputs applied up to the latest sample, oldest first, see
+        :meth:`lag_states`) when given, else from the quasi-static estimate (the lagged inputs that
+        would hold the chart state at rest). A dropped frame (NaN row) in a window is replaced by the
+        nearest complete row of that window.
+        """
+        self._check_fitted()
+        w = np.asarray(window, dtype=float)
+        if w.ndim >= 2 and w.shape[-2] > 1 and not np.all(np.isfinite(w)):
+            w = _fill_window(w)
+        embedded = embed_window(w, self.n_history_, len(self.measurement_names_))
+        chart = self._chart(embedded)
+        if inputs is None or not self._n_lag:
+            return self._with_lag_states(chart)
+        lag = np.broadcast_to(self.lag_states(inputs), chart.shape[:-1] + (self.n_input_,))
+        return np.concatenate([chart, lag], axis=-1)
+
+    def _predict(self, trajectory: Trajectory, horizon: float | None = None) -> Trajectory:
+        """Open-loop prediction as :meth:`SurrogateModel.predict`; with an input lag, the lag states
+        at each (re)start come from the trajectory's own inputs (rest inputs when it has none)."""
+        if not getattr(self, "_n_lag", 0):
+            return super()._predict(trajectory, horizon)
+        from ssmpc.models.discretization import discretize
+
+        self._check_fitted()
+        # the same checks and conventions as ssmpc.models.prediction.predict_trajectory
+        if tuple(trajectory.measurement_names) != tuple(self.measurement_names_):
+            raise ValueError(
+                f"trajectory channels must match the model's {list(self.measurement_names_)}; "
+                f"received {list(trajectory.measurement_names)}"
+            )
+        if trajectory.inputs is not None and trajectory.n_inputs != self.n_input_:
+            raise ValueError(
+                f"trajectory must have the model's {self.n_input_} inputs {list(self.input_names_)}; "
+                f"received {trajectory.n_inputs}"
+            )
+        if not trajectory.is_uniform():
+            raise ValueError(
+                f"prediction needs uniformly sampled data; {trajectory!r} is not (resample it first)"
+            )
+        h = self.n_history_
+        if trajectory.n_samples <= h:
+            raise ValueError(
+                f"trajectory needs more than {h} samples to predict; received {trajectory.n_samples}"
+            )
+        dt = trajectory.sample_period
+        step = discretize(self, dt)
+        z = trajectory.measurements
+        inputs = (
+            trajectory.inputs
+            if trajectory.inputs is not None
+            else np.broadcast_to(self.input_offset_, (trajectory.n_samples, self.n_input_))
+        )
+        lag = self._lagged(self._inputs(inputs), self.input_lag_ * dt / self.dt_)  # a[k] = lag[k, 0]
+        restart = trajectory.n_samples if horizon is None else max(1, int(round(horizon / dt)))
+        predicted = np.array(z, dtype=float)
+        x = None
+        for k in range(h - 1, trajectory.n_samples):
+            if (k - (h - 1)) % restart == 0:
+                x = self.encode(z[k - h + 1 : k + 1])
+                x[self.n_chart_ :] = lag[k, 0]
+            else:
+                x = step.step(x, inputs[k - 1])
+            predicted[k] = self.decode(x)
+        return trajectory.replace(
+            measurements=predicted, metadata=dict(trajectory.metadata, predicted_by=self.kind)
+        )
+
+    def encode_measurement(self, z: np.ndarray) -> np.ndarray:
+        """The paper's v_z: the state from the current measurement(s) alone (..., channels); sees no
+        velocity (with an input lag, the lag states are the quasi-static ones)."""
+        self._check_fitted()
+        z = np.asarray(z, dtype=float)
+        if z.shape[-1:] != (len(self.measurement_names_),):
+            raise ValueError(
+                f"`z` must end with the {len(self.measurement_names_)} channels "
+                f"{list(self.measurement_names_)}; "
+                f"received shape {z.shape}"
+            )
+        zs = (z - self.equilibrium_) / self.measurement_scale_
+        chart = (self._encoder_lib.transform(zs) @ self.encoder_coefficients_.T) * self.state_scale_
+        return self._with_lag_states(chart)
+
+    def encode_sequence(self, measurements: np.ndarray) -> np.ndarray:
+        """States of a measurement sequence (samples, channels): v_z or the delay embedding
+        (``reference_encoder``); with the embedding, the first samples repeat the first measurement."""
+        self._check_fitted()
+        z = np.asarray(measurements, dtype=float)
+        if self.reference_encoder == "vz":
+            return self.encode_measurement(z)
+        h = self.n_history_
+        padded = np.vstack([np.repeat(z[:1], h - 1, axis=0), z]) if h > 1 else z
+        return self._with_lag_states(self._chart(delay_embed(padded, h - 1)))
+
+    def decode(self, x: np.ndarray) -> np.ndarray:
+        """Current measurements (..., channels) from states (..., n_state_)."""
+        self._check_fitted()
+        xs, _ = self._states(x)
+        return self.equilibrium_ + self._decoder_lib.transform(xs) @ self.decoder_coefficients_.T
+
+    # ------------------------------------------------------------------- files
+    _ARRAYS: ClassVar[tuple[str, ...]] = (
+        "equilibrium_",
+        "input_offset_",
+        "basis_",
+        "embedding_offset_",
+        "singular_values_",
+        "state_scale_",
+        "input_scale_",
+        "measurement_scale_",
+        "dynamics_coefficients_",
+        "control_coefficients_",
+        "decoder_coefficients_",
+        "encoder_coefficients_",
+    )
+
+    def fitted_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        self._check_fitted()
+        values = {
+            "measurement_names_": list(self.measurement_names_),
+            "input_names_": list(self.input_names_),
+            "n_state_": int(self.n_state_),
+            "n_chart_": int(self.n_chart_),
+            "input_lag_": float(self.input_lag_),
+            "n_input_": int(self.n_input_),
+            "n_history_": int(self.n_history_),
+            "dt_": float(self.dt_),
+            "order_": int(self.order_),
+            "alpha_": float(self.alpha_),
+            "fit_info_": dict(self.fit_info_),
+            "cv_": dict(self.cv_),
+        }
+        return values, {name: np.asarray(getattr(self, name)) for name in self._ARRAYS}
+
+    def load_fitted(self, values: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        missing = [name for name in self._ARRAYS if name not in arrays]
+        if missing:
+            raise KeyError(f"fitted arrays {missing} are missing")
+        self.measurement_names_ = tuple(values["measurement_names_"])
+        self.input_names_ = tuple(values["input_names_"])
+        self.n_input_ = int(values["n_input_"])
+        self.n_history_ = int(values["n_history_"])
+        self.dt_ = float(values["dt_"])
+        self.order_ = int(values["order_"])
+        self.alpha_ = float(values["alpha_"])
+        self.fit_info_ = dict(values.get("fit_info_", {}))
+        self.cv_ = dict(values.get("cv_", {}))
+        for name in self._ARRAYS:
+            setattr(self, name, np.asarray(arrays[name], dtype=float))
+        n = int(values["n_chart_"])
+        self.n_chart_ = n
+        self.input_lag_ = float(values["input_lag_"])
+        channels = len(self.measurement_names_)
+        expected = {
+            "basis_": (channels * self.n_history_, n),
+            "control_coefficients_": (n, self._n_features),
+            "equilibrium_": (channels,),
+            "state_scale_": (n,),
+        }
+        for name, shape in expected.items():
+            if getattr(self, name).shape != shape:
+                raise ValueError(
+                    f"fitted array `{name}` must have shape {shape}; received {getattr(self, name).shape}"
+                )
+        self._build_libraries()
+        if self.dynamics_coefficients_.shape != (n, self._dynamics_lib.n_features):
+            raise ValueError(
+                "fitted array `dynamics_coefficients_` must have shape "
+                f"{(n, self._dynamics_lib.n_features)}; "
+                f"received {self.dynamics_coefficients_.shape}"
+            )
+        if int(values["n_state_"]) != n + self._n_lag:
+            raise ValueError(f"`n_state_` must be {n + self._n_lag}; received {values['n_state_']}")
+        self.n_state_ = n + self._n_lag
+
+    def summary(self) -> dict[str, Any]:
+        out = super().summary()
+        out.update(
+            {
+                "order": int(self.order_),
+                "alpha": float(self.alpha_),
+                "linear_eigenvalues": [[float(v.real), float(v.imag)] for v in self.linear_eigenvalues()],
+                "max_real_eigenvalue": max_real_eigenvalue(self.linear_part_),
+                "stabilized": bool(self.fit_info_.get("stabilized", False)),
+                "n_chart": int(self.n_chart_),
+                "input_lag_s": float(self.input_lag_),
+            }
+        )
+        return out

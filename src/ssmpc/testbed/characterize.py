@@ -1,0 +1,112 @@
+"""Characterise a design from simulated decays, and real decays, with the same analysis code.
+
+Simulated decays are analysed relative to the rest pose, from the end of the release
+transient (:data:`RELEASE_TRANSIENT_S`), and with the rest tip axis as the axial direction
+(the manipulator sags under transverse gravity, so world x is not its axis
+at rest); the real records are already relative to equilibrium with x along the axis.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time as _time
+from typing import Any
+
+import numpy as np
+
+from ssmpc.analysis import analyse_decay, summarize_decays
+from ssmpc.datasets import read_real_npz, read_trajectories
+from ssmpc.testbed.design import Design, resolve_design
+from ssmpc.testbed.plant import TestbedPlant
+from ssmpc.testbed.protocols import ProtocolConfig, collect_decays
+
+__all__ = ["characterize_design", "characterize_real", "gravity_sag", "tip_range", "SUMMARY_KEYS"]
+
+SUMMARY_KEYS = ("first_mode_hz", "damping_ratio", "settling_time_s", "axial_range_mm")
+#: Simulated decays are analysed from 0.1 s after the release command: the lead screws take
+#: ~60-70 ms to drop the tension and the tracker lags 30 ms. (The real records start ~33 ms
+#: after a release by hand, which is instantaneous.)
+RELEASE_TRANSIENT_S = 0.1
+
+
+def gravity_sag(design: Design | str) -> dict[str, Any]:
+    """Rest tip position with and without gravity: sag magnitude (mm) and its unit direction."""
+    design = resolve_design(design)
+    with_g = TestbedPlant(design, sensor_noise_mm=0.0).true_measurement()[:3]
+    without = TestbedPlant(design, sensor_noise_mm=0.0, gravity=(0.0, 0.0, 0.0)).true_measurement()[:3]
+    sag = with_g - without
+    norm = float(np.linalg.norm(sag))
+    return {
+        "gravity_sag_mm": norm,
+        "gravity_sag_direction": (sag / norm if norm > 0 else sag).tolist(),
+        "rest_tip_mm": with_g.tolist(),
+    }
+
+
+def tip_range(design: Design | str, hold_s: float = 1.2) -> dict[str, Any]:
+    """Workspace size under the tension limits: largest distance between the static tip positions
+    at the eight extreme pulls (each cable alone at maximum, and the four diagonal pairs)."""
+    design = resolve_design(design)
+    plant = TestbedPlant(design, sensor_noise_mm=0.0, dropout_probability=0.0)
+    lo, hi = plant.input_lower, plant.input_upper
+    commands = []
+    for k in range(4):
+        commands.append(np.where(np.arange(4) == k, hi, lo))
+    for a, b in itertools.product((0, 1), (2, 3)):
+        commands.append(np.where(np.isin(np.arange(4), (a, b)), hi, lo))
+    points = []
+    for command in commands:
+        plant.reset()
+        plant.settle(command, hold_s, damping_scale=8.0)
+        plant.settle(command, 0.3)
+        points.append(plant.true_measurement()[:3])
+    points = np.array(points)
+    diameter = max(float(np.linalg.norm(p - q)) for p, q in itertools.combinations(points, 2))
+    return {"tip_range_mm": diameter, "extreme_tip_mm": points.tolist()}
+
+
+def characterize_design(
+    design: Design | str, seed: int = 0, n_decays: int = 6, progress: bool = False
+) -> dict[str, Any]:
+    """Measured figures of a design: first mode, damping, settling, axial range, sag, range, RTF."""
+    design = resolve_design(design)
+    rest_plant = TestbedPlant(design, sensor_noise_mm=0.0)
+    rest, axis = rest_plant.true_measurement()[:3], rest_plant.tip_rotation()[:, 0]
+    config = ProtocolConfig(n_decays=n_decays, decay_duration_s=2.5)
+    start = _time.perf_counter()
+    decays = collect_decays(design, seed, config, progress=progress)
+    wall = _time.perf_counter() - start
+    simulated = n_decays * (config.hold_s + config.decay_duration_s)
+    analyses = [
+        analyse_decay(d, equilibrium=rest, axial_direction=axis, start_s=RELEASE_TRANSIENT_S) for d in decays
+    ]
+    summary = summarize_decays(analyses)
+    out: dict[str, Any] = {"source": "simulated", "design": design.name}
+    out.update({key: summary[key] for key in SUMMARY_KEYS})
+    out.update(gravity_sag(design))
+    out.update(tip_range(design))
+    out["realtime_factor"] = simulated / wall
+    out["n_decays"] = n_decays
+    held = [float(np.linalg.norm(np.subtract(d.metadata["held_tip_mm"], rest))) for d in decays]
+    out["held_deflection_mm_range"] = [min(held), max(held)]
+    for key in SUMMARY_KEYS:
+        out[f"{key}_range"] = summary[f"{key}_range"]
+    return out
+
+
+def characterize_real(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The same figures, where measurable, from a real decays file (NPZ layout or ssmpc HDF5)."""
+    text = os.fspath(path)
+    decays = read_real_npz(text) if text.lower().endswith(".npz") else read_trajectories(text)
+    if not decays:
+        raise ValueError(f"{text}: holds no decays")
+    analyses = [analyse_decay(d) for d in decays]
+    summary = summarize_decays(analyses)
+    out: dict[str, Any] = {"source": "real", "path": text}
+    out.update({key: summary[key] for key in SUMMARY_KEYS})
+    out["n_decays"] = len(analyses)
+    out["initial_deflection_mm_range"] = summary["initial_deflection_mm_range"]
+    for key in SUMMARY_KEYS:
+        out[f"{key}_range"] = summary[f"{key}_range"]
+    return out

@@ -1,0 +1,100 @@
+"""``ssmpc bench mpc`` and benchmarks/bench_mpc.py: rows, keys, and the solvers agreeing on cost."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ssmpc.cli.main import main
+from ssmpc.control.benchmark import BENCH_SOLVERS, run_mpc_benchmark
+from ssmpc.control.testing import LinearTestModel
+
+ROOT = Path(__file__).resolve().parents[1]
+KEYS = {"solver", "horizon", "median_ms", "p99_ms", "cost"}
+
+
+def test_bench_mpc_json_rows(capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["bench", "mpc", "--json", "--horizons", "4", "6", "--steps", "6", "--warmup", "2"])
+    assert code == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["solver"], r["horizon"]) for r in rows] == [(s, n) for n in (4, 6) for s in BENCH_SOLVERS]
+    for row in rows:
+        assert set(row) == KEYS
+        assert 0 < row["median_ms"] <= row["p99_ms"]
+    by = {(r["solver"], r["horizon"]): r["cost"] for r in rows}
+    for n in (4, 6):
+        # all four solve the same problem on the same states: the plans' costs agree closely
+        assert by[("ssmpc-converged", n)] == pytest.approx(by[("ipopt", n)], rel=1e-6)
+        assert by[("ssmpc-rti", n)] == pytest.approx(by[("ssmpc-converged", n)], rel=1e-3)
+        assert by[("casadi-qrqp-rti", n)] == pytest.approx(by[("ssmpc-converged", n)], rel=1e-3)
+
+
+def test_bench_mpc_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "mpc", "--horizons", "0", "--steps", "3"]) == 2
+    assert "every horizon must be an integer >= 1; received 0" in capsys.readouterr().err
+    assert main(["bench", "mpc", "--solvers", "acados", "--steps", "3"]) == 2
+    assert "unknown solver(s) ['acados']" in capsys.readouterr().err
+
+
+def test_bench_with_a_discrete_model() -> None:
+    # a Koopman-shaped (discrete-time linear) model plugs in unchanged
+    model = LinearTestModel().fit()
+    rows = run_mpc_benchmark(model, horizons=(5,), steps=4, warmup=1, solvers=("ssmpc-rti", "ipopt"))
+    assert rows[0]["cost"] == pytest.approx(rows[1]["cost"], rel=1e-6)
+    with pytest.raises(ValueError, match="unknown solver"):
+        run_mpc_benchmark(model, solvers=("nope",))
+
+
+def test_wrapper_script_prints_the_same_rows() -> None:
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "bench_mpc.py"),
+            "--json",
+            "--horizons",
+            "3",
+            "--steps",
+            "3",
+            "--warmup",
+            "1",
+            "--solvers",
+            "ssmpc-rti",
+            "ssmpc-converged",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
+    rows = json.loads(out.stdout)
+    assert [r["solver"] for r in rows] == ["ssmpc-rti", "ssmpc-converged"] and set(rows[0]) == KEYS
+
+
+def test_problem_options_reach_the_problem() -> None:
+    from ssmpc.control.benchmark import default_problem
+
+    model = LinearTestModel().fit()
+    p = default_problem(model, 4, u_min=-2.0, u_max=2.0, u_rest=0.0, R=0.5)
+    assert (p.u_min[0], p.u_max[0], p.u_rest[0], p.R[0, 0], p.horizon, p.dt) == (
+        -2.0,
+        2.0,
+        0.0,
+        0.5,
+        4,
+        0.025,
+    )
+    rows = run_mpc_benchmark(
+        model,
+        horizons=(4,),
+        steps=3,
+        warmup=0,
+        solvers=("ssmpc-rti",),
+        problem_options={"u_min": -2.0, "u_max": 2.0, "u_rest": 0.0},
+    )
+    assert rows[0]["cost"] > 0
+    with pytest.raises(ValueError, match="`u_rest` must lie within"):
+        run_mpc_benchmark(model, horizons=(4,), steps=3, problem_options={"u_rest": 9.0})

@@ -1,0 +1,193 @@
+"""Closed loop, dead-time compensation, tuning and ``ssmpc track`` on fast stand-in plants."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssmpc.cli.main import main
+from ssmpc.closed_loop import (
+    ModelPlant,
+    TrackingSettings,
+    reference_states,
+    settings_grid,
+    track,
+    tune_controller,
+)
+from ssmpc.closed_loop.loop import STATUS_CODES
+from ssmpc.control.testing import PolynomialTestModel
+from ssmpc.datasets import Trajectory
+from ssmpc.models import discretize, save_model
+from ssmpc.models.delay import delay_inputs
+
+DT = 0.025
+LOWER, UPPER = np.full(4, 0.5), np.full(4, 8.0)
+
+
+@pytest.fixture(scope="module")
+def model() -> PolynomialTestModel:
+    return PolynomialTestModel().fit()
+
+
+def periodic_reference(model, period: float = 2.0, periods: float = 3.0) -> Trajectory:
+    """A reachable reference: the model's own response to smooth periodic tensions."""
+    n = int(round(periods * period / DT))
+    t = np.arange(n) * DT
+    phase = 2 * np.pi * t / period
+    u = 0.5 + 1.0 * np.column_stack(
+        [1 + np.sin(phase), 1 - np.sin(phase), 1 + np.cos(phase), 1 - np.cos(phase)]
+    )
+    states = model.simulate(np.zeros(model.n_state_), u, DT)
+    return Trajectory(
+        time=t,
+        measurements=model.decode(states),
+        inputs=u,
+        measurement_names=model.measurement_names_,
+        metadata={"name": "test_circle", "period_s": period},
+    )
+
+
+def test_loop_tracks_a_reachable_reference_on_its_own_model(model) -> None:
+    plant = ModelPlant(model, DT, LOWER, UPPER)
+    result = track(plant, model, periodic_reference(model), TrackingSettings(r_weight=1e-4), duration=6.0)
+    m = result.metrics
+    assert m["mean_error_mm"] < 0.05, m
+    assert m["bound_violations"] == 0
+    assert m["deadline_misses"] >= 0 and m["solve_ms_median"] > 0
+    log = result.log
+    u = log.inputs
+    assert np.all(u >= LOWER - 1e-12) and np.all(u <= UPPER + 1e-12)
+    for name in ("meas:tip_x", "true:tip_x", "ref:tip_x", "ref_meas:tip_x", "x0", "solve_ms", "status"):
+        assert name in log.measurement_names
+    assert set(np.unique(log.channels(["status"]))) <= set(STATUS_CODES.values())
+
+
+def test_dead_time_compensation_is_what_makes_a_delayed_plant_trackable(model) -> None:
+    reference = periodic_reference(model)
+    settings = TrackingSettings(r_weight=1e-3)
+    plant = ModelPlant(model, DT, LOWER, UPPER, input_delay=2)
+    model.input_delay_ = 0
+    naive = track(plant, model, reference, settings, duration=6.0).metrics["mean_error_mm"]
+    model.input_delay_ = 2
+    try:
+        compensated = track(plant, model, reference, settings, duration=6.0).metrics["mean_error_mm"]
+    finally:
+        model.input_delay_ = 0
+    assert compensated < 0.05
+    assert naive > 5 * compensated
+
+
+def test_reference_is_delayed_by_the_tracker_latency(model) -> None:
+    reference = periodic_reference(model)
+    z0, _ = reference_states(model, reference, DT, 0.0)
+    z1, _ = reference_states(model, reference, DT, 2 * DT)
+    np.testing.assert_allclose(z1, np.roll(z0, 2, axis=0), atol=1e-9)
+    assert z0.shape[0] == int(round(2.0 / DT))
+
+
+def test_tracking_settings_validate() -> None:
+    with pytest.raises(ValueError, match="`horizon` must be an integer >= 1; received 0"):
+        TrackingSettings(horizon=0)
+    with pytest.raises(ValueError, match="`r_weight` must be a finite number >= 0; received -1"):
+        TrackingSettings(r_weight=-1)
+    with pytest.raises(ValueError, match=r"unknown tracking setting\(s\) \['horizn'\]"):
+        TrackingSettings.from_dict({"horizn": 3})
+    assert TrackingSettings.from_dict(TrackingSettings(horizon=7).to_dict()).horizon == 7
+
+
+def test_tuning_keeps_the_best_setting_by_the_measured_error(model) -> None:
+    plant = ModelPlant(model, DT, LOWER, UPPER, input_delay=1, noise_mm=0.05)
+    model.input_delay_ = 1
+    try:
+        result = tune_controller(plant, model, periodic_reference(model), {"r_weight": (1e-3, 10.0)}, duration=4.0)
+    finally:
+        model.input_delay_ = 0
+    scores = [row["score"] for row in result.table]
+    assert len(scores) == 2 and result.best.r_weight == (1e-3, 10.0)[int(np.argmin(scores))]
+    assert result.best.r_weight == 1e-3  # a heavy input weight lags a 2 s circle
+    with pytest.raises(ValueError, match=r"unknown tuning parameter\(s\) \['q'\]"):
+        settings_grid({"q": (1,)})
+    with pytest.raises(ValueError, match="tuning grid `horizon` must list at least one value"):
+        settings_grid({"horizon": ()})
+
+
+def test_delay_inputs_shifts_and_holds_the_first_input() -> None:
+    t = Trajectory(time=np.arange(4.0), measurements=np.zeros((4, 1)), inputs=np.arange(4.0)[:, None])
+    np.testing.assert_array_equal(delay_inputs(t, 2).inputs[:, 0], [0, 0, 0, 1])
+    assert delay_inputs(t, 0) is t
+    with pytest.raises(ValueError, match="`steps` must be an integer >= 0"):
+        delay_inputs(t, -1)
+
+
+def test_model_plant_refuses_commands_out_of_bounds(model) -> None:
+    plant = ModelPlant(model, DT, LOWER, UPPER)
+    with pytest.raises(ValueError, match="outside"):
+        plant.step(np.full(4, 9.0))
+    discrete = discretize(model, DT)
+    x = discrete.step(np.zeros(3), np.full(4, 1.0))
+    plant.reset()
+    np.testing.assert_allclose(plant.step(np.full(4, 1.0)), model.decode(x))
+
+
+@pytest.fixture(scope="module")
+def testbed_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An SSM model fitted on a quick collect of the default design."""
+    from ssmpc.testbed.protocols import collect_all
+
+    folder = tmp_path_factory.mktemp("track")
+    collect_all("diamond_70A", folder / "data", seed=0, quick=True, plots=False, progress=False)
+    path = folder / "ssm.npz"
+    assert (
+        main(
+            [
+                "fit", "ssm", "--decays", str(folder / "data/decays.h5"), "--forced",
+                str(folder / "data/forced.h5"), "--out", str(path), "--input-delay", "1",
+                "--set", "reference_encoder=embedding",
+            ]
+        )
+        == 0
+    )
+    return path
+
+
+def test_track_cli_on_the_testbed(testbed_model: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    capsys.readouterr()
+    log = tmp_path / "log.h5"
+    code = main(
+        ["track", "--model", str(testbed_model), "--reference", "circle_4s", "--duration", "5",
+         "--set", "horizon=10", "--set", "r_weight=1.0", "--out", str(log), "--json"]
+    )
+    assert code == 0
+    figures = json.loads(capsys.readouterr().out)
+    for key in ("mean_error_mm", "measured_mean_error_mm", "p95_error_mm", "solve_ms_median", "solve_ms_p99",
+                "deadline_misses", "bound_violations"):
+        assert key in figures
+    assert figures["bound_violations"] == 0
+    assert 0 < figures["mean_error_mm"] < 10.0  # tracks, roughly: an unstable loop wanders over 20 mm
+    assert log.exists()
+
+
+def test_track_cli_rejects_bad_settings(testbed_model: Path, capsys: pytest.CaptureFixture) -> None:
+    code = main(["track", "--model", str(testbed_model), "--reference", "circle_4s", "--set", "horizon=-2"])
+    assert code == 2
+    assert "`horizon` must be an integer >= 1; received -2" in capsys.readouterr().err
+    code = main(["track", "--model", str(testbed_model), "--reference", "nope"])
+    assert code == 2
+    assert "neither a name" in capsys.readouterr().err
+
+
+def test_model_files_keep_the_input_delay(model, tmp_path: Path) -> None:
+    from ssmpc.models import load_model
+    from ssmpc.models.io import MODEL_KINDS
+
+    model.input_delay_ = 3
+    try:
+        MODEL_KINDS["polynomial-test"] = "ssmpc.control.testing:PolynomialTestModel"
+        back = load_model(save_model(tmp_path / "m.npz", model))
+    finally:
+        model.input_delay_ = 0
+        MODEL_KINDS.pop("polynomial-test", None)
+    assert back.input_delay_ == 3
