@@ -86,7 +86,7 @@ def test_fit_json(run, tmp_path: Path) -> None:
     summary = result["summary"]
     assert summary["n_chart"] == 4 and summary["max_real_eigenvalue"] < 0
     assert summary["n_state"] == 4 + 2 * (summary["input_lag_s"] > 0)
-    assert 0 < result["fit_seconds"] < 30
+    assert result["fit_seconds"] > 0  # speed is a benchmark figure (benchmarks/bench_fit.py), not a test
     assert load_model(out).n_chart_ == 4
 
 

@@ -16,6 +16,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ssmpc.closed_loop.estimation import ModelObserver, StateEstimator, reference_shift_matrix
 from ssmpc.closed_loop.settings import TrackingSettings, build_controller
 from ssmpc.control import MPCController
 from ssmpc.control.sqp import SolveStatus
@@ -118,6 +119,7 @@ def run_closed_loop(
     z_ref_true: np.ndarray | None = None,
     progress: bool = False,
     metadata: dict[str, Any] | None = None,
+    estimator: StateEstimator | None = None,
 ) -> ClosedLoopResult:
     """Run the loop for ``duration`` seconds on a periodic reference given on the control grid.
 
@@ -125,7 +127,11 @@ def run_closed_loop(
     :func:`reference_states`); ``z_ref_true`` is what the *true* tip should follow (defaults to
     ``z_ref``). ``controller.step(x0, x_ref)`` gets the state estimate and ``horizon + 1``
     reference states. ``true_measurement`` (a simulated plant's noise-free tip points) gives the
-    true tracking error; without it only the measured one is reported.
+    true tracking error; without it only the measured one is reported. ``estimator`` (None: the
+    model's encoder on the raw window) estimates the state at each measurement, e.g. a
+    :class:`~ssmpc.closed_loop.estimation.ModelObserver`; when it estimates an output
+    disturbance ``d``, the reference states are shifted by ``-E d`` (offset-free tracking, see
+    :func:`~ssmpc.closed_loop.estimation.reference_shift_matrix`).
     """
     if tuple(plant.measurement_names) != tuple(model.measurement_names_):
         raise ValueError(
@@ -153,6 +159,10 @@ def run_closed_loop(
     input_history = np.repeat(u[None], INPUT_HISTORY + delay, axis=0)
     discrete = controller.problem.discrete
     controller.reset()
+    if estimator is not None:
+        estimator.reset(window, input_history[:INPUT_HISTORY])
+    shift = reference_shift_matrix(model, z_ref) if getattr(estimator, "disturbance_", None) is not None else None
+    log_d = np.zeros((steps, n_ch := len(model.measurement_names_))) if shift is not None else None
 
     n_ch, n_x, n_u = len(model.measurement_names_), model.n_state_, model.n_input_
     log_meas = np.full((steps, n_ch), np.nan)
@@ -178,12 +188,22 @@ def run_closed_loop(
             window = np.vstack([window[1:], z])
         else:
             log_dropped[k] = 1.0  # hold the last valid window
-        x = model.encode(window, inputs=input_history[:INPUT_HISTORY])
+        if estimator is None:
+            x = model.encode(window, inputs=input_history[:INPUT_HISTORY])
+        elif k == 0:
+            x = estimator.state_
+        else:
+            x = estimator.update(window, input_history, z)
         for pending in input_history[INPUT_HISTORY:]:
             x = discrete.step(x, pending)  # predict over the dead time with the inputs already sent
         index = (k + delay + np.arange(horizon + 1)) % period_samples
         started = _time.perf_counter()
-        result = controller.step(x, x_ref[index])
+        targets = x_ref[index]
+        if shift is not None:
+            d = estimator.disturbance_
+            targets = targets - shift @ d
+            log_d[k] = d
+        result = controller.step(x, targets)
         solve = _time.perf_counter() - started
         u = np.asarray(result.u, float)
         if np.any(u < lower - 1e-9) or np.any(u > upper + 1e-9) or not np.all(np.isfinite(u)):
@@ -225,11 +245,13 @@ def run_closed_loop(
         + [f"x{i}" for i in range(n_x)]
         + [f"applied:{c}" for c in plant.input_names]
         + ["solve_ms", "status", "dropped"]
+        + ([f"disturbance:{c}" for c in model.measurement_names_] if log_d is not None else [])
     )
     log = Trajectory(
         time=np.arange(steps) * dt,
         measurements=np.column_stack(
             [log_meas, log_true, log_ref_true, log_ref, log_x, log_applied, log_solve, log_status, log_dropped]
+            + ([log_d] if log_d is not None else [])
         ),
         inputs=log_u,
         measurement_names=tuple(names),
@@ -269,6 +291,17 @@ def track(
     x_rest = model.encode(np.repeat(np.asarray(z0, float)[None], model.n_history_, axis=0))
     controller = build_controller(model, settings, dt, plant.input_lower, plant.input_upper, x_ref, x_rest)
     true_measurement = getattr(plant, "true_measurement", None)
+    estimator = None
+    if settings.estimator == "ekf":
+        estimator = ModelObserver(
+            model,
+            controller.problem.discrete,
+            scale=np.std(x_ref, axis=0),
+            measurement_noise_mm=settings.measurement_noise_mm,
+            process_noise=settings.process_noise,
+            disturbance=settings.disturbance,
+            disturbance_noise_mm=settings.disturbance_noise_mm,
+        )
     return run_closed_loop(
         plant,
         model,
@@ -280,6 +313,7 @@ def track(
         true_measurement=true_measurement,
         z_ref_true=z_ref_true,
         progress=progress,
+        estimator=estimator,
         metadata={
             "reference": reference.metadata.get("name", ""),
             "settings": settings.to_dict(),

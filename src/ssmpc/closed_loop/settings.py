@@ -22,7 +22,7 @@ import numpy as np
 from ssmpc.control import DiscretisationWarning, MPCController, MPCProblem
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["TrackingSettings", "build_controller", "state_weights"]
+__all__ = ["TrackingSettings", "build_controller", "state_weights", "tip_weights"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +38,23 @@ class TrackingSettings:
     substeps: int = 1
     mode: Literal["rti", "converged"] = "rti"
     compensate_latency: bool = True
+    #: tension (N, one value or one per input) the input cost ``r_weight`` pulls towards;
+    #: None: the model's rest input (``input_offset_``) or the lower bound
+    u_rest: float | tuple[float, ...] | None = None
+    #: state estimate: "encoder" (the model's encoder on the raw window) or "ekf" (an extended
+    #: Kalman filter on the model, see :mod:`ssmpc.closed_loop.estimation`)
+    estimator: Literal["encoder", "ekf"] = "encoder"
+    #: with "ekf": estimate a constant output disturbance (offset-free tracking)
+    disturbance: bool = False
+    #: "ekf" noise levels: tracker noise (mm), process noise (relative to each state's spread along
+    #: the reference, per step), disturbance random walk (mm per step)
+    measurement_noise_mm: float = 0.1
+    process_noise: float = 0.05
+    disturbance_noise_mm: float = 0.01
+    #: what the state cost weighs: "state" (the tracked model coordinates, each over its variance
+    #: along the reference; the paper) or "tip" (the decoded tip position error in mm, the same
+    #: quantity for every model: ``Q = J' J / var`` with ``J`` the decoder's Jacobian)
+    cost: Literal["state", "tip"] = "state"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and not isinstance(self.horizon, bool) and self.horizon >= 1):
@@ -52,6 +69,30 @@ class TrackingSettings:
             raise ValueError(f"`mode` must be 'rti' or 'converged'; received {self.mode!r}")
         if not (isinstance(self.substeps, int) and self.substeps >= 1):
             raise ValueError(f"`substeps` must be an integer >= 1; received {self.substeps!r}")
+        if self.cost not in ("state", "tip"):
+            raise ValueError(f"`cost` must be 'state' or 'tip'; received {self.cost!r}")
+        if self.estimator not in ("encoder", "ekf"):
+            raise ValueError(f"`estimator` must be 'encoder' or 'ekf'; received {self.estimator!r}")
+        if not isinstance(self.disturbance, bool):
+            raise ValueError(f"`disturbance` must be true or false; received {self.disturbance!r}")
+        if self.disturbance and self.estimator != "ekf":
+            raise ValueError("`disturbance`=true needs `estimator`='ekf'; received estimator='encoder'")
+        for name in ("measurement_noise_mm", "process_noise", "disturbance_noise_mm"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)):
+                raise ValueError(f"`{name}` must be a finite number >= 0; received {value!r}")
+            if value < 0 or (name == "measurement_noise_mm" and value == 0):
+                raise ValueError(f"`{name}` must be a finite number {'> 0' if name == 'measurement_noise_mm' else '>= 0'}; received {value!r}")
+        if self.u_rest is not None:
+            values = self.u_rest if isinstance(self.u_rest, list | tuple) else (self.u_rest,)
+            if not values or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
+            ):
+                raise ValueError(
+                    f"`u_rest` must be None, a finite number or a list of finite numbers; received {self.u_rest!r}"
+                )
+            if isinstance(self.u_rest, list):
+                object.__setattr__(self, "u_rest", tuple(float(v) for v in self.u_rest))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -74,6 +115,25 @@ def state_weights(model: SurrogateModel, x_ref: np.ndarray) -> np.ndarray:
     return weights / max(float(np.sum(mask)), 1.0)
 
 
+def tip_weights(model: SurrogateModel, x_ref: np.ndarray) -> np.ndarray:
+    """State weights (n_state, n_state) of the decoded tip position error: ``J' J / var``.
+
+    ``J`` is d(tip_x, tip_y, tip_z)/dx of the model's decoder at the mean reference state and
+    ``var`` the tip's variance along the reference (summed over the axes), so the cost is the
+    squared Euclidean tip error relative to the reference's spread, whatever the model.
+    """
+    from ssmpc.closed_loop.estimation import decode_jacobian
+    from ssmpc.datasets.trajectory import TIP_CHANNELS
+
+    x_ref = np.asarray(x_ref, float)
+    tip = [list(model.measurement_names_).index(c) for c in TIP_CHANNELS]
+    J = decode_jacobian(model, np.mean(x_ref, axis=0))[tip]
+    z = np.asarray(model.decode(x_ref), float)[:, tip]
+    variance = max(float(np.sum(np.var(z, axis=0))), 1e-12)
+    W = J.T @ J / variance
+    return 0.5 * (W + W.T)
+
+
 def build_controller(
     model: SurrogateModel,
     settings: TrackingSettings,
@@ -86,8 +146,15 @@ def build_controller(
     """The MPC controller of ``model`` with ``settings`` for a reference ``x_ref`` (model states)."""
     u_min, u_max = np.asarray(u_min, float), np.asarray(u_max, float)
     span2 = (u_max - u_min) ** 2
-    Q = settings.q_weight * np.diag(state_weights(model, x_ref))
-    u_rest = np.clip(np.asarray(getattr(model, "input_offset_", u_min), float), u_min, u_max)
+    if settings.cost == "tip":
+        Q = settings.q_weight * tip_weights(model, x_ref)
+    else:
+        Q = settings.q_weight * np.diag(state_weights(model, x_ref))
+    if settings.u_rest is None:
+        u_rest = np.asarray(getattr(model, "input_offset_", u_min), float)
+    else:
+        u_rest = np.broadcast_to(np.asarray(settings.u_rest, float), u_min.shape).copy()
+    u_rest = np.clip(u_rest, u_min, u_max)
     with warnings.catch_warnings():
         # the stability check warns; the caller sees the report in the controller's problem
         warnings.simplefilter("ignore", DiscretisationWarning)

@@ -166,6 +166,14 @@ class SurrogateModel(abc.ABC):
     def load_fitted(self, values: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
         """Restore the fitted state written by :meth:`fitted_arrays`."""
 
+    def fitted_config(self) -> dict[str, Any]:
+        """Hyper-parameters with every cross-validated choice replaced by the value chosen.
+
+        Refitting ``type(self)(**model.fitted_config())`` skips the search (used to compare
+        input delays quickly); models without searched hyper-parameters return ``get_config()``.
+        """
+        return self.get_config()
+
     def summary(self) -> dict[str, Any]:
         """Short JSON-serialisable description (kind, dimensions, fit figures)."""
         self._check_fitted()

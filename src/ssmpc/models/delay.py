@@ -65,12 +65,16 @@ def select_input_delay(
     if len(forced) < 2:
         raise ValueError(f"choosing an input delay needs at least 2 forced runs; received {len(forced)}")
     folds = [(forced[0::2], forced[1::2]), (forced[1::2], forced[0::2])]
+    # Hyper-parameter searches are done once (on all data, no delay) and held fixed while the
+    # delays are compared; the final model is searched again at the chosen delay.
+    first = make_model().fit(list(decays), forced)
+    fixed = type(first)(**first.fitted_config())
     scores: dict[int, float] = {}
     for steps in candidates:
         errors = []
         for train, test in folds:
             try:
-                model = fit_with_input_delay(make_model(), decays, train, int(steps))
+                model = fit_with_input_delay(type(fixed)(**fixed.get_config()), decays, train, int(steps))
                 predicted = [model.predict(t, horizon=horizon) for t in test]
                 errors.append(prediction_errors(test, predicted)["mean_error_mm"])
             except (ValueError, np.linalg.LinAlgError, FloatingPointError):

@@ -52,9 +52,16 @@ def predict_trajectory(
     restart = trajectory.n_samples if horizon is None else max(1, int(round(horizon / dt)))
     predicted = np.array(z, dtype=float)
     x = None
+    due = True
     for k in range(h - 1, trajectory.n_samples):
-        if (k - (h - 1)) % restart == 0:
-            x = model.encode(z[k - h + 1 : k + 1])
+        due = due or (k - (h - 1)) % restart == 0
+        window = z[k - h + 1 : k + 1]
+        if due and (x is None or np.all(np.isfinite(window))):
+            # a restart that falls on a dropped frame waits for the next complete window
+            if not np.all(np.isfinite(window)):
+                continue
+            x = model.encode(window)
+            due = False
         else:
             x = step.step(x, inputs[k - 1])
         predicted[k] = model.decode(x)

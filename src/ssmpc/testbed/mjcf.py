@@ -22,6 +22,9 @@ Model
 * A mocap body ``tissue`` with a thin box geom (group 3) stands ``tissue.standoff_mm`` in front
   of the tip along +x (hook for ``ssmpc.testbed.tissue`` / ``laser``).
 * Units are SI inside MuJoCo (m, kg, s, N); the plant reports mm.
+* For speed the plant integrates :func:`build_physics_model` (the same model without the cables)
+  and applies the cable forces ``-J^T T`` itself, with ``J`` from :class:`CableJacobian`
+  (equal to the full model's tendon Jacobian to rounding, ~2.5x cheaper to evaluate).
 """
 
 from __future__ import annotations
@@ -34,7 +37,15 @@ import numpy as np
 
 from ssmpc.testbed.design import Design
 
-__all__ = ["CABLE_NAMES", "CableJacobian", "ModelInfo", "build_mjcf", "build_model", "joint_stiffness"]
+__all__ = [
+    "CABLE_NAMES",
+    "CableJacobian",
+    "ModelInfo",
+    "build_mjcf",
+    "build_model",
+    "build_physics_model",
+    "joint_stiffness",
+]
 
 CABLE_NAMES = ("cable_y_pos", "cable_y_neg", "cable_z_pos", "cable_z_neg")
 _CABLE_ANGLES = (0.0, 180.0, 90.0, 270.0)  # deg about +x, measured from +y towards +z
@@ -81,15 +92,17 @@ def _f(*values: float) -> str:
     return " ".join(f"{v:.9g}" for v in values)
 
 
-def build_mjcf(
-    design: Design, gravity: tuple[float, float, float] | None = None, cables: bool = True
-) -> str:
+def _exact(*values: float) -> str:
+    return " ".join(f"{v:.17g}" for v in values)
+
+
+def build_mjcf(design: Design, gravity: tuple[float, float, float] | None = None, cables: bool = True) -> str:
     """The MJCF XML text of ``design`` (``gravity`` overrides the design's mounting).
 
-    ``cables=False`` leaves out the spatial tendons and their motors (the via sites stay): the
-    plant integrates this lighter model and applies the cable forces itself (see
-    :class:`~ssmpc.testbed.plant.TestbedPlant`); bodies, joints, sites and their indices are
-    the same in both models.
+    ``cables=False`` leaves out the cables (via sites, spatial tendons, motors): the plant
+    integrates this lighter model and applies the cable forces itself (see
+    :mod:`ssmpc.testbed.plant`); bodies, joints, geoms and their indices are the same in both
+    models, the remaining sites keep their names.
     """
     g = design.geometry
     n = g.notch_count
@@ -156,7 +169,7 @@ def build_mjcf(
         f'size="{r_out:.9g}" '
         f'material="body" density="{rho_geom:.9g}"/>',
     ]
-    for c, cable in enumerate(CABLE_NAMES):
+    for c, cable in enumerate(CABLE_NAMES if cables else ()):
         lines.append("      " + cable_site(f"{cable}_s0", 0.0, -0.004, c))
     indent = "      "
     for i in range(n):
@@ -174,7 +187,7 @@ def build_mjcf(
             f'size="{r_out:.9g}" '
             f'material="body" density="{rho_geom:.9g}"/>'
         )
-        for c, cable in enumerate(CABLE_NAMES):
+        for c, cable in enumerate(CABLE_NAMES if cables else ()):
             lines.append(f"{indent}  " + cable_site(f"{cable}_s{i + 1}", x_joint, seg / 2, c))
         indent += "  "
     # Top cap with payload, fibre tip, sensor (child of the last link, no joint: rigid).
@@ -196,7 +209,7 @@ def build_mjcf(
         f'{indent}  <site name="aurora" pos="{cap_len - g.feature_spacing_mm * 5e-4:.9g} 0 0" '
         'size="0.0006"/>',
     ]
-    for c, cable in enumerate(CABLE_NAMES):
+    for c, cable in enumerate(CABLE_NAMES if cables else ()):
         lines.append(f"{indent}  " + cable_site(f"{cable}_s{n + 1}", length, cap_len / 2, c))
     lines.append(f"{indent}</body>")
     for _ in range(n + 1):
@@ -257,6 +270,26 @@ def build_model(
     return model, info
 
 
+def _compile_aside(xml: str) -> mujoco.MjModel:
+    """Compile MJCF text through ``MjSpec``, leaving MuJoCo's "last loaded XML" (which
+    ``mj_saveLastXML`` writes back into, e.g. for rendering) to the full model."""
+    return mujoco.MjSpec.from_string(xml).compile()
+
+
+def build_physics_model(design: Design, gravity: tuple[float, float, float] | None = None) -> mujoco.MjModel:
+    """The cable-free model the plant integrates (``build_mjcf(..., cables=False)``, compiled aside).
+
+    Without actuators and tendons the only velocity derivative ``implicitfast`` treats implicitly
+    is the diagonal joint damping, which is what ``Euler`` (with its default ``eulerdamp``) does:
+    the two give bit-identical steps here (tested), and ``Euler`` skips the derivative pass
+    (~4 % of a step). The design's other integrators are kept.
+    """
+    model = _compile_aside(build_mjcf(design, gravity, cables=False))
+    if model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST and model.nu == model.ntendon == 0:
+        model.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    return model
+
+
 class CableJacobian:
     """Jacobian ``dL/dq`` (4, nv) of the cable lengths of a full model, cheaply.
 
@@ -265,7 +298,8 @@ class CableJacobian:
     the full chain still walks every ancestor of every segment (~half of a physics step here),
     so the Jacobian is evaluated on a light model holding each jointed segment once: one
     world-fixed parent frame per joint group, its child body with copies of the joints and the
-    two sites, one two-site spatial tendon per cable and joint group (about 5x cheaper). Segments
+    two sites, one two-site spatial tendon per cable and joint group (``mj_tendon`` ~4x, the
+    whole evaluation with kinematics ~2.5x cheaper than ``mj_tendon`` on the full model). Segments
     within one body or into a rigid child have constant length and no Jacobian. Tendons of any
     other layout (wrapping geoms, sites skipping a jointed body) fall back to ``mj_tendon`` on a
     copy of the full model's data.
@@ -295,7 +329,7 @@ class CableJacobian:
             self._entries = np.array(entries, dtype=int)
             self._view = False
             return
-        self.model = mujoco.MjModel.from_xml_string(xml)
+        self.model = _compile_aside(xml)
         self._data = mujoco.MjData(self.model)
         self._segments = True
         rows, cols, entries = [], [], []
@@ -331,33 +365,50 @@ class CableJacobian:
             sites = model.wrap_objid[adr : adr + num]
             for a, b in zip(sites[:-1], sites[1:], strict=True):
                 body_a, body_b = model.site_bodyid[a], model.site_bodyid[b]
-                if body_a == body_b or (model.body_parentid[body_b] == body_a and model.body_jntnum[body_b] == 0):
+                if body_a == body_b or (
+                    model.body_parentid[body_b] == body_a and model.body_jntnum[body_b] == 0
+                ):
                     continue  # rigidly connected: constant length
-                if model.body_parentid[body_b] != body_a or model.body_dofnum[body_b] != model.body_jntnum[body_b]:
+                if (
+                    model.body_parentid[body_b] != body_a
+                    or model.body_dofnum[body_b] != model.body_jntnum[body_b]
+                ):
                     raise NotImplementedError  # skips a body, runs backwards, or crosses a ball/free joint
-                joints = range(model.body_jntadr[body_b], model.body_jntadr[body_b] + model.body_jntnum[body_b])
+                joints = range(
+                    model.body_jntadr[body_b], model.body_jntadr[body_b] + model.body_jntnum[body_b]
+                )
                 if any(int(model.jnt_type[j]) not in kinds for j in joints):
                     raise NotImplementedError
                 segments.setdefault(int(body_b), []).append((row, int(a), int(b)))
         lines = ['<mujoco model="cable_segments">', '  <compiler angle="radian"/>', "  <worldbody>"]
         qpos_index, dofs, tendon_rows, tendon_lines = [], [], [], []
         for body in sorted(segments):
-            lines.append(f'    <body pos="{_f(*model.body_pos[body])}" quat="{_f(*model.body_quat[body])}">')
+            lines.append(
+                f'    <body pos="{_exact(*model.body_pos[body])}" quat="{_exact(*model.body_quat[body])}">'
+            )
             lines.append('      <inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>')
             for joint in range(model.body_jntadr[body], model.body_jntadr[body] + model.body_jntnum[body]):
                 adr = model.jnt_qposadr[joint]
+                kind, pos, axis = (
+                    kinds[int(model.jnt_type[joint])],
+                    model.jnt_pos[joint],
+                    model.jnt_axis[joint],
+                )
                 lines.append(
-                    f'      <joint type="{kinds[int(model.jnt_type[joint])]}" pos="{_f(*model.jnt_pos[joint])}" '
-                    f'axis="{_f(*model.jnt_axis[joint])}" ref="{model.qpos0[adr]:.17g}"/>'
+                    f'      <joint type="{kind}" pos="{_exact(*pos)}" axis="{_exact(*axis)}" '
+                    f'ref="{model.qpos0[adr]:.17g}"/>'
                 )
                 qpos_index.append(adr)
                 dofs.append(model.jnt_dofadr[joint])
-            for row, a, b in segments[body]:
-                lines.append(f'      <site name="b{row}_{body}" pos="{_f(*model.site_pos[b])}"/>')
+            for row, _, b in segments[body]:
+                lines.append(f'      <site name="b{row}_{body}" pos="{_exact(*model.site_pos[b])}"/>')
                 tendon_lines.append((row, body))
             lines.append("    </body>")
             # The parent's sites sit in the world: the parent frame is the world frame here.
-            lines += [f'    <site name="a{row}_{body}" pos="{_f(*model.site_pos[a])}"/>' for row, a, _ in segments[body]]
+            lines += [
+                f'    <site name="a{row}_{body}" pos="{_exact(*model.site_pos[a])}"/>'
+                for row, a, _ in segments[body]
+            ]
         if not segments:
             raise NotImplementedError
         # Tendons ordered by cable, then along the cable: ten_J is then the dense Jacobian row by row.

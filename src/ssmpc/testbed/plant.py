@@ -8,22 +8,23 @@ Nonlinearity beyond MuJoCo's large-rotation geometry is added in Python between 
 (every ``simulation.nonlinear_update_steps`` steps): the hardening of the notches as their gaps
 close (``qfrc_applied`` on the bending hinges) and the cable friction in the channels (the
 transmitted tension is lowered while a cable is pulled in and raised while it pays out,
-``cable_friction_n * tanh(v / 2 mm/s)``).
+``cable_friction_n * tanh(v / 10 mm/s)``).
 
 Speed (one core, >= 20x real time): ``mj_tendon`` on the four 15-site cables costs about half of
 a MuJoCo step, because every cable segment's Jacobian walks all of the segment's ancestors. The
 plant therefore integrates a copy of the model without the cables and their motors
-(``build_mjcf(..., cables=False)``; same bodies, joints, sites and indices) and applies the
-cable forces itself, exactly as the motors did: ``qfrc = -J^T T`` with the tendon Jacobian
-``J`` from :class:`~ssmpc.testbed.mjcf.CableJacobian` (the jointed cable segments alone, equal
-to the full model's ``ten_J`` to rounding), once per update interval, where the tensions,
-friction and stiffening are updated anyway, evaluated at the interval's mean substep
-(``qpos + (n - 1) / 2 * dt * qvel``: the moment arms then match per-substep ones to second
-order). :attr:`TestbedPlant.model` / :attr:`TestbedPlant.data` stay the full model (cables,
-motors, tendon paths for rendering, ``actuator_force``), brought to the physics state after
-every ``reset`` and ``step``. Tip poses are read from the physics data after each interval as
-before (the kinematics of its last substep's start). Trajectories agree with the one-model
-plant to ~1e-3 mm (``benchmarks/check_testbed_equivalence.py``).
+(:func:`~ssmpc.testbed.mjcf.build_physics_model`; same bodies and joints) and applies the
+cable forces itself as the motors did, ``qfrc = -J^T T``, with the cable Jacobian ``J`` from
+:class:`~ssmpc.testbed.mjcf.CableJacobian` (the jointed cable segments alone; equal to the full
+model's ``ten_J`` to rounding). ``J`` is evaluated once every ``_JACOBIAN_INTERVAL`` (2) update
+intervals, at their mean substep (``qpos + (2 n - 1) / 2 * dt * qvel`` for ``n`` steps per
+interval: the moment arms then match per-substep ones to second order). Tensions, friction and
+stiffening are updated per interval exactly as before. :attr:`TestbedPlant.model` /
+:attr:`TestbedPlant.data` stay the full model (cables, motors, tendon paths for rendering,
+``actuator_force``), brought to the physics state after every ``reset`` and ``step``. Tip poses
+are read from the physics data after each interval as before (the kinematics of its last
+substep's start). Tip trajectories agree with the one-model plant to ~1-3e-3 mm (tracker noise:
+0.1 mm; ``benchmarks/check_testbed_equivalence.py``, ``tests/test_testbed_speed.py``).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import numpy as np
 
 from ssmpc.testbed.actuation import INPUT_NAMES, LeadScrewActuation
 from ssmpc.testbed.design import Design, design_to_toml, resolve_design
-from ssmpc.testbed.mjcf import CableJacobian, build_mjcf, build_model
+from ssmpc.testbed.mjcf import CableJacobian, build_model, build_physics_model
 from ssmpc.testbed.sensor import MEASUREMENT_NAMES, AuroraTracker
 
 __all__ = ["TestbedPlant", "INPUT_NAMES", "MEASUREMENT_NAMES"]
@@ -66,7 +67,9 @@ class TestbedPlant:
     applied_tensions : load-cell reading (N, with noise) of the tension applied in the last step.
     model, data : the MuJoCo model and data (for the laser, the tissue and rendering), in step
         with the physics after every ``reset`` and ``step`` (the physics itself runs on a
-        cable-free copy: edit the design, not ``model``, to change the physics).
+        cable-free copy: edit the design, not ``model``, to change the physics). ``qpos``,
+        ``qvel``, ``ctrl``, ``qfrc_applied`` and the kinematics are updated at once; tendon
+        paths, ``actuator_force`` and the velocity stage when ``data`` is next read.
     tracker : the simulated Aurora (:class:`~ssmpc.testbed.sensor.AuroraTracker`, ``get_frame()``).
     actuation : the lead-screw tension loop (:class:`~ssmpc.testbed.actuation.LeadScrewActuation`).
     tissue_home_mm : nominal centre of the tissue box, ``tissue.standoff_mm`` in front of the
@@ -92,14 +95,24 @@ class TestbedPlant:
         if len(self.gravity) != 3 or not all(np.isfinite(self.gravity)):
             raise ValueError(f"`gravity` must be 3 finite numbers (m/s^2); received {gravity!r}")
         self.model, self._info = build_model(self.design, self.gravity)
-        self.data = mujoco.MjData(self.model)
+        self._data = mujoco.MjData(self.model)
+        self._view_stale = False
         # The physics runs on the same model without the cables (see the module notes).
-        self._physics_model = mujoco.MjModel.from_xml_string(build_mjcf(self.design, self.gravity, cables=False))
+        self._physics_model = build_physics_model(self.design, self.gravity)
         self._physics = mujoco.MjData(self._physics_model)
-        if (self._physics_model.nv, self._physics_model.nsite) != (self.model.nv, self.model.nsite):
+        # Views of the physics state (MjData's buffers live as long as the data).
+        self._qpos, self._qvel = self._physics.qpos, self._physics.qvel
+        self._qfrc_applied = self._physics.qfrc_applied
+        if (self._physics_model.nv, self._physics_model.nbody) != (self.model.nv, self.model.nbody):
             raise RuntimeError("the cable-free physics model does not match the full model")
+        self._physics_fibre_site = mujoco.mj_name2id(
+            self._physics_model, mujoco.mjtObj.mjOBJ_SITE, "fibre_tip"
+        )
+        self._tip_xpos = self._physics.site_xpos[self._physics_fibre_site]  # views, (3,) and (9,)
+        self._tip_xmat = self._physics.site_xmat[self._physics_fibre_site]
         self._cables = CableJacobian(self.model, self._info.tendons)
         self._jacobian = self._cables.matrix
+        self._friction_jacobian = np.zeros_like(self._jacobian)
         self._jacobian_age = 0
         self._max_force = self.model.actuator_forcerange[self._info.actuators, 1].copy()
         self._tension = np.zeros(4)
@@ -118,6 +131,10 @@ class TestbedPlant:
         # their mean substep (see the module notes).
         self._lead = 0.5 * (_JACOBIAN_INTERVAL * self._chunk - 1) * sim.timestep_s
         self._friction = self.design.damping.cable_friction_n
+        # The motors clamp to [0, top]; skip a clamp that cannot bind (tension in [pretension, max]
+        # +- friction).
+        self._clamp_low = self._friction > act.pretension_n
+        self._clamp_high = act.max_tension_n + self._friction > self._max_force.min()
         self._sensor_noise_mm = sensor_noise_mm
         self._bend_qpos = np.array(
             [self.model.jnt_qposadr[self.model.dof_jntid[d]] for d in self._info.bend_dofs]
@@ -126,7 +143,11 @@ class TestbedPlant:
         # all dofs (c = 0 off the bending hinges) when qpos and dofs share addresses (hinges only).
         stiff = self.design.stiffness
         self._stiffening_power = stiff.stiffening_exponent - 1
-        coef = -stiff.stiffening_gain * self._info.bend_stiffness / self._info.closing_angle**self._stiffening_power
+        coef = (
+            -stiff.stiffening_gain
+            * self._info.bend_stiffness
+            / self._info.closing_angle**self._stiffening_power
+        )
         self._stiffening_all_dofs = self.model.nq == self.model.nv and np.array_equal(
             self._bend_qpos, self._info.bend_dofs
         )
@@ -173,28 +194,29 @@ class TestbedPlant:
             self.design.sensor, sensor_rng, self.design.geometry.feature_spacing_mm, self._sensor_noise_mm
         )
         qpos, qvel = self._rest_state()
-        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_resetData(self.model, self._data)
         mujoco.mj_resetData(self._physics_model, self._physics)
-        for data in (self.data, self._physics):
+        for data in (self._data, self._physics):
             data.qpos[:] = qpos
             data.qvel[:] = qvel
         self._set_ctrl(self.input_lower)
         self._tension = self.input_lower.copy()
         self._stiffening = np.zeros(self.model.nv)
         self._jacobian_age = 0
-        mujoco.mj_kinematics(self.model, self.data)
-        rest_tip = self.data.site_xpos[self._info.fibre_site].copy()
+        mujoco.mj_kinematics(self.model, self._data)
+        rest_tip = self._data.site_xpos[self._info.fibre_site].copy()
         half = self.design.tissue.size_mm[0] * 5e-4
         # Nominal tissue pose: facing the resting tip, ``tissue.standoff_mm`` in front of it along +x.
         self.tissue_home_mm = (
             rest_tip + np.array([self.design.tissue.standoff_mm * 1e-3 + half, 0, 0])
         ) * 1e3
-        self.data.mocap_pos[self._info.tissue_mocap] = self.tissue_home_mm * 1e-3
-        self.data.mocap_quat[self._info.tissue_mocap] = (1.0, 0.0, 0.0, 0.0)
-        mujoco.mj_forward(self.model, self.data)
+        self._data.mocap_pos[self._info.tissue_mocap] = self.tissue_home_mm * 1e-3
+        self._data.mocap_quat[self._info.tissue_mocap] = (1.0, 0.0, 0.0, 0.0)
+        mujoco.mj_forward(self.model, self._data)
         mujoco.mj_forward(self._physics_model, self._physics)
+        self._view_stale = False
         self.time = 0.0
-        self.data.time = 0.0
+        self._data.time = 0.0
         self._physics.time = 0.0
         self._command = self.input_lower.copy()
         position, rotation = self._tip_pose()
@@ -205,7 +227,7 @@ class TestbedPlant:
 
     # -------------------------------------------------------------- physics
     def _set_ctrl(self, tension: np.ndarray) -> None:
-        self.data.ctrl[self._info.actuators] = tension
+        self._data.ctrl[self._info.actuators] = tension
 
     def _set_damping(self, damping: np.ndarray) -> None:
         self._physics_model.dof_damping[:] = damping
@@ -237,56 +259,67 @@ class TestbedPlant:
 
     def _apply_and_step(self, tension: np.ndarray) -> None:
         """Apply the cable tensions (N, before friction) and the stiffening; integrate one interval."""
-        model, data = self._physics_model, self._physics
+        qpos, qvel = self._qpos, self._qvel
         if self._jacobian_age == 0:
             # Cable Jacobian dL/dq at the mean substep of the next intervals (see the module notes).
-            self._jacobian = self._cables.jacobian(data.qpos, data.qvel, self._lead)
+            self._jacobian = self._cables.jacobian(qpos, qvel, self._lead)
+            np.multiply(self._jacobian, 1.0 / _FRICTION_SPEED, out=self._friction_jacobian)
         self._jacobian_age = (self._jacobian_age + 1) % _JACOBIAN_INTERVAL
-        jacobian = self._jacobian
         if self._friction > 0:
             # Coulomb friction opposing each cable's sliding, smoothed below 10 mm/s: the tension
             # reaching the body rises while a cable pays out and drops while it is pulled in.
             # (Explicit, cheap; a MuJoCo tendon damping or frictionloss would cost 20-30 % of a step.)
-            speed = np.dot(jacobian, data.qvel, out=self._speed)
-            speed *= 1.0 / _FRICTION_SPEED
-            np.tanh(speed, out=speed)
-            speed *= self._friction
-            tension = speed + tension
+            friction = np.dot(self._friction_jacobian, qvel, out=self._speed)  # speed / (10 mm/s)
+            np.tanh(friction, out=friction)
+            friction *= self._friction
+            tension = friction + tension
         else:
             tension = np.array(tension, dtype=float)
         # The motors (gear -1, ctrl and force range [0, top]): cables pull, never push; -J^T T.
-        np.maximum(tension, 0.0, out=tension)
-        np.minimum(tension, self._max_force, out=tension)
+        if self._clamp_low:
+            np.maximum(tension, 0.0, out=tension)
+        if self._clamp_high:
+            np.minimum(tension, self._max_force, out=tension)
         self._tension = tension
-        cables = np.dot(tension, jacobian, out=self._qfrc)
+        cables = np.dot(tension, self._jacobian, out=self._qfrc)
         if self.design.stiffness.stiffening_gain > 0:
-            self._stiffening = self._stiffening_forces(data.qpos)
-            np.subtract(self._stiffening, cables, out=data.qfrc_applied)
+            self._stiffening = self._stiffening_forces(qpos)
+            np.subtract(self._stiffening, cables, out=self._qfrc_applied)
         else:
-            np.negative(cables, out=data.qfrc_applied)
-        mujoco.mj_step(model, data, nstep=self._chunk)
+            np.negative(cables, out=self._qfrc_applied)
+        mujoco.mj_step(self._physics_model, self._physics, nstep=self._chunk)
 
     def _sync_view(self) -> None:
-        """Bring :attr:`data` (the full model) to the physics state: positions, tendon paths,
-        velocities, the motors' controls and forces, the stiffening in ``qfrc_applied``."""
-        model, data, physics = self.model, self.data, self._physics
+        """Bring :attr:`data` (the full model) to the physics state: time, positions, velocities,
+        kinematics, the motors' controls and the stiffening in ``qfrc_applied`` now; tendon paths,
+        ``actuator_force`` and velocity-stage quantities when :attr:`data` is next read."""
+        model, data, physics = self.model, self._data, self._physics
         data.time = physics.time
         data.qpos[:] = physics.qpos
         data.qvel[:] = physics.qvel
         data.qfrc_applied[:] = self._stiffening
         self._set_ctrl(self._tension)
-        for stage in (
-            mujoco.mj_kinematics,
-            mujoco.mj_comPos,
-            mujoco.mj_tendon,
-            mujoco.mj_transmission,
-            mujoco.mj_fwdVelocity,
-            mujoco.mj_fwdActuation,
-        ):
-            stage(model, data)
+        mujoco.mj_kinematics(model, data)
+        self._view_stale = True
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The full model's ``MjData`` in step with the physics (see the class notes)."""
+        if self._view_stale:
+            model, data = self.model, self._data
+            for stage in (
+                mujoco.mj_comPos,
+                mujoco.mj_tendon,
+                mujoco.mj_transmission,
+                mujoco.mj_fwdVelocity,
+                mujoco.mj_fwdActuation,
+            ):
+                stage(model, data)
+            self._view_stale = False
+        return self._data
 
     def _tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        site = self._info.fibre_site
+        site = self._physics_fibre_site
         return self._physics.site_xpos[site] * 1e3, self._physics.site_xmat[site].reshape(3, 3).copy()
 
     def _check_command(self, tensions: np.ndarray) -> np.ndarray:
@@ -312,11 +345,15 @@ class TestbedPlant:
         chunks = self._chunks_per_sample
         start = self.time
         schedule = self.actuation.advance_many(command, self._chunk_duration, chunks)
-        record, site, period = self.tracker.record, self._info.fibre_site, self.sample_period
-        xpos, xmat = self._physics.site_xpos, self._physics.site_xmat
+        xpos, xmat, period = self._tip_xpos, self._tip_xmat, self.sample_period
+        positions, rotations = np.empty((chunks, 3)), np.empty((chunks, 9))
         for k in range(chunks):
             self._apply_and_step(schedule[k])
-            record(start + (k + 1) * period / chunks, xpos[site] * 1e3, xmat[site].reshape(3, 3).copy())
+            positions[k] = xpos
+            rotations[k] = xmat
+        positions *= 1e3
+        times = [start + (k + 1) * period / chunks for k in range(chunks)]
+        self.tracker.record_many(times, positions, rotations.reshape(chunks, 3, 3))
         self._sync_view()
         self.time = start + self.sample_period
         self.applied_tensions = self.actuation.read_load_cells()

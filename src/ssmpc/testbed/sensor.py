@@ -61,6 +61,13 @@ class AuroraTracker:
         while len(self._history) > 2 and self._history[1][0] < time - self._history_s:
             self._history.popleft()
 
+    def record_many(self, times: list[float], positions: np.ndarray, rotations: np.ndarray) -> None:
+        """:meth:`record` for several increasing times at once: positions (n, 3) mm, rotations (n, 3, 3)."""
+        self._history.extend(zip([float(t) for t in times], positions, rotations, strict=True))
+        newest = self._history[-1][0]
+        while len(self._history) > 2 and self._history[1][0] < newest - self._history_s:
+            self._history.popleft()
+
     def _true_pose(self, time: float) -> tuple[np.ndarray, np.ndarray]:
         if not self._history:
             raise RuntimeError("the tracker has no pose history; reset the plant first")

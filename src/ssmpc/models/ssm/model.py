@@ -807,6 +807,16 @@ class SSMModel(SurrogateModel):
         a = -(self._dynamics_lib.transform(xs) @ self.dynamics_coefficients_.T) @ self._control_pinv.T
         return np.concatenate([chart, a], axis=-1)
 
+    def fitted_config(self) -> dict[str, Any]:
+        """The configuration with the cross-validated choices (n, order, alpha, lag) fixed."""
+        self._check_fitted()
+        return self.get_config() | {
+            "n_state": int(self.n_chart_),
+            "order": int(self.order_),
+            "alpha": float(self.alpha_),
+            "input_lag": float(self.input_lag_),
+        }
+
     def tracking_mask(self) -> np.ndarray:
         """The chart coordinates; the input-lag states (if any) are not part of the pose."""
         self._check_fitted()

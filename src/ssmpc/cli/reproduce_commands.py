@@ -1,0 +1,141 @@
+"""``ssmpc reproduce``: the paper end to end on the testbed -> DIR/results.json, report.md/html, figures."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from ssmpc.cli.common import print_json
+
+__all__ = ["register", "run_reproduce_command", "summary_table"]
+
+#: Keys ``ssmpc reproduce --json`` prints.
+JSON_KEYS = (
+    "out",
+    "results",
+    "report_md",
+    "report_html",
+    "wall_time_s",
+    "tasks_ran",
+    "tasks_skipped",
+    "overall",
+    "laser_spot",
+    "prediction",
+    "timing",
+    "goals",
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "reproduce",
+        help="reproduce the paper on the testbed: data, models, tuning, tracking, laser spot, report",
+        description=(
+            "For each design: collect the Step 1/Step 3 data, fit the SSM, Koopman and constant-curvature "
+            "models, tune the three MPC controllers by one procedure, track the evaluation references and "
+            "the laser-spot task; write DIR/results.json, DIR/report.md, DIR/report.html and PNG figures. "
+            "Finished tasks are cached in DIR/cache: a rerun skips them."
+        ),
+    )
+    parser.add_argument("--out", required=True, metavar="DIR", help="output directory (also the cache)")
+    parser.add_argument(
+        "--quick", action="store_true", help="CI size: one design, one reference, short runs (about a minute)"
+    )
+    parser.add_argument(
+        "--designs",
+        nargs="+",
+        default=None,
+        metavar="DESIGN",
+        help="design names or TOML files (default: all three shipped designs; --quick: diamond_70A)",
+    )
+    parser.add_argument(
+        "--references",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="evaluation references (default: circle/figure8 at 2, 4, 8 s; --quick: circle_2s)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    parser.add_argument("--jobs", type=int, default=1, metavar="J", help="worker processes (default 1)")
+    parser.add_argument("--no-report", action="store_true", help="results.json only, no report or figures")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    parser.set_defaults(handler=run_reproduce_command)
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+def summary_table(results: dict[str, Any]) -> str:
+    """The comparison table as plain text (what the command prints)."""
+    lines = [
+        f"{'design':<17} {'controller':<8} {'mean mm':>8} {'paper mm':>8} {'p95 mm':>8} {'solve ms':>8} "
+        f"{'spot mm':>8}"
+    ]
+    for design, controllers in results["overall"].items():
+        for controller, v in controllers.items():
+            spot = results["laser_spot"].get(design, {}).get(controller, {})
+            lines.append(
+                f"{design:<17} {controller:<8} {_fmt(v['mean_error_mm']):>8} "
+                f"{_fmt(v['paper_mean_error_mm'], 2):>8} {_fmt(v['p95_error_mm']):>8} "
+                f"{_fmt(v['solve_ms_median'], 2):>8} {_fmt(spot.get('mean_error_mm')):>8}"
+            )
+    return "\n".join(lines)
+
+
+def run_reproduce_command(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from ssmpc.results.reproduce import ReproduceConfig, run_reproduce
+
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be an integer >= 1; received {args.jobs}")
+    if args.seed < 0:
+        raise ValueError(f"--seed must be an integer >= 0; received {args.seed}")
+    changes: dict[str, Any] = {"seed": args.seed}
+    if args.designs is not None:
+        changes["designs"] = tuple(args.designs)
+    if args.references is not None:
+        changes["references"] = tuple(args.references)
+    config = ReproduceConfig.quick(**changes) if args.quick else ReproduceConfig(**changes)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out must be a directory; received {args.out!r}, an existing file")
+    results = run_reproduce(
+        config, out, jobs=args.jobs, progress=not (args.no_progress or args.json), report=not args.no_report
+    )
+    report = results.get("report", {})
+    summary = {
+        "out": str(out),
+        "results": str(out / "results.json"),
+        "report_md": report.get("markdown"),
+        "report_html": report.get("html"),
+        "wall_time_s": results["wall_time_s"],
+        "tasks_ran": results["run"]["tasks_ran"],
+        "tasks_skipped": results["run"]["tasks_skipped"],
+        "overall": results["overall"],
+        "laser_spot": results["laser_spot"],
+        "prediction": results["prediction"],
+        "timing": results["timing"],
+        "goals": results["goals"],
+    }
+    if args.json:
+        print_json(summary)
+        return 0
+    print(summary_table(results))
+    for goal in results["goals"]:
+        print(
+            f"goal: {goal['goal']}: {_fmt(goal['measured_mm'])} mm -> {'met' if goal['met'] else 'NOT met'}"
+        )
+    print(
+        f"{len(summary['tasks_ran'])} task(s) run, {len(summary['tasks_skipped'])} from the cache, "
+        f"{results['wall_time_s']:.1f} s"
+    )
+    print(f"results: {summary['results']}")
+    if report:
+        print(f"report: {report['html']} and {report['markdown']}")
+    return 0

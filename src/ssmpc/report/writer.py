@@ -1,0 +1,525 @@
+"""report.md and report.html of ``ssmpc reproduce``: tables, PNG figures and a discussion from the numbers.
+
+The report is a list of blocks (heading, paragraph, table, image) rendered twice, as Markdown and as
+a self-contained HTML page that references the PNGs in ``DIR/figures/`` by relative path.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from matplotlib.figure import Figure
+
+from ssmpc.datasets import atomic_path
+from ssmpc.results.schema import PAPER
+
+__all__ = ["discussion", "report_blocks", "render_html", "render_markdown", "write_figures", "write_report"]
+
+Block = tuple[Any, ...]
+
+
+def _mm(value: Any, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    return f"{value:.{digits}f}"
+
+
+def _first(mapping: Mapping[str, Any]) -> str | None:
+    return next(iter(mapping), None)
+
+
+# --------------------------------------------------------------------------- figures
+def _exists(path: Any) -> bool:
+    return bool(path) and Path(path).exists()
+
+
+def write_figures(
+    results: Mapping[str, Any], out_dir: str | os.PathLike[str], render: bool = True
+) -> dict[str, Path]:
+    """Write every figure the results allow to ``DIR/figures``; ``{name: path}``.
+
+    A figure whose data files are missing is skipped; ``render=False`` skips the MuJoCo picture.
+    """
+    from ssmpc.datasets import read_trajectories
+    from ssmpc.report.figures import (
+        CONTROLLER_COLOURS,
+        plot_error_bars,
+        plot_spot_errors,
+        plot_tracking_error,
+        plot_tracking_path,
+        save_png,
+    )
+
+    out = Path(out_dir)
+    folder = out / "figures"
+    folder.mkdir(parents=True, exist_ok=True)
+    written: dict[str, Path] = {}
+    overall = results.get("overall", {})
+    if overall:
+        fig, _ = plot_error_bars(overall)
+        written["comparison"] = save_png(fig, folder / "comparison.png")
+    models_info = results.get("models", {})
+    references = list(results.get("config", {}).get("references", []))
+    shown = "figure8_4s" if "figure8_4s" in references else (references[0] if references else None)
+    logs: dict[str, dict[str, Any]] = {}
+    for design, controllers in models_info.items():
+        logs[design] = {}
+        for controller, info in controllers.items():
+            path = info.get("files", {}).get("tracking")
+            if _exists(path):
+                by_name = {t.metadata.get("name"): t for t in read_trajectories(path)}
+                if shown in by_name:
+                    logs[design][controller] = by_name[shown]
+    default = _first(models_info)
+    # Fig. 3 row 1: tracking per controller on the default design
+    if default and logs.get(default):
+        row = logs[default]
+        fig = Figure(figsize=(4.0 * len(row), 4.2), layout="constrained")
+        axes = fig.subplots(1, len(row), squeeze=False)[0]
+        for axis, (controller, log) in zip(axes, row.items(), strict=True):
+            plot_tracking_path(log, controller, CONTROLLER_COLOURS.get(controller), ax=axis)
+        fig.suptitle(f"Fig. 3 (row 1): tracking of {shown} on {default}")
+        written["fig3_tracking"] = save_png(fig, folder / "fig3_tracking.png")
+        fig, _ = plot_tracking_error(row)
+        fig.axes[0].set_title(f"true-tip error over time, {shown} on {default}")
+        written["tracking_error"] = save_png(fig, folder / "tracking_error.png")
+    # Fig. 3 row 2: open-loop prediction comparison on held-out runs
+    data = results.get("data", {})
+    heldout = data.get(default, {}).get("files", {}).get("heldout") if default else None
+    model_files = {c: i.get("files", {}).get("model") for c, i in models_info.get(default, {}).items()}
+    if _exists(heldout) and model_files and all(_exists(p) for p in model_files.values()):
+        from ssmpc.models import load_model
+        from ssmpc.models.comparison import plot_prediction_comparison
+        from ssmpc.results.assemble import prediction_comparison
+
+        models = {c: load_model(p) for c, p in model_files.items()}
+        comparison = prediction_comparison(models, heldout)
+        fig, axes = plot_prediction_comparison(comparison, channels=("tip_y", "tip_z"))
+        fig.suptitle(f"Fig. 3 (row 2): open-loop prediction of a held-out forced run, {default}")
+        written["fig3_prediction"] = save_png(fig, folder / "fig3_prediction.png")
+    # Fig. 4: learned submanifold and SSM-MPC tracking per design
+    for design, controllers in models_info.items():
+        info = controllers.get("SSM-MPC")
+        decays_path = data.get(design, {}).get("files", {}).get("decays")
+        if not info or not _exists(decays_path) or not _exists(info.get("files", {}).get("model")):
+            continue
+        from ssmpc.models import load_model
+        from ssmpc.models.ssm.plots import plot_manifold
+
+        model = load_model(info["files"]["model"])
+        fig = Figure(figsize=(10.0, 4.4), layout="constrained")
+        left = fig.add_subplot(1, 2, 1, projection="3d")
+        plot_manifold(model, read_trajectories(decays_path), ax=left)
+        left.set_title(f"learned submanifold (tip_z), {design}", fontsize="medium")
+        right = fig.add_subplot(1, 2, 2)
+        if "SSM-MPC" in logs.get(design, {}):
+            plot_tracking_path(logs[design]["SSM-MPC"], "SSM-MPC", CONTROLLER_COLOURS["SSM-MPC"], ax=right)
+        fig.suptitle(f"Fig. 4: {design}")
+        written[f"fig4_{design}"] = save_png(fig, folder / f"fig4_{design}.png")
+    # the laser-spot task
+    series = {}
+    for controller, v in results.get("laser_spot", {}).get(default, {}).items():
+        path = v.get("series_file")
+        if _exists(path):
+            series[controller] = json.loads(Path(path).read_text(encoding="utf-8"))
+    if series:
+        fig, ax = plot_spot_errors(series)
+        ax.set_title(f"laser spot on the moving tumour point, {default}")
+        written["laser_spot"] = save_png(fig, folder / "laser_spot.png")
+    # a picture of the manipulator and the laser spot
+    if default and render:
+        written.update(_manipulator_picture(results, default, folder))
+    return written
+
+
+def _manipulator_picture(results: Mapping[str, Any], design: str, folder: Path) -> dict[str, Path]:
+    from ssmpc.testbed import TestbedPlant
+    from ssmpc.testbed.render import render_png
+
+    sources = results.get("config", {}).get("designs", [design])
+    source = next((s for s in sources if Path(s).stem == design or s == design), design)
+    try:
+        plant = TestbedPlant(source, seed=0)
+        plant.reset(seed=0)
+        path = render_png(plant, folder / "manipulator.png")
+    except Exception:  # rendering is optional: the report says the picture is missing
+        return {}
+    return {"manipulator": path}
+
+
+# --------------------------------------------------------------------------- discussion
+def discussion(results: Mapping[str, Any]) -> list[str]:
+    """Paragraphs that state, from the numbers, where the results agree with the paper and where not."""
+    overall = results.get("overall", {})
+    paragraphs = []
+    default = PAPER["default_design"]
+    quick = bool(results.get("config", {}).get("protocol_quick"))
+    if quick:
+        paragraphs.append(
+            "This is a --quick run (CI-sized datasets, one design, one reference, short runs, a two-point "
+            "tuning grid): its numbers check that the pipeline works and are not a reproduction of the paper."
+        )
+    for design, controllers in overall.items():
+        ranked = sorted(controllers, key=lambda c: _finite(controllers[c]["mean_error_mm"]))
+        if not ranked:
+            continue
+        figures = ", ".join(f"{c} {_mm(controllers[c]['mean_error_mm'])} mm" for c in ranked)
+        text = f"On {design} the mean tracking errors rank {figures}."
+        ssm = controllers.get("SSM-MPC", {}).get("mean_error_mm")
+        if ssm is not None and len(ranked) > 1:
+            if ranked[0] == "SSM-MPC":
+                runner = ranked[1]
+                gain = 1 - _finite(ssm) / _finite(controllers[runner]["mean_error_mm"])
+                text += (
+                    f" SSM-MPC is best, {100 * gain:.0f}% below {runner} (the paper: 25% below LK-MPC on "
+                    "its default design)."
+                )
+            else:
+                best = ranked[0]
+                ratio = _finite(ssm) / _finite(controllers[best]["mean_error_mm"])
+                text += (
+                    f" SSM-MPC does not win here: its error is {ratio:.2f} times {best}'s, unlike the paper."
+                )
+        if design == default:
+            paper = PAPER["mean_error_mm"]
+            text += (
+                " The paper reports "
+                + ", ".join(f"{c} {v:.2f} mm" for c, v in paper.items())
+                + " on the real robot."
+            )
+            if ssm is not None:
+                verdict = "meets" if _finite(ssm) <= 0.20 else "misses"
+                text += f" SSM-MPC {verdict} the 0.20 mm goal ({_mm(ssm)} mm)."
+        elif ssm is not None:
+            verdict = "meets" if _finite(ssm) <= 0.30 else "misses"
+            text += (
+                f" The paper reports 0.40 mm for SSM-MPC on its other designs; here SSM-MPC {verdict} the "
+                f"0.30 mm goal ({_mm(ssm)} mm)."
+            )
+        cc = controllers.get("CC-MPC", {}).get("mean_error_mm")
+        if cc is not None and ssm is not None and _finite(cc) > 2 * _finite(ssm):
+            text += (
+                " CC-MPC is far behind, as in the paper: the constant-curvature arc cannot represent the "
+                "gravity sag and twist of the simulated body."
+            )
+        paragraphs.append(text)
+    prediction = results.get("prediction", {})
+    for design, kinds in prediction.items():
+        ranked = sorted(kinds, key=lambda k: _finite(kinds[k]["mean_error_mm"]))
+        if not ranked:
+            continue
+        text = (
+            "Open-loop prediction of held-out forced runs (another seed): "
+            + ", ".join(f"{k} {_mm(kinds[k]['mean_error_mm'])} mm" for k in ranked)
+            + f" on {design}."
+        )
+        track_rank = sorted(
+            overall.get(design, {}), key=lambda c: _finite(overall[design][c]["mean_error_mm"])
+        )
+        pred_rank = [kinds[k].get("controller", k) for k in ranked]
+        if track_rank and pred_rank and track_rank[0] != pred_rank[0]:
+            text += (
+                f" The best predictor ({pred_rank[0]}'s model) is not the best tracker ({track_rank[0]}): "
+                "in closed loop the feedback, the dead-time compensation and the tuning matter as much as "
+                "the open-loop accuracy."
+            )
+        elif track_rank and pred_rank:
+            text += f" The best predictor also tracks best ({track_rank[0]})."
+        paragraphs.append(text)
+    laser = results.get("laser_spot", {})
+    for design, controllers in laser.items():
+        if not controllers:
+            continue
+        base = _finite(next(iter(controllers.values()))["uncompensated_mean_error_mm"])
+        best = min(controllers, key=lambda c: _finite(controllers[c]["mean_error_mm"]))
+        better = [c for c, v in controllers.items() if _finite(v["mean_error_mm"]) < base]
+        text = (
+            f"Laser-spot task on {design} (tumour point on tissue moved by the Stewart platform, respiration "
+            f"+ heartbeat): the spot stays {_mm(base)} mm from the tumour on average without compensation; "
+            + ", ".join(f"{c} {_mm(v['mean_error_mm'])} mm" for c, v in controllers.items())
+            + f"; best {best}."
+        )
+        if len(better) < len(controllers):
+            worse = sorted(set(controllers) - set(better))
+            text += (
+                f" {' and '.join(worse)} {'does' if len(worse) == 1 else 'do'} worse than no compensation "
+                "at all on this task."
+            )
+        paragraphs.append(text)
+    timing = results.get("timing", {})
+    if timing:
+        text = (
+            "MPC step times (median over every closed-loop step): "
+            + ", ".join(
+                f"{c} {_mm(v['solve_ms_median'], 2)} ms (p99 {_mm(v['solve_ms_p99'], 2)} ms, "
+                f"{v['deadline_misses']} of {v['steps']} steps over the "
+                f"{_mm(v['deadline_ms'], 0)} ms tracker period)"
+                for c, v in timing.items()
+            )
+            + "."
+        )
+        paragraphs.append(text)
+    paragraphs.append(
+        "All of this is the MuJoCo testbed, not the paper's robot: the designs, the tracker noise and "
+        "latency and the tumour motion are simulated, so agreement or disagreement with the paper's "
+        "millimetres says how well the testbed and the reimplementation match it, not whether the "
+        "paper's hardware results hold."
+    )
+    return paragraphs
+
+
+def _finite(value: Any) -> float:
+    return float(value) if isinstance(value, int | float) and math.isfinite(value) else math.inf
+
+
+# --------------------------------------------------------------------------- blocks
+def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_dir: Path) -> list[Block]:
+    """The report as blocks: ("h1"|"h2"|"p", text), ("table", header, rows), ("img", rel, caption)."""
+    blocks: list[Block] = [("h1", "ssmpc reproduce: motion compensation with SSM-, LK- and CC-MPC")]
+    config = results.get("config", {})
+    software = results.get("software", {})
+    blocks.append(
+        (
+            "p",
+            (
+                f"Designs {', '.join(config.get('designs', []))}; "
+                f"references {', '.join(config.get('references', []))}; seed {config.get('seed')}; "
+                f"{'quick' if config.get('protocol_quick') else 'full'} protocols. "
+                f"Wall time {_mm(results.get('wall_time_s'), 1)} s with "
+                f"{results.get('run', {}).get('jobs', 1)} job(s) "
+                f"({len(results.get('run', {}).get('tasks_skipped', []))} task(s) taken from the cache). "
+                "Software: " + ", ".join(f"{k} {v}" for k, v in software.items() if k != "platform") + "."
+            ),
+        )
+    )
+
+    def img(name: str, caption: str) -> None:
+        if name in figures:
+            blocks.append(("img", figures[name].relative_to(out_dir).as_posix(), caption))
+
+    blocks.append(("h2", "Comparison table"))
+    rows = []
+    for design, controllers in results.get("overall", {}).items():
+        for controller, v in controllers.items():
+            spot = results.get("laser_spot", {}).get(design, {}).get(controller, {})
+            rows.append(
+                [
+                    design,
+                    controller,
+                    _mm(v["mean_error_mm"]),
+                    _mm(v.get("paper_mean_error_mm"), 2),
+                    _mm(v["p95_error_mm"]),
+                    _mm(v.get("solve_ms_median"), 2),
+                    _mm(spot.get("mean_error_mm")),
+                ]
+            )
+    blocks.append(
+        (
+            "table",
+            [
+                "design",
+                "controller",
+                "mean error (mm)",
+                "paper (mm)",
+                "p95 (mm)",
+                "solve median (ms)",
+                "laser spot (mm)",
+            ],
+            rows,
+        )
+    )
+    blocks.append(
+        (
+            "p",
+            "Mean and p95: true tip against the reference after the first period, averaged over "
+            "the references. Paper: 0.27 / 0.36 / 0.58 mm (SSM / LK / CC-MPC, default design) and 0.40 mm "
+            "(SSM-MPC, other designs).",
+        )
+    )
+    img("comparison", "Mean tracking error per design and controller; whiskers to the p95; x: the paper.")
+    blocks.append(("h2", "Goals"))
+    blocks.append(
+        (
+            "table",
+            ["goal", "measured (mm)", "met"],
+            [
+                [g["goal"], _mm(g["measured_mm"]), "yes" if g["met"] else "no"]
+                for g in results.get("goals", [])
+            ],
+        )
+    )
+    blocks.append(("h2", "Discussion"))
+    blocks.extend(("p", text) for text in discussion(results))
+    blocks.append(("h2", "Fig. 3 equivalents"))
+    img("fig3_tracking", "Tracking per controller (true tip, y-z plane) on the default design.")
+    img("tracking_error", "True-tip error over time per controller.")
+    img(
+        "fig3_prediction",
+        "Open-loop prediction of a held-out forced run from identical initial samples and inputs.",
+    )
+    blocks.append(("h2", "Fig. 4 equivalents"))
+    for name in figures:
+        if name.startswith("fig4_"):
+            img(name, f"Learned submanifold and SSM-MPC tracking, {name[5:]}.")
+    blocks.append(("h2", "The manipulator and the laser spot"))
+    img("manipulator", "The simulated manipulator at rest, the tissue and the laser beam (green).")
+    img("laser_spot", "Spot-to-tumour error with the tissue moved by the Stewart platform.")
+    if "manipulator" not in figures:
+        blocks.append(("p", "The manipulator picture could not be rendered on this machine."))
+    blocks.append(("h2", "Per-reference tracking"))
+    rows = []
+    for design, controllers in results.get("tracking", {}).items():
+        for controller, refs in controllers.items():
+            for ref, v in refs.items():
+                rows.append(
+                    [
+                        design,
+                        controller,
+                        ref,
+                        _mm(v["mean_error_mm"]),
+                        _mm(v["p95_error_mm"]),
+                        _mm(v.get("measured_mean_error_mm")),
+                        _mm(v.get("solve_ms_median"), 2),
+                    ]
+                )
+    blocks.append(
+        (
+            "table",
+            [
+                "design",
+                "controller",
+                "reference",
+                "mean (mm)",
+                "p95 (mm)",
+                "measured mean (mm)",
+                "solve median (ms)",
+            ],
+            rows,
+        )
+    )
+    blocks.append(("h2", "Open-loop prediction (held-out runs)"))
+    rows = [
+        [d, k, _mm(v["mean_error_mm"]), _mm(v.get("rmse_mm")), _mm(v.get("nmte_percent"), 2)]
+        for d, kinds in results.get("prediction", {}).items()
+        for k, v in kinds.items()
+    ]
+    blocks.append(("table", ["design", "model", "mean error (mm)", "rmse (mm)", "NMTE (%)"], rows))
+    blocks.append(("h2", "Laser-spot task"))
+    rows = [
+        [
+            d,
+            c,
+            _mm(v["mean_error_mm"]),
+            _mm(v["p95_error_mm"]),
+            _mm(v["uncompensated_mean_error_mm"]),
+            _mm(v["tip_mean_error_mm"]),
+            f"{v['hit_fraction']:.2f}",
+        ]
+        for d, cs in results.get("laser_spot", {}).items()
+        for c, v in cs.items()
+    ]
+    blocks.append(
+        (
+            "table",
+            [
+                "design",
+                "controller",
+                "spot mean (mm)",
+                "spot p95 (mm)",
+                "no compensation (mm)",
+                "tip error (mm)",
+                "hit fraction",
+            ],
+            rows,
+        )
+    )
+    blocks.append(("h2", "MPC step time"))
+    rows = [
+        [
+            c,
+            _mm(v["solve_ms_median"], 2),
+            _mm(v["solve_ms_p99"], 2),
+            str(v["deadline_misses"]),
+            str(v["steps"]),
+        ]
+        for c, v in results.get("timing", {}).items()
+    ]
+    blocks.append(("table", ["controller", "median (ms)", "p99 (ms)", "deadline misses", "steps"], rows))
+    return blocks
+
+
+def render_markdown(blocks: Sequence[Block]) -> str:
+    lines: list[str] = []
+    for block in blocks:
+        kind = block[0]
+        if kind == "h1":
+            lines += [f"# {block[1]}", ""]
+        elif kind == "h2":
+            lines += [f"## {block[1]}", ""]
+        elif kind == "p":
+            lines += [block[1], ""]
+        elif kind == "table":
+            header, rows = block[1], block[2]
+            lines.append("| " + " | ".join(header) + " |")
+            lines.append("|" + "|".join("---" for _ in header) + "|")
+            lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+            lines.append("")
+        elif kind == "img":
+            lines += [f"![{block[2]}]({block[1]})", "", f"*{block[2]}*", ""]
+    return "\n".join(lines)
+
+
+def render_html(blocks: Sequence[Block]) -> str:
+    e = html.escape
+    body: list[str] = []
+    title = next((b[1] for b in blocks if b[0] == "h1"), "ssmpc report")
+    for block in blocks:
+        kind = block[0]
+        if kind in ("h1", "h2"):
+            body.append(f"<{kind}>{e(block[1])}</{kind}>")
+        elif kind == "p":
+            body.append(f"<p>{e(block[1])}</p>")
+        elif kind == "table":
+            head = "".join(f"<th>{e(h)}</th>" for h in block[1])
+            rows = "".join(
+                "<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in row) + "</tr>" for row in block[2]
+            )
+            body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
+        elif kind == "img":
+            body.append(
+                f'<figure><img src="{e(block[1])}" alt="{e(block[2])}"><figcaption>{e(block[2])}'
+                "</figcaption></figure>"
+            )
+    style = (
+        "body{font-family:sans-serif;max-width:70em;margin:2em auto;padding:0 1em;line-height:1.4}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:.25em .6em;"
+        "text-align:left}th{background:#eee}img{max-width:100%}figcaption{font-style:italic;color:#444}"
+    )
+    return (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{e(title)}</title>'
+        f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n"
+    )
+
+
+def write_report(
+    results: Mapping[str, Any], out_dir: str | os.PathLike[str], render: bool = True
+) -> dict[str, Path]:
+    """Write DIR/figures/*.png, DIR/report.md and DIR/report.html; returns ``{name: path}``.
+
+    ``render=False`` leaves out the MuJoCo picture of the manipulator (it needs offscreen GL).
+    """
+    out = Path(out_dir)
+    figures = write_figures(results, out, render=render)
+    blocks = report_blocks(results, figures, out)
+    paths = {"markdown": out / "report.md", "html": out / "report.html"}
+    for key, text in (("markdown", render_markdown(blocks)), ("html", render_html(blocks))):
+        with atomic_path(paths[key]) as tmp:
+            tmp.write_text(text, encoding="utf-8")
+        paths[key].chmod(0o644)
+    return {**paths, **{f"figure:{k}": v for k, v in figures.items()}}

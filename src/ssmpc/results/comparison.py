@@ -1,0 +1,107 @@
+"""SSM-MPC vs LK-MPC vs CC-MPC on one design: same data, same fitting, same tuning, same references.
+
+1. Data: the paper's Step 1 and Step 3 datasets of the design (``ssmpc collect``).
+2. Models: each kind fitted by :func:`ssmpc.models.delay.fit_model` (input dead time chosen by
+   held-out forced-run prediction, the same procedure for all) with the configuration in
+   :data:`MODEL_CONFIGS`.
+3. Tuning: :func:`ssmpc.closed_loop.tune_controller` on the tuning reference (a 3 s circle that
+   is not evaluated), same grid, duration and seed for every controller.
+4. Evaluation: closed-loop tracking of every evaluation reference; the mean / p95 true-tip error
+   after the first period, the error the tracker measures, solve times.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from ssmpc.closed_loop import TrackingSettings, track, tune_controller, tuning_reference
+from ssmpc.closed_loop.tuning import DEFAULT_GRID
+from ssmpc.datasets import read_trajectories
+from ssmpc.models.delay import fit_model
+
+__all__ = ["CONTROLLERS", "MODEL_CONFIGS", "compare_controllers"]
+
+#: Controller name -> model kind.
+CONTROLLERS = {"SSM-MPC": "ssm", "LK-MPC": "koopman", "CC-MPC": "cc"}
+#: Model hyper-parameters used for every design. SSM: the delay-embedding encoder also maps the
+#: reference (the paper's non-delayed v_z cannot see velocities); LK: one delay so the lifted state
+#: sees velocity (the paper's 10-dimensional lifting has no room for it with six channels).
+MODEL_CONFIGS: dict[str, dict[str, Any]] = {
+    "ssm": {"reference_encoder": "embedding"},
+    "koopman": {"delays": 1, "dimension": 16},
+    "cc": {},
+}
+
+
+def compare_controllers(
+    design: str,
+    data_dir: str | Path,
+    references: Sequence[str],
+    seed: int = 0,
+    duration: float | None = None,
+    tuning_duration: float = 6.0,
+    grid: dict[str, Sequence[Any]] | None = None,
+    controllers: Sequence[str] = tuple(CONTROLLERS),
+    progress: bool = True,
+    artifacts_dir: str | Path | None = None,
+) -> dict[str, Any]:
+    """Fit, tune and evaluate each controller; returns a JSON-serialisable result.
+
+    ``artifacts_dir`` (optional) keeps what the figures need: each fitted model as
+    ``<controller>.npz`` and its tracking logs as ``<controller>_tracking.h5`` (one closed-loop log
+    per reference); their paths are listed under ``controllers[c]["files"]``.
+    """
+    from ssmpc.testbed import TestbedPlant, load_reference
+
+    data_dir = Path(data_dir)
+    decays = read_trajectories(data_dir / "decays.h5")
+    forced = read_trajectories(data_dir / "forced.h5")
+    plant = TestbedPlant(design, seed=seed + 1)
+    latency = plant.design.sensor.latency_s
+    tuning = tuning_reference(plant.design, seed=seed)
+    evaluation = {name: load_reference(name, plant.design, seed=seed) for name in references}
+    grid = dict(DEFAULT_GRID if grid is None else grid)
+    out: dict[str, Any] = {"design": plant.design.name, "seed": seed, "grid": grid, "controllers": {}}
+    for controller in controllers:
+        kind = CONTROLLERS[controller]
+        started = time.perf_counter()
+        model, delay_report = fit_model(kind, decays, forced, MODEL_CONFIGS[kind])
+        fit_s = time.perf_counter() - started
+        started = time.perf_counter()
+        tuned = tune_controller(plant, model, tuning, grid, TrackingSettings(), tuning_duration, seed, latency)
+        tune_s = time.perf_counter() - started
+        results, logs = {}, []
+        for name, reference in evaluation.items():
+            run = track(plant, model, reference, tuned.best, duration, seed, latency)
+            metrics = run.metrics
+            logs.append(run.log.replace(metadata=dict(run.log.metadata, name=name)))
+            results[name] = {k: metrics[k] for k in (
+                "mean_error_mm", "p95_error_mm", "measured_mean_error_mm", "solve_ms_median",
+                "solve_ms_p99", "deadline_misses", "bound_violations")}
+            if progress:
+                print(f"  {controller:8s} {name:11s} mean {results[name]['mean_error_mm']:.3f} mm", flush=True)
+        out["controllers"][controller] = {
+            "model": model.summary(),
+            "model_config": MODEL_CONFIGS[kind],
+            "input_delay": delay_report,
+            "tuning": tuned.to_dict(),
+            "settings": tuned.best.to_dict(),
+            "tracking": results,
+            "fit_s": fit_s,
+            "tune_s": tune_s,
+        }
+        if artifacts_dir is not None:
+            from ssmpc.datasets import write_trajectories
+            from ssmpc.models.io import save_model
+
+            folder = Path(artifacts_dir)
+            folder.mkdir(parents=True, exist_ok=True)
+            out["controllers"][controller]["files"] = {
+                "model": str(save_model(folder / f"{controller}.npz", model)),
+                "tracking": str(write_trajectories(folder / f"{controller}_tracking.h5", logs,
+                                                   {"design": plant.design.name, "controller": controller})),
+            }
+    return out

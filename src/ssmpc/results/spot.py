@@ -1,0 +1,169 @@
+"""The laser-spot task: keep the laser spot on a tumour point of tissue moved by the Stewart platform.
+
+The tissue (mocap body ``tissue`` of the plant's MuJoCo model) follows a respiration + heartbeat
+:class:`~ssmpc.testbed.tissue.TumourMotion` played by a :class:`~ssmpc.testbed.tissue.StewartPlatform`,
+about the tissue's home pose in front of the resting tip. The tumour point is where the fibre axis
+hits the tissue at rest. The controller tracks the tip reference of
+:func:`~ssmpc.testbed.spot_task.tip_reference_from_driver` (fibre axis: its direction at rest) with
+the ordinary closed loop (:func:`ssmpc.closed_loop.track`); :class:`LaserSpotPlant` wraps the plant
+so that after every step the tissue is moved to its pose at the plant's time and the laser spot is
+cast on the plant's MuJoCo model (:func:`ssmpc.testbed.laser.laser_spot`), giving the
+spot-to-tumour error in the tissue frame at every step.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ssmpc.closed_loop import TrackingSettings, track
+from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.models.base import SurrogateModel
+
+__all__ = ["LaserSpotPlant", "run_laser_spot", "spot_metrics"]
+
+#: Seconds after the start that the spot metrics leave out (the loop starts at rest).
+SPOT_SKIP_S = 1.0
+
+
+class LaserSpotPlant:
+    """A :class:`~ssmpc.testbed.TestbedPlant` whose tissue moves; records the spot error every step.
+
+    Everything but ``reset``/``step`` is the wrapped plant's. After :meth:`reset` the tissue is at
+    its rest pose (the plant's ``tissue_home_mm``); after each :meth:`step` it is at its pose at the
+    plant's time and ``spot_times``/``spot_errors_mm``/``spot_tissue_mm`` get one row each (NaN on a
+    miss).
+    """
+
+    def __init__(self, plant: Any, motion_seed: int = 0, motion_config: Any = None) -> None:
+        import mujoco
+
+        from ssmpc.testbed.tissue import StewartPlatform, TissueDriver, TumourMotion
+
+        self.plant = plant
+        plant.reset(seed=0)
+        body = mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "tissue")
+        # the driver moves the tissue about the model's body pose: make it the home pose of reset()
+        plant.model.body_pos[body] = np.asarray(plant.tissue_home_mm, float) * 1e-3
+        self.motion = TumourMotion(motion_config, seed=motion_seed)
+        self.driver = TissueDriver(plant.model, plant.data, self.motion, StewartPlatform())
+        self._clear()
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "plant":  # not yet set (during unpickling or __init__)
+            raise AttributeError(name)
+        return getattr(self.plant, name)
+
+    def _clear(self) -> None:
+        self.spot_times: list[float] = []
+        self.spot_errors_mm: list[float] = []
+        self.spot_tissue_mm: list[np.ndarray] = []
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        z = self.plant.reset(seed=seed)
+        self.driver.update(0.0, check=False)
+        self._clear()
+        return z
+
+    def spot_error(self) -> tuple[float, np.ndarray]:
+        """Spot-to-tumour distance (mm) now and the spot in the tissue frame (NaN on a miss)."""
+        from ssmpc.testbed.laser import laser_spot, spot_error_mm
+
+        spot = laser_spot(self.plant.model, self.plant.data)
+        return spot_error_mm(spot, self.driver.tumour_point_mm), np.array(spot.tissue_mm)
+
+    def step(self, command: np.ndarray) -> np.ndarray:
+        z = self.plant.step(command)
+        self.driver.update(float(self.plant.time), check=False)
+        error, where = self.spot_error()
+        self.spot_times.append(float(self.plant.time))
+        self.spot_errors_mm.append(error)
+        self.spot_tissue_mm.append(where)
+        return z
+
+    def tip_reference(self, duration: float) -> Trajectory:
+        """The tip reference (tip and tip2 channels) over ``[0, duration]`` s on the tracker grid."""
+        from ssmpc.testbed.spot_task import tip_reference_from_driver
+
+        self.reset(seed=0)
+        time = np.arange(int(round(duration / self.plant.sample_period)) + 1) * self.plant.sample_period
+        self.driver.check(duration)
+        reference = tip_reference_from_driver(self.driver, time, fibre_axis="rest", with_tip2=True)
+        return reference.replace(metadata=dict(reference.metadata, name="laser_spot"))
+
+
+def spot_metrics(errors_mm: np.ndarray, times: np.ndarray, skip_s: float = SPOT_SKIP_S) -> dict[str, float]:
+    """Mean / p95 / max spot error after ``skip_s`` and the fraction of steps the beam hit the tissue."""
+    errors_mm, times = np.asarray(errors_mm, float), np.asarray(times, float)
+    kept = errors_mm[times >= skip_s]
+    hits = kept[np.isfinite(kept)]
+    if hits.size == 0:
+        return {
+            "mean_error_mm": float("nan"),
+            "p95_error_mm": float("nan"),
+            "max_error_mm": float("nan"),
+            "hit_fraction": 0.0,
+        }
+    return {
+        "mean_error_mm": float(np.mean(hits)),
+        "p95_error_mm": float(np.percentile(hits, 95)),
+        "max_error_mm": float(np.max(hits)),
+        "hit_fraction": float(hits.size / max(kept.size, 1)),
+    }
+
+
+def run_laser_spot(
+    plant: Any,
+    model: SurrogateModel,
+    settings: TrackingSettings,
+    duration: float,
+    seed: int = 0,
+    motion_seed: int = 0,
+    latency_s: float | None = None,
+) -> dict[str, Any]:
+    """Track the laser-spot tip reference for ``duration`` s; the spot error and the tip error.
+
+    Returns JSON-ready figures: ``mean_error_mm``/``p95_error_mm``/``max_error_mm``/``hit_fraction``
+    of the spot-to-tumour distance (after :data:`SPOT_SKIP_S`), the same for the tip left at rest
+    (``uncompensated``: no control, the tissue moving under a still beam), the closed loop's tip
+    tracking figures (``tip``) and the per-step series (``series``: time, spot error) for plots.
+    """
+    if not (isinstance(duration, int | float) and np.isfinite(duration) and duration > SPOT_SKIP_S):
+        raise ValueError(f"`duration` must be a number of seconds > {SPOT_SKIP_S}; received {duration!r}")
+    wrapped = LaserSpotPlant(plant, motion_seed=motion_seed)
+    dt = float(plant.sample_period)
+    # the horizon looks ahead of the run: give the (non-periodic) reference room for it
+    reference = wrapped.tip_reference(duration + (settings.horizon + 10) * dt + 1.0)
+    # no compensation: the tip stays at rest while the tissue moves
+    wrapped.reset(seed=seed)
+    times = np.arange(1, int(round(duration / dt)) + 1) * dt
+    still = []
+    for t in times:
+        wrapped.driver.update(float(t), check=False)
+        still.append(wrapped.spot_error()[0])
+    uncompensated = spot_metrics(np.array(still), times)
+    result = track(wrapped, model, reference, settings, duration, seed, latency_s)
+    errors, when = np.array(wrapped.spot_errors_mm), np.array(wrapped.spot_times)
+    metrics = spot_metrics(errors, when)
+    tip_keys = ("mean_error_mm", "p95_error_mm", "solve_ms_median", "deadline_misses", "bound_violations")
+    log = result.log
+    tip_true = log.channels(["true:tip_x", "true:tip_y", "true:tip_z"])
+    tip_ref = log.channels(["ref:tip_x", "ref:tip_y", "ref:tip_z"])
+    tip_error = np.linalg.norm(tip_true - tip_ref, axis=1)
+    kept = log.time >= SPOT_SKIP_S
+    return {
+        **metrics,
+        "uncompensated": uncompensated,
+        "tip": {k: result.metrics[k] for k in tip_keys}
+        | {
+            "mean_error_mm": float(np.nanmean(tip_error[kept])),
+            "p95_error_mm": float(np.nanpercentile(tip_error[kept], 95)),
+        },
+        "tumour_point_tissue_mm": np.asarray(wrapped.driver.tumour_point_mm, float).tolist(),
+        "motion": wrapped.motion.config.to_dict(),
+        "motion_seed": int(motion_seed),
+        "duration_s": float(duration),
+        "skip_s": SPOT_SKIP_S,
+        "series": {"time_s": when.tolist(), "error_mm": errors.tolist(), "uncompensated_mm": still},
+    }

@@ -1,0 +1,181 @@
+"""``ssmpc reproduce`` pieces: configuration, task keys, the cache, the laser-spot plant, CLI errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ssmpc.cli.main import main
+from ssmpc.results import reproduce
+from ssmpc.results.reproduce import ReproduceConfig, plan_tasks, run_tasks, task_key
+
+
+# --------------------------------------------------------------------------- configuration
+def test_defaults_are_the_paper_run_and_quick_is_small() -> None:
+    full = ReproduceConfig()
+    assert full.designs == ("diamond_70A", "rectangular_70A", "diamond_90A")
+    assert len(full.references) == 6 and set(full.controllers) == {"SSM-MPC", "LK-MPC", "CC-MPC"}
+    quick = ReproduceConfig.quick()
+    assert quick.designs == ("diamond_70A",) and len(quick.references) == 1 and quick.protocol_quick
+    assert quick.duration_s == pytest.approx(5.0) and quick.spot_duration_s < full.spot_duration_s
+    assert ReproduceConfig.quick(seed=3).seed == 3
+
+
+def test_to_dict_from_dict_round_trip_is_json() -> None:
+    config = ReproduceConfig.quick(seed=7)
+    text = json.dumps(config.to_dict())
+    assert ReproduceConfig.from_dict(json.loads(text)) == config
+    with pytest.raises(ValueError, match=r"unknown reproduce setting\(s\) \['sed'\]"):
+        ReproduceConfig.from_dict({"sed": 1})
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"designs": ()}, r"`designs` must be a non-empty list of names; received \(\)"),
+        ({"designs": "diamond_70A"}, r"`designs` must be a non-empty list"),
+        ({"references": ("circle_3s",)}, r"`references` must be some of .*; received 'circle_3s'"),
+        ({"controllers": ("NN-MPC",)}, r"`controllers` must be some of .*; received 'NN-MPC'"),
+        ({"references": ("circle_2s", "circle_2s")}, r"`references` must not repeat a name"),
+        ({"seed": -1}, r"`seed` must be an integer >= 0; received -1"),
+        ({"duration_s": 0.0}, r"`duration_s` must be a positive number of seconds; received 0.0"),
+        ({"spot_duration_s": 1.5}, r"`spot_duration_s` must be > 2 s; received 1.5"),
+        ({"grid": {"horizn": (10,)}}, r"unknown tuning parameter\(s\) \['horizn'\]"),
+        ({"heldout_runs": 0}, r"`heldout_runs` must be an integer >= 1; received 0"),
+    ],
+)
+def test_bad_settings_name_the_field(changes, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        ReproduceConfig(**changes)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(-50, 10**6), duration=st.one_of(st.floats(-5.0, 50.0), st.just(float("nan")), st.just(float("inf"))))
+def test_seed_and_duration_are_validated(seed: int, duration: float) -> None:
+    good = seed >= 0 and np.isfinite(duration) and duration > 0
+    if good:
+        config = ReproduceConfig(seed=seed, duration_s=duration)
+        assert config.seed == seed and config.duration_s == pytest.approx(duration)
+    else:
+        with pytest.raises(ValueError, match="`seed`|`duration_s`"):
+            ReproduceConfig(seed=seed, duration_s=duration)
+
+
+# --------------------------------------------------------------------------- tasks and keys
+def test_tasks_have_stable_keys_that_follow_the_configuration() -> None:
+    tasks = plan_tasks(ReproduceConfig())
+    assert [t.kind for t in tasks].count("collect") == 3 and [t.kind for t in tasks].count("control") == 9
+    assert [t.key for t in tasks] == [t.key for t in plan_tasks(ReproduceConfig())]
+    assert len({t.key for t in tasks}) == len(tasks)
+    collect = {t.design: t.key for t in tasks if t.kind == "collect"}
+    for task in tasks:
+        if task.kind == "control":
+            assert task.depends == (collect[task.design],) and task.params["data_key"] == task.depends[0]
+    # a changed seed changes every key; a changed reference list only the control tasks
+    reseeded = {t.name: t.key for t in plan_tasks(ReproduceConfig(seed=1))}
+    assert all(reseeded[t.name] != t.key for t in tasks)
+    fewer = {t.name: t.key for t in plan_tasks(ReproduceConfig(references=("circle_2s",)))}
+    for task in tasks:
+        assert (fewer[task.name] == task.key) == (task.kind == "collect")
+    assert task_key({"a": 1, "b": 2}) == task_key({"b": 2, "a": 1}) != task_key({"a": 1, "b": 3})
+
+
+def test_cache_skips_finished_tasks_and_recomputes_changed_or_broken_ones(tmp_path, monkeypatch) -> None:
+    calls: list[str] = []
+
+    def fake(params, out_dir):
+        calls.append(params["design"] + ("/" + params["controller"] if "controller" in params else ""))
+        return {"value": len(calls), "design": params["design"], "files": {}}
+
+    monkeypatch.setitem(reproduce._RUNNERS, "collect", fake)
+    monkeypatch.setitem(reproduce._RUNNERS, "control", fake)
+    config = ReproduceConfig.quick(controllers=("SSM-MPC", "CC-MPC"))
+    tasks = plan_tasks(config)
+    records, stats = run_tasks(tasks, tmp_path, jobs=1, progress=False)
+    assert calls == ["diamond_70A", "diamond_70A/SSM-MPC", "diamond_70A/CC-MPC"]
+    assert stats["skipped"] == [] and len(stats["ran"]) == 3
+    for task in tasks:
+        cached = json.loads(task.cache_path(tmp_path).read_text())
+        assert cached["key"] == task.key and cached["result"] == records[task.name]["result"]
+    # a rerun runs nothing and returns the same records
+    again, stats = run_tasks(tasks, tmp_path, jobs=1, progress=False)
+    assert len(calls) == 3 and stats["ran"] == [] and len(stats["skipped"]) == 3
+    assert {k: v["result"] for k, v in again.items()} == {k: v["result"] for k, v in records.items()}
+    # a broken cache file (interrupted write from elsewhere) is recomputed
+    tasks[2].cache_path(tmp_path).write_text("{not json")
+    _, stats = run_tasks(tasks, tmp_path, jobs=1, progress=False)
+    assert stats["ran"] == [tasks[2].name] and calls[-1] == "diamond_70A/CC-MPC"
+    # a changed configuration recomputes the tasks it touches only
+    changed = plan_tasks(ReproduceConfig.quick(controllers=("SSM-MPC", "CC-MPC"), spot_duration_s=6.0))
+    _, stats = run_tasks(changed, tmp_path, jobs=1, progress=False)
+    assert sorted(stats["ran"]) == sorted(t.name for t in changed if t.kind == "control")
+    assert len(calls) == 6
+
+
+# --------------------------------------------------------------------------- the laser-spot plant
+def test_laser_spot_plant_moves_the_tissue_and_scores_the_spot() -> None:
+    from ssmpc.results.spot import LaserSpotPlant, spot_metrics
+    from ssmpc.testbed import TestbedPlant
+
+    plant = LaserSpotPlant(TestbedPlant("diamond_70A", seed=0), motion_seed=4)
+    error0, where = plant.spot_error()
+    assert error0 == pytest.approx(0.0, abs=1e-6)  # the tumour point is where the beam hits at rest
+    np.testing.assert_allclose(where, plant.driver.tumour_point_mm, atol=1e-6)
+    reference = plant.tip_reference(3.0)
+    assert reference.measurement_names == ("tip_x", "tip_y", "tip_z", "tip2_x", "tip2_y", "tip2_z")
+    assert reference.n_samples == 121 and reference.metadata["name"] == "laser_spot"
+    np.testing.assert_allclose(np.linalg.norm(reference.tip - reference.channels(["tip2_x", "tip2_y", "tip2_z"]),
+                                              axis=1), 1.0, atol=1e-9)
+    assert np.ptp(reference.tip[:, 2]) > 1.0  # respiration moves the target by millimetres
+    # with the cables at rest the spot drifts off the tumour as the tissue moves
+    plant.reset(seed=0)
+    rest = plant.input_lower
+    for _ in range(80):
+        plant.step(rest)
+    errors = np.array(plant.spot_errors_mm)
+    assert errors.shape == (80,) and np.all(np.isfinite(errors))
+    assert plant.spot_times[-1] == pytest.approx(2.0) and errors.max() > 0.5
+    metrics = spot_metrics(errors, np.array(plant.spot_times))
+    assert metrics["hit_fraction"] == pytest.approx(1.0)
+    assert metrics["mean_error_mm"] == pytest.approx(np.mean(errors[np.array(plant.spot_times) >= 1.0]))
+    plant.reset(seed=0)
+    assert plant.spot_errors_mm == [] and plant.spot_error()[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_spot_metrics_on_misses() -> None:
+    from ssmpc.results.spot import spot_metrics
+
+    times = np.arange(10) * 0.5
+    metrics = spot_metrics(np.array([1.0] * 4 + [np.nan] * 2 + [3.0] * 4), times)
+    assert metrics["hit_fraction"] == pytest.approx(6 / 8) and metrics["mean_error_mm"] == pytest.approx(2.0 + 1 / 3)
+    assert np.isnan(spot_metrics(np.full(10, np.nan), times)["mean_error_mm"])
+
+
+# --------------------------------------------------------------------------- CLI errors
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--jobs", "0"], "--jobs must be an integer >= 1; received 0"),
+        (["--seed", "-2"], "--seed must be an integer >= 0; received -2"),
+        (["--designs", "octagon_50A"], "unknown design 'octagon_50A'"),
+        (["--references", "circle_3s"], "`references` must be some of"),
+    ],
+)
+def test_bad_arguments_give_one_clear_line(tmp_path, capsys, argv, message) -> None:
+    code = main(["reproduce", "--out", str(tmp_path / "out"), "--quick", "--no-progress", *argv])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("ssmpc: error: ") and message in err
+    assert not (tmp_path / "out" / "cache").exists()  # nothing ran
+
+
+def test_out_must_not_be_a_file(tmp_path, capsys) -> None:
+    target = tmp_path / "file.txt"
+    target.write_text("x")
+    assert main(["reproduce", "--out", str(target), "--quick"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--out must be a directory" in err
