@@ -175,8 +175,15 @@ def test_output_disturbance_removes_a_constant_offset():
             disturbance_noise_mm=0.05,
         )
         result = run_closed_loop(
-            plant, model, controller, z_ref, x_ref, 8.0, seed=0,
-            true_measurement=plant.true_measurement, estimator=observer,
+            plant,
+            model,
+            controller,
+            z_ref,
+            x_ref,
+            8.0,
+            seed=0,
+            true_measurement=plant.true_measurement,
+            estimator=observer,
         )
         tip = result.log.channels(["true:tip_x", "true:tip_y", "true:tip_z"])
         reference = result.log.channels(["ref:tip_x", "ref:tip_y", "ref:tip_z"])
@@ -232,3 +239,31 @@ def test_u_rest_setting_reaches_the_problem():
         d = build_controller(model, TrackingSettings(), 0.025, [-5.0], [5.0], x_ref, np.zeros(2))
     np.testing.assert_allclose(c.problem.u_rest, [1.5])
     np.testing.assert_allclose(d.problem.u_rest, [-5.0])
+
+
+def test_prediction_restart_waits_for_a_complete_window():
+    """A restart that falls on a dropped frame does not feed NaN to the encoder (models.prediction)."""
+    from ssmpc.datasets.trajectory import Trajectory
+    from ssmpc.models.prediction import prediction_errors
+
+    model = oscillator(axes=3)
+    n = 200
+    inputs = np.column_stack([np.sin(np.arange(n) / 7.0 + phase) for phase in (0.0, 1.0, 2.0)])
+    x = np.zeros(6)
+    z = np.empty((n, 3))
+    for k in range(n):
+        z[k] = model.decode(x)
+        x = model.transition(x, inputs[k])
+    z[[0, 10, 20, 21, 57]] = np.nan  # dropped frames, some on restart samples
+    trajectory = Trajectory(
+        time=np.arange(n) * model.dt_,
+        measurements=z,
+        inputs=inputs,
+        measurement_names=model.measurement_names_,
+        input_names=model.input_names_,
+    )
+    predicted = model.predict(trajectory, horizon=10 * model.dt_)
+    finite = np.all(np.isfinite(z), axis=1)
+    assert np.all(np.isfinite(predicted.measurements[finite]))
+    # the velocity is not encoded (the encoder sees positions only), so errors are small, not zero
+    assert prediction_errors([trajectory], [predicted])["mean_error_mm"] < 0.5

@@ -261,8 +261,9 @@ def test_tissue_and_laser_on_the_testbed_plant() -> None:
     tip = data.site_xpos[site] * 1e3
     axis = data.site_xmat[site].reshape(3, 3)[:, 0]
     # the tip pitches down under gravity at rest; centre the tissue on the rest fibre axis
-    front = (model.body_pos[body][0] - model.geom_size[model.body_geomadr[body]][0]) * 1e3
-    model.body_pos[body][1:] = (tip[1:] + (front - tip[0]) / axis[0] * axis[1:]) / 1e3
+    mocap = model.body_mocapid[body]
+    front = (data.mocap_pos[mocap][0] - model.geom_size[model.body_geomadr[body]][0]) * 1e3
+    data.mocap_pos[mocap][1:] = (tip[1:] + (front - tip[0]) / axis[0] * axis[1:]) / 1e3
     mujoco.mj_kinematics(model, data)
     motion = TumourMotion(TumourMotionConfig(rotation_excursion_deg=(0.0, 0.0, 0.0)), seed=0)
     driver = TissueDriver(model, data, motion, StewartPlatform())

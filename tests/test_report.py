@@ -39,28 +39,65 @@ def fake_results(tmp_path: Path, errors: dict[str, float]) -> dict:
     models, tracking, overall, laser = {}, {}, {}, {}
     paper = {"SSM-MPC": 0.27, "LK-MPC": 0.36, "CC-MPC": 0.58}
     for controller, error in errors.items():
-        path = write_trajectories(tmp_path / "artifacts" / f"{controller}_tracking.h5", [fake_log("circle_2s", error)])
+        path = write_trajectories(
+            tmp_path / "artifacts" / f"{controller}_tracking.h5", [fake_log("circle_2s", error)]
+        )
         series = tmp_path / "artifacts" / f"{controller}_spot.json"
-        series.write_text(json.dumps({"time_s": [0.0, 0.5, 1.0], "error_mm": [0.1, error, error],
-                                      "uncompensated_mm": [0.0, 2.0, 3.0]}))
+        series.write_text(
+            json.dumps(
+                {
+                    "time_s": [0.0, 0.5, 1.0],
+                    "error_mm": [0.1, error, error],
+                    "uncompensated_mm": [0.0, 2.0, 3.0],
+                }
+            )
+        )
         models[controller] = {"files": {"tracking": str(path), "model": str(tmp_path / "absent.npz")}}
-        tracking[controller] = {"circle_2s": {"mean_error_mm": error, "p95_error_mm": 2 * error,
-                                              "measured_mean_error_mm": error, "solve_ms_median": 0.5}}
-        overall[controller] = {"mean_error_mm": error, "p95_error_mm": 2 * error, "solve_ms_median": 0.5,
-                               "paper_mean_error_mm": paper[controller]}
-        laser[controller] = {"mean_error_mm": 3 * error, "p95_error_mm": 4 * error, "max_error_mm": 5 * error,
-                             "hit_fraction": 1.0, "uncompensated_mean_error_mm": 2.0,
-                             "tip_mean_error_mm": error, "series_file": str(series)}
+        tracking[controller] = {
+            "circle_2s": {
+                "mean_error_mm": error,
+                "p95_error_mm": 2 * error,
+                "measured_mean_error_mm": error,
+                "solve_ms_median": 0.5,
+            }
+        }
+        overall[controller] = {
+            "mean_error_mm": error,
+            "p95_error_mm": 2 * error,
+            "solve_ms_median": 0.5,
+            "paper_mean_error_mm": paper[controller],
+        }
+        laser[controller] = {
+            "mean_error_mm": 3 * error,
+            "p95_error_mm": 4 * error,
+            "max_error_mm": 5 * error,
+            "hit_fraction": 1.0,
+            "uncompensated_mean_error_mm": 2.0,
+            "tip_mean_error_mm": error,
+            "series_file": str(series),
+        }
     return {
         "schema_version": SCHEMA_VERSION,
         "config": {"designs": [design], "references": ["circle_2s"], "seed": 0, "protocol_quick": True},
         "software": {"python": "3", "numpy": "2", "scipy": "1", "mujoco": "4", "ssmpc": "0.1.0"},
         "tracking": {design: tracking},
         "overall": {design: overall},
-        "prediction": {design: {"ssm": {"mean_error_mm": 0.5, "controller": "SSM-MPC"},
-                                "koopman": {"mean_error_mm": 0.6, "controller": "LK-MPC"}}},
-        "timing": {c: {"solve_ms_median": 0.5, "solve_ms_p99": 2.0, "deadline_misses": 0, "steps": 160,
-                       "deadline_ms": 25.0} for c in errors},
+        "prediction": {
+            design: {
+                "ssm": {"mean_error_mm": 0.5, "controller": "SSM-MPC"},
+                "koopman": {"mean_error_mm": 0.6, "controller": "LK-MPC"},
+            }
+        },
+        "timing": {
+            c: {
+                "solve_ms_median": 0.5,
+                "solve_ms_p99": 2.0,
+                "deadline_misses": 0,
+                "steps": 160,
+                "deadline_ms": 25.0,
+            }
+            for c in errors
+        },
         "laser_spot": {design: laser},
         "models": {design: models},
         "goals": evaluate_goals({design: overall}),
@@ -80,8 +117,12 @@ def test_report_references_only_valid_pngs(tmp_path) -> None:
     html = paths["html"].read_text(encoding="utf-8")
     images = referenced_images(html)
     # bars, Fig. 3 tracking, error over time, Fig. 3 prediction is skipped (no model files), spot
-    assert images == ["figures/comparison.png", "figures/fig3_tracking.png", "figures/tracking_error.png",
-                      "figures/laser_spot.png"]
+    assert images == [
+        "figures/comparison.png",
+        "figures/fig3_tracking.png",
+        "figures/tracking_error.png",
+        "figures/laser_spot.png",
+    ]
     for source in images:
         data = (tmp_path / source).read_bytes()
         assert data[:8] == PNG_SIGNATURE and len(data) > 5000
@@ -105,8 +146,10 @@ def test_discussion_says_where_ssm_does_not_win(tmp_path) -> None:
     assert "CC-MPC does worse than no compensation" in text
     assert "quick run" in text
     goals = {g["goal"]: g["met"] for g in results["goals"]}
-    assert goals == {"SSM-MPC mean error on diamond_70A <= 0.20 mm": False,
-                     "SSM-MPC best of the controllers on diamond_70A": False}
+    assert goals == {
+        "SSM-MPC mean error on diamond_70A <= 0.20 mm": False,
+        "SSM-MPC best of the controllers on diamond_70A": False,
+    }
 
 
 def test_goals_for_other_designs_use_the_0_30_target() -> None:
@@ -125,7 +168,9 @@ def test_check_results_names_what_is_missing(tmp_path) -> None:
         check_results(broken)
     broken = json.loads(json.dumps(results))
     del broken["tracking"]["diamond_70A"]["SSM-MPC"]["circle_2s"]["p95_error_mm"]
-    with pytest.raises(ValueError, match=r"`tracking\[diamond_70A\]\[SSM-MPC\]\[circle_2s\]` lacks `p95_error_mm`"):
+    with pytest.raises(
+        ValueError, match=r"`tracking\[diamond_70A\]\[SSM-MPC\]\[circle_2s\]` lacks `p95_error_mm`"
+    ):
         check_results(broken)
     assert set(REQUIRED_KEYS) <= set(results)
 
@@ -140,7 +185,9 @@ def test_plots_take_an_axes_and_return_fig_and_ax(tmp_path) -> None:
     assert "0.250 mm" in ax.get_title()
     fig, ax = plot_tracking_error({"SSM-MPC": fake_log("a", 0.1)})
     np.testing.assert_allclose(ax.lines[0].get_ydata(), 0.1, atol=1e-12)
-    fig, ax = plot_spot_errors({"SSM-MPC": {"time_s": [0, 1], "error_mm": [1, 2], "uncompensated_mm": [3, 4]}})
+    fig, ax = plot_spot_errors(
+        {"SSM-MPC": {"time_s": [0, 1], "error_mm": [1, 2], "uncompensated_mm": [3, 4]}}
+    )
     assert [line.get_label() for line in ax.lines] == ["no compensation", "SSM-MPC"]
 
 

@@ -54,7 +54,10 @@ def test_bad_settings_name_the_field(changes, message) -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(-50, 10**6), duration=st.one_of(st.floats(-5.0, 50.0), st.just(float("nan")), st.just(float("inf"))))
+@given(
+    seed=st.integers(-50, 10**6),
+    duration=st.one_of(st.floats(-5.0, 50.0), st.just(float("nan")), st.just(float("inf"))),
+)
 def test_seed_and_duration_are_validated(seed: int, duration: float) -> None:
     good = seed >= 0 and np.isfinite(duration) and duration > 0
     if good:
@@ -128,8 +131,11 @@ def test_laser_spot_plant_moves_the_tissue_and_scores_the_spot() -> None:
     reference = plant.tip_reference(3.0)
     assert reference.measurement_names == ("tip_x", "tip_y", "tip_z", "tip2_x", "tip2_y", "tip2_z")
     assert reference.n_samples == 121 and reference.metadata["name"] == "laser_spot"
-    np.testing.assert_allclose(np.linalg.norm(reference.tip - reference.channels(["tip2_x", "tip2_y", "tip2_z"]),
-                                              axis=1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(
+        np.linalg.norm(reference.tip - reference.channels(["tip2_x", "tip2_y", "tip2_z"]), axis=1),
+        1.0,
+        atol=1e-9,
+    )
     assert np.ptp(reference.tip[:, 2]) > 1.0  # respiration moves the target by millimetres
     # with the cables at rest the spot drifts off the tumour as the tissue moves
     plant.reset(seed=0)
@@ -151,7 +157,9 @@ def test_spot_metrics_on_misses() -> None:
 
     times = np.arange(10) * 0.5
     metrics = spot_metrics(np.array([1.0] * 4 + [np.nan] * 2 + [3.0] * 4), times)
-    assert metrics["hit_fraction"] == pytest.approx(6 / 8) and metrics["mean_error_mm"] == pytest.approx(2.0 + 1 / 3)
+    assert metrics["hit_fraction"] == pytest.approx(6 / 8) and metrics["mean_error_mm"] == pytest.approx(
+        2.0 + 1 / 3
+    )
     assert np.isnan(spot_metrics(np.full(10, np.nan), times)["mean_error_mm"])
 
 

@@ -34,7 +34,11 @@ def figures_only(results: dict) -> dict:
         for controller, refs in controllers.items():
             for ref, v in refs.items():
                 keep[f"tracking/{design}/{controller}/{ref}"] = (
-                    v["mean_error_mm"], v["p95_error_mm"], v["measured_mean_error_mm"], v["bound_violations"])
+                    v["mean_error_mm"],
+                    v["p95_error_mm"],
+                    v["measured_mean_error_mm"],
+                    v["bound_violations"],
+                )
     for section in ("prediction", "laser_spot"):
         for design, entries in results[section].items():
             for name, v in entries.items():
@@ -71,7 +75,8 @@ def test_quick_end_to_end_through_the_cli_and_resume(tmp_path, capsys) -> None:
         assert 0.0 < results["prediction"]["diamond_70A"][kind]["mean_error_mm"] < 10.0
     assert 0.0 < results["wall_time_s"] < 120.0
     assert_report_images_are_pngs(
-        out, {"comparison", "fig3_tracking", "fig3_prediction", "fig4_diamond_70A", "manipulator", "laser_spot"}
+        out,
+        {"comparison", "fig3_tracking", "fig3_prediction", "fig4_diamond_70A", "manipulator", "laser_spot"},
     )
     markdown = (out / "report.md").read_text(encoding="utf-8")
     assert "| diamond_70A | SSM-MPC |" in markdown and "0.27" in markdown and "## Discussion" in markdown

@@ -57,7 +57,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="evaluation references (default: circle/figure8 at 2, 4, 8 s; --quick: circle_2s)",
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    parser.add_argument("--jobs", type=int, default=1, metavar="J", help="worker processes (default 1)")
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        metavar="J",
+        help="worker processes (default: the number of CPUs); results do not depend on it",
+    )
     parser.add_argument("--no-report", action="store_true", help="results.json only, no report or figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -88,11 +94,13 @@ def summary_table(results: dict[str, Any]) -> str:
 
 
 def run_reproduce_command(args: argparse.Namespace) -> int:
+    import os
     from pathlib import Path
 
     from ssmpc.results.reproduce import ReproduceConfig, run_reproduce
 
-    if args.jobs < 1:
+    jobs = max(1, os.cpu_count() or 1) if args.jobs is None else args.jobs
+    if jobs < 1:
         raise ValueError(f"--jobs must be an integer >= 1; received {args.jobs}")
     if args.seed < 0:
         raise ValueError(f"--seed must be an integer >= 0; received {args.seed}")
@@ -106,7 +114,7 @@ def run_reproduce_command(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out must be a directory; received {args.out!r}, an existing file")
     results = run_reproduce(
-        config, out, jobs=args.jobs, progress=not (args.no_progress or args.json), report=not args.no_report
+        config, out, jobs=jobs, progress=not (args.no_progress or args.json), report=not args.no_report
     )
     report = results.get("report", {})
     summary = {

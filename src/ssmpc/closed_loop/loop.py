@@ -161,8 +161,10 @@ def run_closed_loop(
     controller.reset()
     if estimator is not None:
         estimator.reset(window, input_history[:INPUT_HISTORY])
-    shift = reference_shift_matrix(model, z_ref) if getattr(estimator, "disturbance_", None) is not None else None
-    log_d = np.zeros((steps, n_ch := len(model.measurement_names_))) if shift is not None else None
+    # offset-free: the reference states move by -E d with the estimated output disturbance d
+    has_disturbance = getattr(estimator, "disturbance_", None) is not None
+    shift = reference_shift_matrix(model, z_ref) if has_disturbance else None
+    log_d = np.zeros((steps, len(model.measurement_names_))) if shift is not None else None
 
     n_ch, n_x, n_u = len(model.measurement_names_), model.n_state_, model.n_input_
     log_meas = np.full((steps, n_ch), np.nan)
@@ -250,7 +252,8 @@ def run_closed_loop(
     log = Trajectory(
         time=np.arange(steps) * dt,
         measurements=np.column_stack(
-            [log_meas, log_true, log_ref_true, log_ref, log_x, log_applied, log_solve, log_status, log_dropped]
+            [log_meas, log_true, log_ref_true, log_ref, log_x, log_applied]
+            + [log_solve, log_status, log_dropped]
             + ([log_d] if log_d is not None else [])
         ),
         inputs=log_u,

@@ -82,14 +82,16 @@ class TrackingSettings:
             if not (isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)):
                 raise ValueError(f"`{name}` must be a finite number >= 0; received {value!r}")
             if value < 0 or (name == "measurement_noise_mm" and value == 0):
-                raise ValueError(f"`{name}` must be a finite number {'> 0' if name == 'measurement_noise_mm' else '>= 0'}; received {value!r}")
+                bound = "> 0" if name == "measurement_noise_mm" else ">= 0"
+                raise ValueError(f"`{name}` must be a finite number {bound}; received {value!r}")
         if self.u_rest is not None:
             values = self.u_rest if isinstance(self.u_rest, list | tuple) else (self.u_rest,)
             if not values or not all(
                 isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
             ):
                 raise ValueError(
-                    f"`u_rest` must be None, a finite number or a list of finite numbers; received {self.u_rest!r}"
+                    "`u_rest` must be None, a finite number or a list of finite numbers; "
+                    f"received {self.u_rest!r}"
                 )
             if isinstance(self.u_rest, list):
                 object.__setattr__(self, "u_rest", tuple(float(v) for v in self.u_rest))

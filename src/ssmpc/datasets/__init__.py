@@ -1,5 +1,6 @@
 """Trajectories and datasets: one trajectory type, HDF5 / CSV / real-NPZ readers and writers."""
 
+from ssmpc.datasets.incremental import IncrementalTrajectoryWriter
 from ssmpc.datasets.io import (
     SCHEMA_VERSION,
     DatasetFormatError,
@@ -19,6 +20,7 @@ from ssmpc.datasets.trajectory import TIP2_CHANNELS, TIP_CHANNELS, Trajectory
 __all__ = [
     "SCHEMA_VERSION",
     "DatasetFormatError",
+    "IncrementalTrajectoryWriter",
     "TIP2_CHANNELS",
     "TIP_CHANNELS",
     "Trajectory",

@@ -18,6 +18,7 @@ Writers are atomic: they write a temporary file beside the target and rename it.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -83,6 +84,18 @@ def _dumps(value: Any) -> str:
 
 
 # ---------------------------------------------------------------------------------- HDF5
+def _digest(values: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(values, dtype="<f8").tobytes()).hexdigest()
+
+
+def _checksums(time: np.ndarray, measurements: np.ndarray, inputs: np.ndarray | None) -> dict[str, str]:
+    """SHA-256 of each array's little-endian float64 bytes (the group attribute ``checksums``)."""
+    out = {"time": _digest(time), "measurements": _digest(measurements)}
+    if inputs is not None:
+        out["inputs"] = _digest(inputs)
+    return out
+
+
 def write_hdf5(
     path: str | os.PathLike[str],
     trajectories: Sequence[Trajectory],
@@ -105,6 +118,9 @@ def write_hdf5(
                 item.attrs["input_names"] = _dumps(list(trajectory.input_names))
                 item.attrs["units"] = _dumps(dict(trajectory.units))
                 item.attrs["metadata"] = _dumps(dict(trajectory.metadata))
+                item.attrs["checksums"] = _dumps(
+                    _checksums(trajectory.time, trajectory.measurements, trajectory.inputs)
+                )
     return Path(path)
 
 
@@ -112,10 +128,14 @@ def _plain(value: Any) -> Any:
     """HDF5 attributes come back as NumPy scalars or bytes; make them plain Python values."""
     if isinstance(value, bytes):
         return value.decode("utf-8", "replace")
+    if isinstance(value, np.ndarray):
+        return value.tolist()
     return value.item() if isinstance(value, np.generic) else value
 
 
 def _open_checked(path: Path) -> h5py.File:
+    if path.is_dir():
+        raise DatasetFormatError(f"{path}: is a directory, not an HDF5 dataset file")
     try:
         file = h5py.File(path, "r")
     except OSError as error:
@@ -125,7 +145,7 @@ def _open_checked(path: Path) -> h5py.File:
         file.close()
         raise DatasetFormatError(f"{path}: attribute `format` must be {FORMAT_NAME!r}; received {fmt!r}")
     version = _plain(file.attrs.get("schema_version"))
-    if version != SCHEMA_VERSION:
+    if isinstance(version, bool) or version != SCHEMA_VERSION:
         file.close()
         raise DatasetFormatError(
             f"{path}: `schema_version` must be {SCHEMA_VERSION}; received {version!r} "
@@ -134,14 +154,30 @@ def _open_checked(path: Path) -> h5py.File:
     return file
 
 
+#: expected JSON type of each attribute: (python type, description)
+_ATTR_TYPES: dict[str, tuple[type, str]] = {
+    "metadata": (dict, "a JSON object"),
+    "units": (dict, "a JSON object"),
+    "checksums": (dict, "a JSON object"),
+    "measurement_names": (list, "a JSON list of strings"),
+    "input_names": (list, "a JSON list of strings"),
+}
+
+
 def _json_attr(path: Path, node: h5py.Group, name: str, default: Any) -> Any:
-    raw = node.attrs.get(name)
+    raw = _plain(node.attrs.get(name))
     if raw is None:
         return default
     try:
-        return json.loads(raw)
+        value = json.loads(raw)
     except (TypeError, json.JSONDecodeError) as error:
         raise DatasetFormatError(f"{path}: attribute `{name}` of {node.name} is not valid JSON") from error
+    kind, what = _ATTR_TYPES.get(name, (object, "JSON"))
+    if not isinstance(value, kind) or (kind is list and not all(isinstance(v, str) and v for v in value)):
+        raise DatasetFormatError(
+            f"{path}: attribute `{name}` of {node.name} must be {what}; received {str(raw)[:80]!r}"
+        )
+    return value
 
 
 def read_dataset_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -151,35 +187,97 @@ def read_dataset_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
         return dict(_json_attr(path, file, "metadata", {}))
 
 
+def _numeric(where: str, node: Any, name: str, rows: int | None) -> np.ndarray:
+    if not isinstance(node, h5py.Dataset):
+        raise DatasetFormatError(f"{where}: `{name}` must be a dataset; received a {type(node).__name__}")
+    if node.dtype.kind not in "fiu":
+        raise DatasetFormatError(
+            f"{where}: dataset `{name}` must hold real numbers; received dtype {node.dtype}"
+        )
+    values = node[()] if rows is None else node[:rows]
+    return np.asarray(values, dtype=float)
+
+
+def _read_group(path: Path, key: str, item: Any, incomplete: bool) -> Trajectory:
+    where = f"{path}: trajectory {key}"
+    if not isinstance(item, h5py.Group):
+        raise DatasetFormatError(f"{where}: must be a group; received a {type(item).__name__}")
+    for required in ("time", "measurements"):
+        if required not in item:
+            raise DatasetFormatError(f"{where}: dataset `{required}` is missing")
+    rows = None
+    if incomplete:
+        # a writer that has not closed (crashed, or still running): read what it committed
+        committed = _plain(item.attrs.get("rows"))
+        lengths = [
+            item[n].shape[0] for n in ("time", "measurements", "inputs") if n in item and item[n].shape
+        ]
+        rows = min(lengths + ([int(committed)] if isinstance(committed, int) else []))
+        if rows == 0:
+            raise DatasetFormatError(
+                f"{where}: no rows were committed (the writer stopped before its first flush)"
+            )
+    try:
+        time = _numeric(where, item["time"], "time", rows)
+        measurements = _numeric(where, item["measurements"], "measurements", rows)
+        inputs = _numeric(where, item["inputs"], "inputs", rows) if "inputs" in item else None
+        metadata = _json_attr(path, item, "metadata", {})
+        if incomplete:
+            metadata = dict(metadata, incomplete=True)
+        trajectory = Trajectory(
+            time=time,
+            measurements=measurements,
+            inputs=inputs,
+            measurement_names=tuple(_json_attr(path, item, "measurement_names", [])),
+            input_names=tuple(_json_attr(path, item, "input_names", [])),
+            units=_json_attr(path, item, "units", {}),
+            metadata=metadata,
+        )
+        # contents first (a specific message), then the checksums (an edit that is still valid data)
+        checksums = _json_attr(path, item, "checksums", {})
+        for name, values in (("time", time), ("measurements", measurements), ("inputs", inputs)):
+            if name in checksums and (values is None or _digest(values) != checksums[name]):
+                raise DatasetFormatError(
+                    f"{where}: dataset `{name}` does not match its checksum (damaged or edited)"
+                )
+        return trajectory
+    except DatasetFormatError:
+        raise
+    except (OSError, KeyError, TypeError) as error:
+        raise DatasetFormatError(f"{where}: damaged ({error})") from error
+    except ValueError as error:
+        raise DatasetFormatError(f"{where}: {error}") from error
+
+
 def read_hdf5(path: str | os.PathLike[str]) -> list[Trajectory]:
-    """Read every trajectory of an ssmpc HDF5 dataset."""
+    """Read every trajectory of an ssmpc HDF5 dataset.
+
+    A file whose :class:`~ssmpc.datasets.IncrementalTrajectoryWriter` has not closed (root
+    attribute ``writer_state = "open"``: a crash, or a run still going) is read up to the last
+    committed row and its trajectories get ``metadata["incomplete"] = True``. Stored checksums
+    are verified.
+    """
     path = Path(path)
     trajectories = []
     with _open_checked(path) as file:
         if "trajectories" not in file:
             raise DatasetFormatError(f"{path}: group `trajectories` is missing")
-        for key in sorted(file["trajectories"]):
-            item = file["trajectories"][key]
-            where = f"{path}: trajectory {key}"
-            for required in ("time", "measurements"):
-                if required not in item:
-                    raise DatasetFormatError(f"{where}: dataset `{required}` is missing")
+        group = file["trajectories"]
+        if not isinstance(group, h5py.Group):
+            raise DatasetFormatError(
+                f"{path}: `trajectories` must be a group; received a {type(group).__name__}"
+            )
+        incomplete = _plain(file.attrs.get("writer_state")) == "open"
+        try:
+            keys = sorted(group)
+        except (OSError, RuntimeError) as error:
+            raise DatasetFormatError(f"{path}: group `trajectories` is damaged ({error})") from error
+        for key in keys:
             try:
-                trajectories.append(
-                    Trajectory(
-                        time=item["time"][()],
-                        measurements=item["measurements"][()],
-                        inputs=item["inputs"][()] if "inputs" in item else None,
-                        measurement_names=tuple(_json_attr(path, item, "measurement_names", [])),
-                        input_names=tuple(_json_attr(path, item, "input_names", [])),
-                        units=_json_attr(path, item, "units", {}),
-                        metadata=_json_attr(path, item, "metadata", {}),
-                    )
-                )
-            except (OSError, KeyError) as error:
-                raise DatasetFormatError(f"{where}: damaged ({error})") from error
-            except ValueError as error:
-                raise DatasetFormatError(f"{where}: {error}") from error
+                item = group[key]
+            except (OSError, KeyError, RuntimeError) as error:
+                raise DatasetFormatError(f"{path}: trajectory {key}: damaged ({error})") from error
+            trajectories.append(_read_group(path, key, item, incomplete))
     return trajectories
 
 
@@ -218,6 +316,8 @@ def write_csv(path: str | os.PathLike[str], trajectories: Sequence[Trajectory]) 
 def read_csv(path: str | os.PathLike[str], metadata: Mapping[str, Any] | None = None) -> list[Trajectory]:
     """Read a CSV file of trajectories (see the module docstring for the columns)."""
     path = Path(path)
+    if path.is_dir():
+        raise DatasetFormatError(f"{path}: is a directory, not a CSV file")
     try:
         with open(path, encoding="utf-8") as handle:
             header = [name.strip() for name in handle.readline().strip().split(",")]
@@ -225,6 +325,11 @@ def read_csv(path: str | os.PathLike[str], metadata: Mapping[str, Any] | None = 
         raise DatasetFormatError(f"{path}: not a UTF-8 text CSV file ({error})") from error
     if "time" not in header:
         raise DatasetFormatError(f"{path}: header must have a `time` column; received {header}")
+    if any(not name for name in header):
+        raise DatasetFormatError(f"{path}: header column {header.index('')} has no name; received {header}")
+    if len(set(header)) != len(header):
+        repeated = sorted({n for n in header if header.count(n) > 1})
+        raise DatasetFormatError(f"{path}: header names must be unique; received {repeated} more than once")
     try:
         table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, encoding="utf-8")
     except (ValueError, UnicodeDecodeError) as error:
@@ -240,7 +345,16 @@ def read_csv(path: str | os.PathLike[str], metadata: Mapping[str, Any] | None = 
     measurement_names = [
         n for n in header if n not in ("time", "trajectory") and not n.startswith(INPUT_PREFIX)
     ]
+    if not measurement_names:
+        raise DatasetFormatError(
+            f"{path}: header must have at least one measurement column besides time, trajectory and "
+            f"{INPUT_PREFIX}*; received {header}"
+        )
     ids = table[:, column["trajectory"]] if "trajectory" in column else np.zeros(len(table))
+    if not np.all(np.isfinite(ids)):
+        raise DatasetFormatError(
+            f"{path}: column `trajectory` must hold finite ids; received {ids[~np.isfinite(ids)][0]}"
+        )
     trajectories = []
     for ident in dict.fromkeys(ids.tolist()):
         rows = table[ids == ident]

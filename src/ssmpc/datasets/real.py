@@ -44,6 +44,16 @@ def read_real_npz(
     path = Path(path)
     if channels not in _CHANNEL_SETS:
         raise ValueError(f"`channels` must be one of {_CHANNEL_SETS}; received {channels!r}")
+    if not isinstance(resample, bool):
+        raise TypeError(f"`resample` must be True or False; received {resample!r}")
+    if rate_hz is not None and (
+        isinstance(rate_hz, bool)
+        or not isinstance(rate_hz, int | float)
+        or not (np.isfinite(rate_hz) and rate_hz > 0)
+    ):
+        raise ValueError(f"`rate_hz` must be None or a positive number of Hz; received {rate_hz!r}")
+    if not path.exists():
+        raise FileNotFoundError(f"dataset file not found: {path}")
     try:
         archive = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
@@ -75,7 +85,16 @@ def read_real_npz(
                     f"received shape {pose.shape}"
                 )
             if not np.all(np.isfinite(pose)):
-                raise DatasetFormatError(f"{where}: `{name}_pose` holds NaN or inf")
+                sample, column = (int(i) for i in np.argwhere(~np.isfinite(pose))[0])
+                raise DatasetFormatError(
+                    f"{where}: `{name}_pose` must be finite; received {pose[sample, column]} at sample "
+                    f"{sample}, column {REAL_POSE_COLUMNS[column]}"
+                )
+            if inputs is not None and (inputs.ndim != 2 or inputs.shape[0] != pose.shape[0]):
+                raise DatasetFormatError(
+                    f"{where}: `{name}_u` must be (samples, inputs) with {pose.shape[0]} samples; "
+                    f"received shape {inputs.shape}"
+                )
             if channels == "position":
                 measurements, measurement_names = pose[:, :3], TIP_CHANNELS
             else:
@@ -108,6 +127,9 @@ def read_real_npz(
             except ValueError as error:
                 raise DatasetFormatError(f"{where}: {error}") from error
             if resample:
-                trajectory = resample_held(trajectory, rate_hz=rate_hz)
+                try:
+                    trajectory = resample_held(trajectory, rate_hz=rate_hz)
+                except ValueError as error:
+                    raise DatasetFormatError(f"{where}: {error}") from error
             trajectories.append(trajectory)
     return trajectories

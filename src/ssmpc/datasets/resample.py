@@ -11,7 +11,10 @@ import numpy as np
 
 from ssmpc.datasets.trajectory import Trajectory
 
-__all__ = ["frame_starts", "held_fraction", "resample_uniform", "resample_held"]
+__all__ = ["frame_starts", "held_fraction", "resample_uniform", "resample_held", "MAX_SAMPLES"]
+
+#: Largest trajectory :func:`resample_uniform` creates (1e8 samples: 28 h at 1 kHz).
+MAX_SAMPLES = 1e8
 
 
 def frame_starts(measurements: np.ndarray) -> np.ndarray:
@@ -29,10 +32,19 @@ def held_fraction(trajectory: Trajectory) -> float:
 
 def resample_uniform(trajectory: Trajectory, rate_hz: float) -> Trajectory:
     """Linear interpolation of measurements and inputs onto a uniform grid at ``rate_hz``."""
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, int | float | np.integer | np.floating):
+        raise TypeError(f"`rate_hz` must be a positive number; received {rate_hz!r}")
     if not np.isfinite(rate_hz) or rate_hz <= 0:
         raise ValueError(f"`rate_hz` must be a positive number; received {rate_hz}")
     t0, t1 = trajectory.time[0], trajectory.time[-1]
-    n = int(np.floor((t1 - t0) * rate_hz + 1e-9)) + 1
+    samples = (t1 - t0) * rate_hz
+    if samples > MAX_SAMPLES:
+        raise ValueError(
+            f"`rate_hz` = {rate_hz:g} over {t1 - t0:g} s gives {samples:.3g} samples; at most "
+            f"{MAX_SAMPLES:g} "
+            "are allowed (is the time in s?)"
+        )
+    n = int(np.floor(samples + 1e-9)) + 1
     grid = t0 + np.arange(n) / rate_hz
 
     def interpolate(values: np.ndarray) -> np.ndarray:
@@ -64,6 +76,11 @@ def resample_held(
     held = 1.0 - starts.size / trajectory.n_samples
     if held < min_held_fraction:
         return trajectory if rate_hz is None else resample_uniform(trajectory, rate_hz)
+    if starts.size < 3 and rate_hz is None:
+        raise ValueError(
+            f"cannot detect the tracker frame rate: the measurements change only {starts.size - 1} times "
+            f"in {trajectory.n_samples} samples ({trajectory!r}); give `rate_hz` or do not resample"
+        )
     frame_time = trajectory.time[starts]
     # The frame rate is the mean interval between frames, leaving out long gaps (a settled tip
     # repeats its frame); the median alone would snap to a multiple of the log period.

@@ -20,8 +20,21 @@ TIP_CHANNELS = ("tip_x", "tip_y", "tip_z")
 TIP2_CHANNELS = ("tip2_x", "tip2_y", "tip2_z")
 
 
+def _as_float(name: str, values: Any) -> np.ndarray:
+    """``values`` as a float array; complex, string and object values are rejected naming ``name``."""
+    raw = np.asarray(values)
+    if raw.dtype.kind not in "biuf":
+        if raw.dtype.kind == "O":
+            try:
+                return np.asarray(values, dtype=float)
+            except (TypeError, ValueError) as error:
+                raise ValueError(f"`{name}` must hold real numbers; received {error}") from error
+        raise ValueError(f"`{name}` must hold real numbers; received dtype {raw.dtype}")
+    return np.asarray(raw, dtype=float)
+
+
 def _as_2d(name: str, values: Any, samples: int | None) -> np.ndarray:
-    array = np.asarray(values, dtype=float)
+    array = _as_float(name, values)
     if array.ndim == 1:
         array = array[:, None]
     if array.ndim != 2:
@@ -56,7 +69,7 @@ class Trajectory:
     metadata: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        time = np.asarray(self.time, dtype=float)
+        time = _as_float("time", self.time)
         if time.ndim != 1:
             raise ValueError(f"`time` must be one-dimensional; received shape {time.shape}")
         if time.size < 1:
@@ -96,6 +109,8 @@ class Trajectory:
                 f"`input_names` must name {n_inputs} inputs; received {len(input_names)}: {input_names}"
             )
         for names, field in ((measurement_names, "measurement_names"), (input_names, "input_names")):
+            if not all(isinstance(n, str) and n for n in names):
+                raise TypeError(f"`{field}` must hold non-empty strings; received {names}")
             if len(set(names)) != len(names):
                 raise ValueError(f"`{field}` must be unique; received {names}")
         for field, value in (("time", time), ("measurements", measurements), ("inputs", inputs)):

@@ -213,6 +213,10 @@ def _arx_start(segments: list[tuple[np.ndarray, np.ndarray]], dt: float) -> list
 
 
 # ------------------------------------------------------------------------------- the model
+#: parameters of each plane's second-order model: omega^2, 2 zeta omega, gain, offset
+_ARX_PARAMETERS = 4
+
+
 class ConstantCurvatureModel(SurrogateModel):
     """Constant-curvature kinematics + one second-order system per bending plane.
 
@@ -384,11 +388,18 @@ class ConstantCurvatureModel(SurrogateModel):
             # dropped frames: interpolated for the ARX start, never scored by the output error
             index = np.arange(len(y))
             filled = np.column_stack([np.interp(index, index[received], c[received]) for c in y.T])
+            self._check_reach(filled)
             bend = self.inverse_kinematics(filled)
             bend[~received] = np.nan
             axis_segments.append((bend, u @ G.T, is_forced))
         if not axis_segments:
             raise ValueError("no trajectory segment has the 3 finite samples the fit needs")
+        n_rows = sum(int(np.sum(np.all(np.isfinite(b), axis=1)[2:])) for b, _, _ in axis_segments)
+        if n_rows < _ARX_PARAMETERS:
+            raise ValueError(
+                f"too few samples: the per-plane fit has {_ARX_PARAMETERS} parameters and needs at least as "
+                f"many finite samples after the first two of each run; received {n_rows}"
+            )
         staged = self.identification == "staged"
         if staged and not (any(f for *_, f in axis_segments) and not all(f for *_, f in axis_segments)):
             raise ValueError(
@@ -413,6 +424,23 @@ class ConstantCurvatureModel(SurrogateModel):
         self.gain_, self.offset_ = params[:, 2], params[:, 3]
         self.fit_rmse_rad_ = np.array(errors)
         return self
+
+    def _check_reach(self, measurements: np.ndarray) -> None:
+        """Reject measurements no arc of this length can reach (wrong units or frame)."""
+        points = (
+            measurements
+            if self.frame_ == "absolute"
+            else measurements + self._rest_points[self.channel_index_]
+        )
+        reach = self.bending_length + self.cap_length + self.feature_spacing
+        distance = float(np.max(np.abs(points)))
+        if not distance <= 2.0 * reach:
+            raise ValueError(
+                f"measurements must lie within the reach of the {reach:g} mm arm "
+                f"(|coordinate| <= {2 * reach:g} mm in the {self.frame_!r} frame); received "
+                f"{distance:.4g} mm "
+                "(check the units, `frame` and `bending_length`)"
+            )
 
     def _refine_axis(
         self,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import inspect
 import json
 import os
 import zipfile
@@ -97,6 +98,13 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
 def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     if not path.exists():
         raise FileNotFoundError(f"model file not found: {path}")
+    if path.is_dir():
+        raise ModelFormatError(f"{path}: is a directory, not a model file")
+    if not zipfile.is_zipfile(path):
+        raise ModelFormatError(
+            f"{path}: not a readable model file (expected an NPZ archive written by `ssmpc fit`; "
+            "the file is truncated or of another format)"
+        )
     try:
         with np.load(path, allow_pickle=False) as archive:
             members = {name: archive[name] for name in archive.files}
@@ -108,6 +116,15 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         manifest = json.loads(str(members.pop("manifest")))
     except json.JSONDecodeError as error:
         raise ModelFormatError(f"{path}: `manifest` is not valid JSON ({error})") from error
+    if not isinstance(manifest, dict):
+        raise ModelFormatError(
+            f"{path}: `manifest` must be a JSON object; received {type(manifest).__name__}"
+        )
+    for key, kind in (("config", dict), ("values", dict), ("arrays", dict)):
+        if key in manifest and not isinstance(manifest[key], kind):
+            raise ModelFormatError(
+                f"{path}: manifest `{key}` must be a JSON object; received {type(manifest[key]).__name__}"
+            )
     if manifest.get("format") != FORMAT_NAME:
         raise ModelFormatError(
             f"{path}: `format` must be {FORMAT_NAME!r}; received {manifest.get('format')!r}"
@@ -124,6 +141,13 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
             raise ModelFormatError(f"{path}: array `{name}` listed in the manifest is missing")
         if _digest(members[key]) != digest:
             raise ModelFormatError(f"{path}: array `{name}` does not match its checksum (damaged or edited)")
+        if members[key].dtype.kind not in "biuf":
+            raise ModelFormatError(
+                f"{path}: array `{name}` must be numeric (bool, int or float); "
+                f"received dtype {members[key].dtype}"
+            )
+        if members[key].dtype.kind == "f" and np.any(np.isinf(members[key])):
+            raise ModelFormatError(f"{path}: array `{name}` must not hold inf")
         arrays[name] = members[key]
     return manifest, arrays
 
@@ -138,8 +162,18 @@ def load_model(path: str | os.PathLike[str], kind: str | None = None) -> Surroga
     if kind is not None and found != kind:
         raise ModelFormatError(f"{path}: expected a {kind!r} model; received a {found!r} model")
     cls = model_class(found)
+    config = manifest.get("config", {})
+    parameters = inspect.signature(cls).parameters
+    known = set(parameters)
+    open_ended = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values())
+    unknown = [] if open_ended else sorted(set(config) - known)
+    if unknown:
+        raise ModelFormatError(
+            f"{path}: unknown hyper-parameter(s) {unknown} in `config` of a {found} model; expected some of "
+            f"{sorted(known)} (written by another version of ssmpc?)"
+        )
     try:
-        model = cls(**manifest.get("config", {}))
+        model = cls(**config)
         model.load_fitted(manifest.get("values", {}), arrays)
         delay = manifest.get("input_delay", 0)
         if not (isinstance(delay, int) and delay >= 0):

@@ -290,6 +290,20 @@ class KoopmanModel(SurrogateModel):
         segments = [(y, u) for y, u, _ in segments if y.shape[0] >= self.delays + 2]
         if not segments:
             raise ValueError(f"no trajectory segment has the {self.delays + 2} finite samples the fit needs")
+        n_rows = sum(y.shape[0] - self.delays - 1 for y, _ in segments)
+        n_unknowns = n_delayed + n_basis + 1 + m
+        if n_rows < n_unknowns:
+            raise ValueError(
+                f"too few samples: the lifted dimension {n_delayed + n_basis + 1} with {m} inputs needs at "
+                f"least {n_unknowns} regression rows (samples after `delays` = {self.delays}); received "
+                f"{n_rows}"
+            )
+        magnitude = max(float(np.max(np.abs(y))) for y, _ in segments)
+        if magnitude > 1e12:
+            raise ValueError(
+                f"measurements must be below 1e12 in magnitude (mm); received {magnitude:.3g} "
+                "(check the units)"
+            )
         pooled_u = np.vstack([u for _, u in segments]) - u_rest if m else np.zeros((0, 0))
         u_scale = np.ones(m)
         if m:

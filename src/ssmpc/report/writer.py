@@ -202,6 +202,13 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
                 f" The paper reports 0.40 mm for SSM-MPC on its other designs; here SSM-MPC {verdict} the "
                 f"0.30 mm goal ({_mm(ssm)} mm)."
             )
+        for controller, v in controllers.items():
+            worst, median = v.get("worst_error_mm"), v.get("median_error_mm")
+            if worst is not None and median is not None and _finite(worst) > 3 * _finite(median):
+                text += (
+                    f" {controller}'s mean is dominated by {v['worst_reference']} ({_mm(worst)} mm; median "
+                    f"over the references {_mm(median)} mm)."
+                )
         cc = controllers.get("CC-MPC", {}).get("mean_error_mm")
         if cc is not None and ssm is not None and _finite(cc) > 2 * _finite(ssm):
             text += (

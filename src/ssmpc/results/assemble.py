@@ -32,6 +32,22 @@ def _nanmean(values: Sequence[float]) -> float:
     return float(np.nanmean(array)) if np.any(np.isfinite(array)) else float("nan")
 
 
+def _spread(references: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """Median over the references and the worst one (a single diverging run dominates a mean)."""
+    means = {
+        k: np.nan if v["mean_error_mm"] is None else float(v["mean_error_mm"]) for k, v in references.items()
+    }
+    finite = {k: v for k, v in means.items() if np.isfinite(v)}
+    if not finite:
+        return {"median_error_mm": float("nan"), "worst_reference": None, "worst_error_mm": float("nan")}
+    worst = max(finite, key=lambda k: finite[k])
+    return {
+        "median_error_mm": float(np.median(list(finite.values()))),
+        "worst_reference": worst,
+        "worst_error_mm": finite[worst],
+    }
+
+
 def load_design_models(control: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
     """``{controller: fitted model}`` of one design's control records (their saved model files)."""
     from ssmpc.models import load_model
@@ -170,6 +186,7 @@ def assemble_results(
                 "p95_error_mm": _nanmean([r["p95_error_mm"] for r in refs]),
                 "solve_ms_median": _nanmean([r["solve_ms_median"] for r in refs]),
                 "paper_mean_error_mm": paper,
+                **_spread(tracking[name][controller]),
             }
             spot = entry["laser_spot"]
             laser[name][controller] = {

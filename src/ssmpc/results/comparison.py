@@ -19,7 +19,7 @@ from typing import Any
 
 from ssmpc.closed_loop import TrackingSettings, track, tune_controller, tuning_reference
 from ssmpc.closed_loop.tuning import DEFAULT_GRID
-from ssmpc.datasets import read_trajectories
+from ssmpc.datasets import Trajectory, read_trajectories
 from ssmpc.models.delay import fit_model
 
 __all__ = ["CONTROLLERS", "MODEL_CONFIGS", "compare_controllers"]
@@ -39,7 +39,7 @@ MODEL_CONFIGS: dict[str, dict[str, Any]] = {
 def compare_controllers(
     design: str,
     data_dir: str | Path,
-    references: Sequence[str],
+    references: Sequence[str | Trajectory],
     seed: int = 0,
     duration: float | None = None,
     tuning_duration: float = 6.0,
@@ -50,9 +50,10 @@ def compare_controllers(
 ) -> dict[str, Any]:
     """Fit, tune and evaluate each controller; returns a JSON-serialisable result.
 
-    ``artifacts_dir`` (optional) keeps what the figures need: each fitted model as
-    ``<controller>.npz`` and its tracking logs as ``<controller>_tracking.h5`` (one closed-loop log
-    per reference); their paths are listed under ``controllers[c]["files"]``.
+    ``references`` are names (generated for ``design`` and ``seed``) or reference trajectories
+    (keyed by ``metadata['name']``). ``artifacts_dir`` (optional) keeps what the figures need:
+    each fitted model as ``<controller>.npz`` and its tracking logs as ``<controller>_tracking.h5``
+    (one closed-loop log per reference); their paths are listed under ``controllers[c]["files"]``.
     """
     from ssmpc.testbed import TestbedPlant, load_reference
 
@@ -62,7 +63,12 @@ def compare_controllers(
     plant = TestbedPlant(design, seed=seed + 1)
     latency = plant.design.sensor.latency_s
     tuning = tuning_reference(plant.design, seed=seed)
-    evaluation = {name: load_reference(name, plant.design, seed=seed) for name in references}
+    evaluation = {}
+    for ref in references:  # a name, or a ready reference trajectory (named by its metadata)
+        if isinstance(ref, Trajectory):
+            evaluation[str(ref.metadata.get("name", f"reference_{len(evaluation)}"))] = ref
+        else:
+            evaluation[ref] = load_reference(ref, plant.design, seed=seed)
     grid = dict(DEFAULT_GRID if grid is None else grid)
     out: dict[str, Any] = {"design": plant.design.name, "seed": seed, "grid": grid, "controllers": {}}
     for controller in controllers:

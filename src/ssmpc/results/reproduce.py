@@ -428,7 +428,9 @@ def run_tasks(
             running: dict[Future, Task] = {}
             with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
                 while pending or running:
-                    for task in [t for t in pending if all(d in done_keys for d in t.depends)]:
+                    ready = [t for t in pending if all(d in done_keys for d in t.depends)]
+                    # data first: a collect task unblocks three control tasks
+                    for task in sorted(ready, key=lambda t: t.kind != "collect"):
                         if len(running) >= jobs:
                             break
                         running[pool.submit(execute_task, *args[task.name])] = task

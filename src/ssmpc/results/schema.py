@@ -11,7 +11,8 @@ All lengths are mm, times s unless the key says ms; NaN is written as null.
     (what the tracker sees), ``solve_ms_median``, ``solve_ms_p99``, ``deadline_misses``,
     ``bound_violations``.
 ``overall[design][controller]`` : ``mean_error_mm`` / ``p95_error_mm`` averaged over the references
-    (the paper's "overall average"), ``paper_mean_error_mm`` (null where the paper gives none).
+    (the paper's "overall average"), ``paper_mean_error_mm`` (null where the paper gives none),
+    ``median_error_mm`` (median over the references), ``worst_reference`` / ``worst_error_mm``.
 ``prediction[design][model]`` : open-loop prediction of held-out forced runs (another seed) from
     identical initial samples and inputs: ``mean_error_mm``, ``rmse_mm``, ``nmte_percent``,
     ``n_samples``, ``n_trajectories``.

@@ -37,15 +37,12 @@ class LaserSpotPlant:
     """
 
     def __init__(self, plant: Any, motion_seed: int = 0, motion_config: Any = None) -> None:
-        import mujoco
 
         from ssmpc.testbed.tissue import StewartPlatform, TissueDriver, TumourMotion
 
         self.plant = plant
         plant.reset(seed=0)
-        body = mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "tissue")
-        # the driver moves the tissue about the model's body pose: make it the home pose of reset()
-        plant.model.body_pos[body] = np.asarray(plant.tissue_home_mm, float) * 1e-3
+        # the driver moves the tissue about its current pose: the home pose reset() placed it at
         self.motion = TumourMotion(motion_config, seed=motion_seed)
         self.driver = TissueDriver(plant.model, plant.data, self.motion, StewartPlatform())
         self._clear()

@@ -50,8 +50,8 @@ def gent_youngs_modulus_mpa(shore_a: float) -> float:
 
     ``E = 0.0981 (56 + 7.62336 S) / (0.137505 (254 - 2.54 S))``: 5.5 MPa at 70A, 20.8 MPa at 90A.
     """
-    if not 0 < shore_a < 100:
-        raise DesignError(f"`shore_a` must be in (0, 100); received {shore_a!r}")
+    if isinstance(shore_a, bool) or not isinstance(shore_a, int | float) or not 0 < shore_a < 100:
+        raise DesignError(f"`shore_a` must be a number in (0, 100); received {shore_a!r}")
     return 0.0981 * (56.0 + 7.62336 * shore_a) / (0.137505 * (254.0 - 2.54 * shore_a))
 
 
@@ -77,7 +77,11 @@ def _check_number(where: str, value: Any, meta: dict, kind: type) -> float | int
         raise DesignError(f"`{where}` must be a number ({kind.__name__}); received {value!r}")
     if kind is int and not isinstance(value, int):
         raise DesignError(f"`{where}` must be an integer; received {value!r}")
-    if not math.isfinite(value):
+    try:
+        finite = math.isfinite(value)
+    except OverflowError:  # an integer too large for a float
+        finite = False
+    if not finite:
         raise DesignError(f"`{where}` must be finite; received {value!r}")
     low, high = meta.get("low"), meta.get("high")
     if low is not None and (value < low or (meta.get("open_low") and value == low)):
@@ -114,7 +118,7 @@ def _validated(cls: type, data: Any, where: str) -> Any:
         elif isinstance(default, tuple):
             if not isinstance(value, list | tuple) or (meta["length"] and len(value) != meta["length"]):
                 raise DesignError(f"`{full}` must be a list of {meta['length']} numbers; received {value!r}")
-            values[name] = tuple(_check_number(f"{full}[{i}]", v, {}, float) for i, v in enumerate(value))
+            values[name] = tuple(_check_number(f"{full}[{i}]", v, meta, float) for i, v in enumerate(value))
         elif isinstance(default, bool):
             if not isinstance(value, bool):
                 raise DesignError(f"`{full}` must be true or false; received {value!r}")
@@ -216,7 +220,9 @@ class Payload(_Section):
 
     _table = "payload"
     mass_g: float = _spec(12.0, 0.0, 10000.0)
-    com_offset_mm: tuple[float, float] = _spec((0.8, 0.3), length=2, doc="(y, z) offset in the cap")
+    com_offset_mm: tuple[float, float] = _spec(
+        (0.8, 0.3), -100.0, 100.0, length=2, doc="(y, z) offset in the cap"
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,7 +230,7 @@ class Mounting(_Section):
     """Gravity in the world frame (m/s^2); the manipulator's long axis is +x."""
 
     _table = "mounting"
-    gravity_m_s2: tuple[float, float, float] = _spec((0.0, 0.0, -9.81), length=3)
+    gravity_m_s2: tuple[float, float, float] = _spec((0.0, 0.0, -9.81), -100.0, 100.0, length=3)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -266,7 +272,9 @@ class Tissue(_Section):
 
     _table = "tissue"
     standoff_mm: float = _spec(20.0, 0.0, 1000.0)
-    size_mm: tuple[float, float, float] = _spec((2.0, 60.0, 60.0), length=3, doc="box (x, y, z) extent")
+    size_mm: tuple[float, float, float] = _spec(
+        (2.0, 60.0, 60.0), 0.0, 1000.0, open_low=True, length=3, doc="box (x, y, z) extent"
+    )
 
 
 _SECTIONS: dict[str, type] = {
@@ -390,10 +398,14 @@ def list_designs() -> dict[str, Path]:
 def load_design(path: str | os.PathLike[str]) -> Design:
     """Read and validate a design TOML file."""
     path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"design file not found: {path}")
+    if path.is_dir():
+        raise DesignError(f"{path}: is a directory, not a design TOML file")
     try:
         with open(path, "rb") as handle:
             data = tomllib.load(handle)
-    except tomllib.TOMLDecodeError as error:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise DesignError(f"{path}: not valid TOML ({error})") from error
     try:
         return Design.from_dict(data)
@@ -411,9 +423,7 @@ def resolve_design(design: Design | str | os.PathLike[str]) -> Design:
     if isinstance(design, str) and design in builtin:
         return load_design(builtin[design])
     path = Path(design)
-    if path.suffix.lower() == ".toml" or path.exists():
-        if not path.exists():
-            raise FileNotFoundError(f"design file not found: {path}")
+    if path.suffix.lower() == ".toml" or path.is_file():
         return load_design(path)
     raise DesignError(
         f"unknown design {str(design)!r}; built-in designs are {sorted(builtin)} (or give a .toml path)"

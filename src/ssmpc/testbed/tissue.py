@@ -499,9 +499,10 @@ class TissueDriver:
         self.mocap_id = int(model.body_mocapid[self.body_id])
         if self.mocap_id < 0:
             raise ValueError(f"`body` must be a mocap body (mocap='true'); received {body!r}, which is not")
-        #: rest pose of the tissue: world position (mm) and quaternion (w, x, y, z)
-        self.rest_position_mm = np.array(model.body_pos[self.body_id], dtype=float) * MM_PER_M
-        self.rest_quaternion = np.array(model.body_quat[self.body_id], dtype=float)
+        #: rest pose of the tissue: where the mocap body is now (the plant places it at reset),
+        #: world position (mm) and quaternion (w, x, y, z)
+        self.rest_position_mm = np.array(data.mocap_pos[self.mocap_id], dtype=float) * MM_PER_M
+        self.rest_quaternion = np.array(data.mocap_quat[self.mocap_id], dtype=float)
         self._set_pose(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
         if tumour_point_mm is None:
             from ssmpc.testbed.laser import laser_spot

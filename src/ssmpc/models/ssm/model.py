@@ -322,6 +322,9 @@ class SSMModel(SurrogateModel):
     def fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory] = ()) -> SSMModel:
         """Learn the chart and reduced dynamics from ``decays``, the control matrix from ``forced``."""
         self._validate_config()
+        for name, group in (("decays", decays), ("forced", forced)):
+            if isinstance(group, Trajectory | str) or not isinstance(group, Sequence):
+                raise TypeError(f"`{name}` must be a sequence of Trajectory; received {type(group).__name__}")
         decays, forced = list(decays), list(forced)
         self._validate_data(decays, forced)
         # one common sample period: trajectories off by more than 0.1 % are resampled linearly, and
