@@ -267,3 +267,14 @@ def test_prediction_restart_waits_for_a_complete_window():
     assert np.all(np.isfinite(predicted.measurements[finite]))
     # the velocity is not encoded (the encoder sees positions only), so errors are small, not zero
     assert prediction_errors([trajectory], [predicted])["mean_error_mm"] < 0.5
+
+
+def test_process_noise_only_on_coordinates_the_encoder_measures():
+    from ssmpc.closed_loop.estimation import _measured_coordinates
+
+    model = oscillator(axes=2)  # the encoder sees positions only; velocities come from the model
+    mask = _measured_coordinates(model, np.zeros((1, 2)), np.zeros((1, 2)))
+    np.testing.assert_array_equal(mask, [1.0, 0.0, 1.0, 0.0])
+    observer = ModelObserver(model, discretize(model, model.dt_), scale=np.ones(4), process_noise=0.5)
+    observer.reset(np.zeros((1, 2)), np.zeros((1, 2)))
+    np.testing.assert_allclose(np.diag(observer._Q), [0.25, 0.0, 0.25, 0.0])

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import sys
-from typing import Any
+from pathlib import Path
+from typing import Any, NoReturn
 
 import numpy as np
 
-__all__ = ["print_json", "to_jsonable"]
+__all__ = ["CommandError", "OneLineArgumentParser", "print_json", "save_figure", "to_jsonable"]
 
 
 def to_jsonable(value: Any) -> Any:
@@ -26,7 +29,35 @@ def to_jsonable(value: Any) -> Any:
     return value
 
 
+def save_figure(fig: Any, path: str | os.PathLike[str], dpi: int = 120) -> Path:
+    """Write a matplotlib figure atomically; the format follows the suffix (PNG without one)."""
+    from ssmpc.datasets import atomic_path
+
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=target.suffix.lstrip(".").lower() or "png")
+    return target
+
+
 def print_json(value: Any) -> None:
     """Print ``value`` as indented JSON on stdout (the only thing ``--json`` prints there)."""
     json.dump(to_jsonable(value), sys.stdout, indent=2, sort_keys=False)
     sys.stdout.write("\n")
+
+
+class CommandError(Exception):
+    """A command failed for a reason the user can fix; the message is shown as is."""
+
+
+class OneLineArgumentParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line ``ssmpc: error: ...`` (exit status 2).
+
+    argparse prints the whole usage text before the error; a bad option then reads like a crash.
+    Sub-parsers inherit the class, so using it for the top-level parser covers every command.
+    """
+
+    def error(self, message: str) -> NoReturn:
+        command = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        where = f"{command}: " if command else ""
+        hint = f" (see `{self.prog} --help`)"
+        self.exit(2, f"ssmpc: error: {where}{message}{hint}\n")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ssmpc.cli.common import print_json
+from ssmpc.cli.common import print_json, save_figure
 
 __all__ = ["register"]
 
@@ -80,8 +80,7 @@ def run_prediction(args: argparse.Namespace) -> int:
         result["models"][label]["file"] = str(path)
     if args.plot:
         fig, _ = plot_prediction_comparison(comparison)
-        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(args.plot, dpi=120)
+        save_figure(fig, args.plot, dpi=120)
         result["plot"] = str(args.plot)
     if args.json:
         print_json(result)

@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from ssmpc import __version__
+from ssmpc.cli.common import CommandError, OneLineArgumentParser
 
 #: Sub-command modules; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
@@ -22,15 +23,12 @@ COMMAND_MODULES = (
     "ssmpc.cli.compare_commands",
     "ssmpc.cli.track_commands",
     "ssmpc.cli.reproduce_commands",
+    "ssmpc.cli.sweep_commands",
 )
 
 
-class CommandError(Exception):
-    """A command failed for a reason the user can fix; the message is shown as is."""
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineArgumentParser(
         prog="ssmpc",
         description="Motion compensation with soft laser manipulators using data-driven surrogate models.",
     )

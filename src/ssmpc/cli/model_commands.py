@@ -17,12 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.cli.common import print_json
-from ssmpc.cli.main import CommandError
+from ssmpc.cli.common import CommandError, print_json, save_figure
 from ssmpc.datasets import read_trajectories
 from ssmpc.datasets.trajectory import Trajectory
-from ssmpc.models.delay import fit_model
 from ssmpc.models import MODEL_KINDS, load_model, model_class, prediction_errors, save_model
+from ssmpc.models.delay import fit_model
 
 __all__ = ["register", "parse_settings"]
 
@@ -174,7 +173,7 @@ def run_predict(args: argparse.Namespace) -> int:
 
         fig, ax = plot_prediction(data[0], predicted[0])
         ax.set_title(f"{model.kind}: {rows[0]['name']} (mean error {rows[0]['mean_error_mm']:.2f} mm)")
-        fig.savefig(args.plot, dpi=120)
+        save_figure(fig, args.plot, dpi=120)
         result["plot"] = str(args.plot)
     if args.json:
         print_json(result)

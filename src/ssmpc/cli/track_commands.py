@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any
 
-from ssmpc.cli.common import print_json
-from ssmpc.cli.main import CommandError
+from ssmpc.cli.common import CommandError, print_json
 from ssmpc.closed_loop.loop import track
 from ssmpc.closed_loop.settings import TrackingSettings
 from ssmpc.datasets import write_hdf5
@@ -79,12 +79,23 @@ def parse_tracking_settings(items: list[str]) -> TrackingSettings:
 def run_track(args: argparse.Namespace) -> int:
     from ssmpc.testbed import TestbedPlant, load_reference
 
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise CommandError(f"`--duration` must be positive seconds; received {args.duration}")
     settings = parse_tracking_settings(args.settings)
     model = load_model(args.model)
     plant = TestbedPlant(args.design, seed=args.seed)
+    if tuple(plant.measurement_names) != tuple(model.measurement_names_):
+        raise CommandError(
+            f"`--model` {args.model}: the {model.kind} model's channels {list(model.measurement_names_)} "
+            "must "
+            f"match the testbed tracker's {list(plant.measurement_names)} (fit it on `ssmpc collect` data)"
+        )
+    if len(plant.input_names) != model.n_input_:
+        raise CommandError(
+            f"`--model` {args.model}: the {model.kind} model has {model.n_input_} inputs; the testbed has "
+            f"{len(plant.input_names)} {list(plant.input_names)}"
+        )
     reference = load_reference(args.reference, plant.design, seed=args.seed)
-    if args.duration is not None and args.duration <= 0:
-        raise CommandError(f"`--duration` must be positive seconds; received {args.duration}")
     result = track(
         plant,
         model,

@@ -15,6 +15,9 @@ Two estimators share one small interface (``reset``, ``update``, ``state_``, ``d
 Noise levels are in physical or normalised units so that one setting means the same for every
 model: the measurement noise in mm (the tracker's specification), the process noise relative
 to each coordinate's variance along the reference, the disturbance's random walk in mm per step.
+Process noise goes only to the coordinates the encoder takes from the measurements; coordinates it
+takes from the known inputs (the SSM's input-lag states) or that are constant (a Koopman lifting's
+constant) are propagated exactly.
 """
 
 from __future__ import annotations
@@ -83,6 +86,19 @@ def reference_shift_matrix(model: SurrogateModel, z_ref: np.ndarray) -> np.ndarr
     return E
 
 
+def _measured_coordinates(model: SurrogateModel, window: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+    """(n_state,) 1 where the encoded state depends on the measurement window, else 0."""
+    base = np.asarray(model.encode(window, inputs=inputs), float)
+    sensitivity = np.zeros(model.n_state_)
+    h = 1e-3
+    for index in np.ndindex(window.shape):
+        shifted = window.copy()
+        shifted[index] += h
+        change = np.abs(np.asarray(model.encode(shifted, inputs=inputs), float) - base) / h
+        sensitivity = np.maximum(sensitivity, change)
+    return (sensitivity > 1e-9 * max(float(sensitivity.max()), 1e-12)).astype(float)
+
+
 class EncoderEstimator:
     """The model's encoder on the raw measurement window (the default; no filtering)."""
 
@@ -141,7 +157,10 @@ class ModelObserver:
         self.state_ = np.asarray(model.encode(window, inputs=inputs), float)
         self.disturbance_ = np.zeros(p) if self.disturbance else None
         size = n + (p if self.disturbance else 0)
-        qx = (self.process_noise * np.maximum(self.scale, 0.0)) ** 2
+        # process noise only on the coordinates the encoder takes from the measurements; those it
+        # takes from the known inputs (input-lag states) are propagated exactly
+        measured = _measured_coordinates(model, np.asarray(window, float), inputs)
+        qx = (self.process_noise * np.maximum(self.scale, 0.0) * measured) ** 2
         self._Q = np.zeros((size, size))
         self._Q[np.arange(n), np.arange(n)] = qx
         if self.disturbance:

@@ -4,7 +4,9 @@
 Every step is logged (measurement, true tip, reference, state estimate, command, applied tension,
 solve time, status) as one :class:`~ssmpc.datasets.Trajectory` whose measurement channels are named
 ``meas:<ch>``, ``true:<ch>``, ``ref:<ch>``, ``x<i>``, ``applied:<input>``, ``solve_ms``, ``status``,
-``dropped``; its inputs are the commanded tensions.
+``dropped`` (and ``disturbance:<ch>`` with an offset-free estimator); its inputs are the commanded
+tensions. The state estimate comes from the model's encoder on the raw window by default or from
+an estimator of :mod:`ssmpc.closed_loop.estimation` (``TrackingSettings.estimator``).
 """
 
 from __future__ import annotations

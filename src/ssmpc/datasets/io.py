@@ -6,7 +6,11 @@ Formats
   ``schema_version`` (see :data:`SCHEMA_VERSION`) and ``metadata`` (JSON). Group
   ``trajectories/NNNNNN`` per trajectory with datasets ``time`` (samples,),
   ``measurements`` (samples, channels), optional ``inputs`` (samples, inputs), and attributes
-  ``measurement_names``, ``input_names``, ``units``, ``metadata`` (all JSON).
+  ``measurement_names``, ``input_names``, ``units``, ``metadata`` (all JSON). Optional (schema 1
+  stays readable without them): group attribute ``checksums`` (JSON: array name -> SHA-256 of its
+  little-endian float64 bytes, verified on read), and for logs written by
+  :class:`~ssmpc.datasets.IncrementalTrajectoryWriter` the group attribute ``rows`` (rows committed)
+  and the root attribute ``writer_state`` (``"open"`` until the writer closes).
 * **CSV** (``.csv``): a header row; column ``time``; an optional ``trajectory`` column
   (integer id) splitting the file into several trajectories; input columns are named
   ``input:NAME``; every other column is a measurement channel.
@@ -21,7 +25,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import struct
 import tempfile
+import tokenize
+import warnings
+import zipfile
+import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -53,6 +62,29 @@ class DatasetFormatError(ValueError):
     """A dataset file is malformed, truncated, or of an unknown version."""
 
 
+#: What reading a damaged zip/NPZ archive can raise (zipfile and zlib do not wrap their errors).
+ARCHIVE_ERRORS: tuple[type[BaseException], ...] = (
+    OSError,
+    ValueError,
+    EOFError,
+    KeyError,
+    NotImplementedError,
+    RuntimeError,
+    MemoryError,  # a damaged header can claim a huge shape
+    SyntaxError,  # the .npy header is a Python literal
+    struct.error,
+    tokenize.TokenError,
+    zipfile.BadZipFile,
+    zlib.error,
+)
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
@@ -63,6 +95,8 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        if tmp_path.exists():  # mkstemp makes the file private (0600); give it the usual mode
+            os.chmod(tmp_path, 0o666 & ~_umask())
         os.replace(tmp_path, target)
     finally:
         if tmp_path.exists():
@@ -140,11 +174,15 @@ def _open_checked(path: Path) -> h5py.File:
         file = h5py.File(path, "r")
     except OSError as error:
         raise DatasetFormatError(f"{path}: not a readable HDF5 file ({error})") from error
-    fmt = _plain(file.attrs.get("format"))
+    try:
+        fmt = _plain(file.attrs.get("format"))
+        version = _plain(file.attrs.get("schema_version"))
+    except (OSError, RuntimeError, KeyError, TypeError) as error:
+        file.close()
+        raise DatasetFormatError(f"{path}: damaged HDF5 file ({error})") from error
     if fmt != FORMAT_NAME:
         file.close()
         raise DatasetFormatError(f"{path}: attribute `format` must be {FORMAT_NAME!r}; received {fmt!r}")
-    version = _plain(file.attrs.get("schema_version"))
     if isinstance(version, bool) or version != SCHEMA_VERSION:
         file.close()
         raise DatasetFormatError(
@@ -183,8 +221,17 @@ def _json_attr(path: Path, node: h5py.Group, name: str, default: Any) -> Any:
 def read_dataset_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The root metadata of an ssmpc HDF5 dataset."""
     path = Path(path)
-    with _open_checked(path) as file:
+    with _open_checked(path) as file, _damaged(path):
         return dict(_json_attr(path, file, "metadata", {}))
+
+
+@contextmanager
+def _damaged(path: Path) -> Iterator[None]:
+    """Low-level HDF5 failures (a corrupted object header, B-tree, heap) as one clear error."""
+    try:
+        yield
+    except (OSError, RuntimeError, KeyError, TypeError) as error:
+        raise DatasetFormatError(f"{path}: damaged HDF5 file ({error})") from error
 
 
 def _numeric(where: str, node: Any, name: str, rows: int | None) -> np.ndarray:
@@ -259,7 +306,7 @@ def read_hdf5(path: str | os.PathLike[str]) -> list[Trajectory]:
     """
     path = Path(path)
     trajectories = []
-    with _open_checked(path) as file:
+    with _open_checked(path) as file, _damaged(path):
         if "trajectories" not in file:
             raise DatasetFormatError(f"{path}: group `trajectories` is missing")
         group = file["trajectories"]
@@ -331,7 +378,9 @@ def read_csv(path: str | os.PathLike[str], metadata: Mapping[str, Any] | None = 
         repeated = sorted({n for n in header if header.count(n) > 1})
         raise DatasetFormatError(f"{path}: header names must be unique; received {repeated} more than once")
     try:
-        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, encoding="utf-8")
+        with warnings.catch_warnings():  # an empty table is reported below, not warned about
+            warnings.simplefilter("ignore", UserWarning)
+            table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, encoding="utf-8")
     except (ValueError, UnicodeDecodeError) as error:
         raise DatasetFormatError(f"{path}: not a numeric CSV table ({error})") from error
     if table.shape[0] == 0:
@@ -381,6 +430,11 @@ def read_trajectories(path: str | os.PathLike[str], **options: Any) -> list[Traj
     if not path.exists():
         raise FileNotFoundError(f"dataset file not found: {path}")
     suffix = path.suffix.lower()
+    if options and suffix in (".h5", ".hdf5", ".csv"):
+        raise TypeError(
+            f"{path}: options {sorted(options)} apply only to real .npz files (read_real_npz); "
+            f"received them for a {suffix} file"
+        )
     if suffix in (".h5", ".hdf5"):
         return read_hdf5(path)
     if suffix == ".csv":

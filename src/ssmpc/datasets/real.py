@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import os
 import re
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from ssmpc.datasets.io import DatasetFormatError
+from ssmpc.datasets.io import ARCHIVE_ERRORS, DatasetFormatError
 from ssmpc.datasets.resample import resample_held
 from ssmpc.datasets.trajectory import TIP_CHANNELS, Trajectory
 
@@ -56,7 +55,7 @@ def read_real_npz(
         raise FileNotFoundError(f"dataset file not found: {path}")
     try:
         archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+    except ARCHIVE_ERRORS as error:
         raise DatasetFormatError(f"{path}: not a readable NPZ archive ({error})") from error
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise DatasetFormatError(f"{path}: a single .npy array, not an NPZ archive of named arrays")
@@ -77,7 +76,7 @@ def read_real_npz(
                 time = np.asarray(archive[f"{name}_t"], dtype=float)
                 pose = np.asarray(archive[f"{name}_pose"], dtype=float)
                 inputs = np.asarray(archive[f"{name}_u"], dtype=float) if f"{name}_u" in keys else None
-            except (ValueError, zipfile.BadZipFile, OSError) as error:
+            except ARCHIVE_ERRORS as error:
                 raise DatasetFormatError(f"{where}: damaged array ({error})") from error
             if pose.ndim != 2 or pose.shape[1] != len(REAL_POSE_COLUMNS):
                 raise DatasetFormatError(
@@ -121,7 +120,9 @@ def read_real_npz(
                         "source": str(path),
                         "design": "sorolaser_real",
                         "relative_to_equilibrium": True,
-                        "log_rate_hz": 1.0 / float(np.median(np.diff(time))),
+                        "log_rate_hz": 1.0 / float(np.median(np.diff(time)))
+                        if time.ndim == 1 and time.size >= 2
+                        else None,
                     },
                 )
             except ValueError as error:

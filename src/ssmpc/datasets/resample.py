@@ -85,7 +85,9 @@ def resample_held(
     # The frame rate is the mean interval between frames, leaving out long gaps (a settled tip
     # repeats its frame); the median alone would snap to a multiple of the log period.
     intervals = np.diff(frame_time)
-    detected = 1.0 / float(np.mean(intervals[intervals <= 3 * np.median(intervals)]))
+    detected = (
+        1.0 / float(np.mean(intervals[intervals <= 3 * np.median(intervals)])) if intervals.size else None
+    )  # None: a single frame (only with `rate_hz` given)
     frames = trajectory.replace(
         time=frame_time,
         measurements=measurements[starts],

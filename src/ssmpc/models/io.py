@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.datasets.io import atomic_path
+from ssmpc.datasets.io import ARCHIVE_ERRORS, atomic_path
 from ssmpc.models.base import SurrogateModel
 
 __all__ = [
@@ -108,7 +108,7 @@ def _read(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     try:
         with np.load(path, allow_pickle=False) as archive:
             members = {name: archive[name] for name in archive.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+    except ARCHIVE_ERRORS as error:
         raise ModelFormatError(f"{path}: not a readable model file ({error})") from error
     if "manifest" not in members:
         raise ModelFormatError(f"{path}: member `manifest` is missing; not an ssmpc model file")
@@ -157,7 +157,7 @@ def load_model(path: str | os.PathLike[str], kind: str | None = None) -> Surroga
     path = Path(path)
     manifest, arrays = _read(path)
     found = manifest.get("kind")
-    if found not in MODEL_KINDS:
+    if not isinstance(found, str) or found not in MODEL_KINDS:
         raise ModelFormatError(f"{path}: `kind` must be one of {sorted(MODEL_KINDS)}; received {found!r}")
     if kind is not None and found != kind:
         raise ModelFormatError(f"{path}: expected a {kind!r} model; received a {found!r} model")

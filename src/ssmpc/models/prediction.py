@@ -32,15 +32,20 @@ def predict_trajectory(
             f"trajectory must have the model's {model.n_input_} inputs {list(model.input_names_)}; "
             f"received {trajectory.n_inputs}"
         )
+    h = model.n_history_
+    if trajectory.n_samples <= max(h, 1):
+        raise ValueError(
+            f"trajectory needs more than {max(h, 1)} samples to predict; received {trajectory.n_samples}"
+        )
     if not trajectory.is_uniform():
         raise ValueError(
             f"prediction needs uniformly sampled data; {trajectory!r} is not (resample it first)"
         )
     dt = trajectory.sample_period
-    h = model.n_history_
-    if trajectory.n_samples <= h:
+    if model.time_domain == "discrete" and abs(dt - model.dt_) > 0.01 * model.dt_:
         raise ValueError(
-            f"trajectory needs more than {h} samples to predict; received {trajectory.n_samples}"
+            f"trajectory sample period must be the {model.kind} model's {model.dt_:.6g} s (a discrete-time "
+            f"model steps at a fixed period); received {dt:.6g} s (resample it first)"
         )
     step = discretize(model, dt) if model.time_domain == "continuous" else discretize(model, model.dt_)
     z = trajectory.measurements

@@ -73,8 +73,11 @@ def design_parameter_kind(path: str) -> type:
         return float
     section, field = path.split(".")
     defaults = Design(name="defaults")
-    tables = [f.name for f in dataclasses.fields(Design) if f.name not in ("name", "description",
-                                                                            "calibration_notes")]
+    tables = [
+        f.name
+        for f in dataclasses.fields(Design)
+        if f.name not in ("name", "description", "calibration_notes")
+    ]
     if section not in tables:
         raise ValueError(
             f"parameter {path!r}: unknown table `{section}`; expected one of {tables} or {list(EXTRA_KNOBS)}"
@@ -82,7 +85,9 @@ def design_parameter_kind(path: str) -> type:
     table = getattr(defaults, section)
     names = [f.name for f in dataclasses.fields(table)]
     if field not in names:
-        raise ValueError(f"parameter {path!r}: unknown field `{field}` of [{section}]; expected one of {names}")
+        raise ValueError(
+            f"parameter {path!r}: unknown field `{field}` of [{section}]; expected one of {names}"
+        )
     default = getattr(table, field)
     if isinstance(default, bool) or isinstance(default, tuple):
         raise ValueError(
@@ -112,7 +117,11 @@ class Parameter:
         if self.values is not None:
             if self.low is not None or self.high is not None:
                 raise ValueError(f"`{where}` takes either `values` or `low`/`high`; received both")
-            if isinstance(self.values, str | bytes) or not isinstance(self.values, Sequence) or not self.values:
+            if (
+                isinstance(self.values, str | bytes)
+                or not isinstance(self.values, Sequence)
+                or not self.values
+            ):
                 raise ValueError(f"`{where}.values` must be a non-empty list; received {self.values!r}")
             values = tuple(self.values)
             for value in values:
@@ -138,7 +147,9 @@ class Parameter:
                 if kind is int and float(value) != int(value):
                     raise ValueError(f"`{where}.{name}` must be an integer; received {value!r}")
             if not self.low < self.high:
-                raise ValueError(f"`{where}` must have low < high; received low={self.low!r}, high={self.high!r}")
+                raise ValueError(
+                    f"`{where}` must have low < high; received low={self.low!r}, high={self.high!r}"
+                )
             if not isinstance(self.log, bool):
                 raise ValueError(f"`{where}.log` must be true or false; received {self.log!r}")
             if self.log and self.low <= 0:
@@ -190,10 +201,17 @@ class Parameter:
         unknown = sorted(set(data) - {"low", "high", "values", "log"})
         if unknown:
             raise ValueError(
-                f"unknown key `parameters.{path}.{unknown[0]}`; expected some of ['high', 'log', 'low', 'values']"
+                f"unknown key `parameters.{path}.{unknown[0]}`; "
+                "expected some of ['high', 'log', 'low', 'values']"
             )
         values = data.get("values")
-        return cls(path, data.get("low"), data.get("high"), None if values is None else values, data.get("log", False))
+        return cls(
+            path,
+            data.get("low"),
+            data.get("high"),
+            None if values is None else values,
+            data.get("log", False),
+        )
 
 
 def _positive(where: str, value: Any, allow_none: bool = False) -> float | None:
@@ -217,11 +235,17 @@ class PointSettings:
         from ssmpc.closed_loop.tuning import settings_grid
 
         if not isinstance(self.protocol_quick, bool):
-            raise ValueError(f"`point.protocol_quick` must be true or false; received {self.protocol_quick!r}")
+            raise ValueError(
+                f"`point.protocol_quick` must be true or false; received {self.protocol_quick!r}"
+            )
         object.__setattr__(self, "duration_s", _positive("point.duration_s", self.duration_s, True))
-        object.__setattr__(self, "tuning_duration_s", _positive("point.tuning_duration_s", self.tuning_duration_s))
+        object.__setattr__(
+            self, "tuning_duration_s", _positive("point.tuning_duration_s", self.tuning_duration_s)
+        )
         if not isinstance(self.grid, Mapping) or not self.grid:
-            raise ValueError(f"`point.grid` must map setting names to lists of values; received {self.grid!r}")
+            raise ValueError(
+                f"`point.grid` must map setting names to lists of values; received {self.grid!r}"
+            )
         grid = {str(k): tuple(v) if isinstance(v, list | tuple) else (v,) for k, v in self.grid.items()}
         try:
             settings_grid(grid)
@@ -281,7 +305,9 @@ class SweepSpec:
         if not isinstance(self.name, str) or not self.name.strip():
             raise ValueError(f"`name` must be a non-empty string; received {self.name!r}")
         if not isinstance(self.base_design, str | os.PathLike):
-            raise ValueError(f"`base_design` must be a design name or TOML path; received {self.base_design!r}")
+            raise ValueError(
+                f"`base_design` must be a design name or TOML path; received {self.base_design!r}"
+            )
         try:
             base = resolve_design(self.base_design)
         except (DesignError, FileNotFoundError, TypeError) as error:
@@ -289,7 +315,9 @@ class SweepSpec:
         object.__setattr__(self, "base_design", os.fspath(self.base_design))
         params = tuple(self.parameters) if isinstance(self.parameters, Sequence) else ()
         if not params or not all(isinstance(p, Parameter) for p in params):
-            raise ValueError(f"`parameters` must name at least one parameter to vary; received {self.parameters!r}")
+            raise ValueError(
+                f"`parameters` must name at least one parameter to vary; received {self.parameters!r}"
+            )
         paths = [p.path for p in params]
         if len(set(paths)) != len(paths):
             raise ValueError(f"`parameters` must not repeat a path; received {paths}")
@@ -302,8 +330,9 @@ class SweepSpec:
                 try:
                     base.replace(**{section: {field: value}})
                 except DesignError as error:
-                    raise ValueError(f"`parameters.{parameter.path}` = {value!r} is not valid for "
-                                     f"{base.name}: {error}") from error
+                    raise ValueError(
+                        f"`parameters.{parameter.path}` = {value!r} is not valid for {base.name}: {error}"
+                    ) from error
         if self.samples is None:
             ranged = [p.path for p in params if p.values is None]
             if ranged:

@@ -198,7 +198,6 @@ def render_png(plant: Any, path: str | os.PathLike[str], width: int = 640, heigh
             plt.close(fig)
             method = "matplotlib fallback"
         os.replace(png, tmp)
-    target.with_suffix(".json").write_text(
-        json.dumps({"image": target.name, "method": method}), encoding="utf-8"
-    )
+    with atomic_path(target.with_suffix(".json")) as tmp:
+        tmp.write_text(json.dumps({"image": target.name, "method": method}), encoding="utf-8")
     return target

@@ -504,6 +504,12 @@ class SSMModel(SurrogateModel):
                     )
                 if group == "forced" and t.inputs is None:
                     raise ValueError(f"`forced[{i}]` must have inputs; received a trajectory without inputs")
+        magnitude = max(float(np.nanmax(np.abs(t.measurements), initial=0.0)) for t in decays + forced)
+        if magnitude > 1e12:
+            raise ValueError(
+                f"measurements must be below 1e12 in magnitude (mm); received {magnitude:.3g} "
+                "(check the units)"
+            )
         periods = np.array([t.sample_period for t in decays + forced])
         reference = float(np.median(periods))
         if np.any(np.abs(periods - reference) > 0.1 * reference):

@@ -1,0 +1,166 @@
+"""One sweep point = one task: generate the design, collect (quick protocol), fit, tune, track.
+
+A task is a plain JSON-able mapping (so any executor can ship it to any worker, no shared files
+needed): the base design as a table, the point's parameter values, the testbed seed, the
+references, controllers and :class:`~ssmpc.sweep.spec.PointSettings`. :func:`run_point` does the
+work with the ``ssmpc reproduce`` pipeline (:func:`ssmpc.testbed.protocols.collect_all`, then
+:func:`ssmpc.results.comparison.compare_controllers`) in a temporary directory of the worker;
+:func:`execute_point` wraps any point function so that an exception becomes a failed record
+instead of stopping the sweep.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import platform
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from ssmpc.sweep.spec import SweepSpec
+
+__all__ = ["PointFunction", "plan_points", "point_design", "run_point", "execute_point", "resolve_function"]
+
+#: A point function takes a task mapping and returns ``{"controllers": {name: {...}}, ...}``.
+PointFunction = Callable[[Mapping[str, Any]], dict[str, Any]]
+
+
+def resolve_function(function: PointFunction | str | None) -> tuple[PointFunction, str]:
+    """The point function and its ``module:qualname`` (``None``: :func:`run_point`)."""
+    if function is None:
+        function = run_point
+    if isinstance(function, str):
+        module, _, name = function.partition(":")
+        if not module or not name:
+            raise ValueError(f"`point_function` must be 'module:function'; received {function!r}")
+        target: Any = importlib.import_module(module)
+        for part in name.split("."):
+            target = getattr(target, part)
+        function = target
+    if not callable(function):
+        raise TypeError(f"`point_function` must be callable; received {type(function).__name__}")
+    return function, f"{function.__module__}:{function.__qualname__}"
+
+
+def plan_points(spec: SweepSpec) -> list[dict[str, Any]]:
+    """The tasks of ``spec`` in table order (design point major, seed minor)."""
+    from ssmpc.testbed import resolve_design
+
+    base = resolve_design(spec.base_design).to_dict()
+    tasks = []
+    for index, values in enumerate(spec.point_values()):
+        for seed in spec.seeds:
+            tasks.append(
+                {
+                    "id": f"p{index:04d}-s{seed}",
+                    "index": index,
+                    "seed": int(seed),
+                    "values": dict(values),
+                    "base_design": base,
+                    "controllers": list(spec.controllers),
+                    "references": list(spec.references),
+                    "point": spec.point.to_dict(),
+                }
+            )
+    return tasks
+
+
+def point_design(task: Mapping[str, Any]) -> Any:
+    """The :class:`~ssmpc.testbed.Design` of a task: the base with the point's design fields replaced."""
+    from ssmpc.testbed.design import Design
+
+    base = Design.from_dict(dict(task["base_design"]))
+    sections: dict[str, dict[str, Any]] = {}
+    for path, value in task["values"].items():
+        section, field = path.split(".")
+        if section != "reference":
+            sections.setdefault(section, {})[field] = value
+    return base.replace(name=f"{base.name}-{task['id']}", **sections)
+
+
+def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
+    """Collect, fit, tune and track one point; per controller the errors over the references."""
+    from ssmpc.results.comparison import compare_controllers
+    from ssmpc.testbed.design import design_to_toml
+    from ssmpc.testbed.protocols import collect_all
+    from ssmpc.testbed.references import generate_reference, reference_spec
+
+    design = point_design(task)
+    settings = task["point"]
+    seed = int(task["seed"])
+    amplitude = task["values"].get("reference.amplitude")
+    with tempfile.TemporaryDirectory(prefix="ssmpc-sweep-") as tmp:
+        folder = Path(tmp)
+        design_file = folder / "design.toml"
+        design_file.write_text(design_to_toml(design), encoding="utf-8")
+        collect_all(design, folder / "data", seed=seed, quick=settings["protocol_quick"], progress=False)
+        references: list[Any] = list(task["references"])
+        if amplitude is not None:
+            references = [
+                generate_reference(
+                    dataclasses.replace(reference_spec(name), amplitude=float(amplitude)), design, seed
+                )
+                for name in references
+            ]
+        out = compare_controllers(
+            str(design_file),
+            folder / "data",
+            references,
+            seed=seed,
+            duration=settings["duration_s"],
+            tuning_duration=settings["tuning_duration_s"],
+            grid={k: tuple(v) for k, v in settings["grid"].items()},
+            controllers=tuple(task["controllers"]),
+            progress=False,
+        )
+    controllers = {}
+    for name, entry in out["controllers"].items():
+        tracking = entry["tracking"]
+        means = [v["mean_error_mm"] for v in tracking.values()]
+        controllers[name] = {
+            "mean_error_mm": float(sum(means) / len(means)),
+            "p95_error_mm": float(max(v["p95_error_mm"] for v in tracking.values())),
+            "references": {
+                ref: {"mean_error_mm": v["mean_error_mm"], "p95_error_mm": v["p95_error_mm"]}
+                for ref, v in tracking.items()
+            },
+            "solve_ms_median": float(max(v["solve_ms_median"] for v in tracking.values())),
+            "settings": entry["settings"],
+            "fit_s": entry["fit_s"],
+            "tune_s": entry["tune_s"],
+        }
+    return {"design": design.name, "controllers": controllers}
+
+
+def execute_point(function: PointFunction | str | None, task: Mapping[str, Any], key: str) -> dict[str, Any]:
+    """Run ``function(task)`` (in any worker) and return its record; an exception -> status 'failed'."""
+    from ssmpc.cli.common import to_jsonable
+    from ssmpc.results.reproduce import _limit_threads
+
+    _limit_threads()
+    started = time.perf_counter()
+    record: dict[str, Any] = {
+        "id": task["id"],
+        "key": key,
+        "index": task["index"],
+        "seed": task["seed"],
+        "values": dict(task["values"]),
+    }
+    try:
+        fn, _ = resolve_function(function)
+        result = fn(task)
+        record.update(status="ok", error=None, result=result)
+    except Exception as error:  # a failing point is recorded, the sweep goes on
+        record.update(
+            status="failed",
+            error=f"{type(error).__name__}: {error}",
+            traceback=traceback.format_exc(limit=8),
+            result=None,
+        )
+    record["wall_time_s"] = time.perf_counter() - started
+    record["host"] = platform.node()
+    return to_jsonable(record)
