@@ -275,3 +275,16 @@ def test_abs_input_features_jacobians_and_symbolic(
     np.testing.assert_allclose(
         np.array(fun(x[1], u[1])).ravel(), model.rhs(x[1], u[1]), rtol=1e-10, atol=1e-10
     )
+
+
+@pytest.mark.parametrize("which", ["model", "lagged"])
+def test_fused_rhs_and_jacobians_equal_the_separate_calls(which: str, request: pytest.FixtureRequest) -> None:
+    ssm = request.getfixturevalue(which)
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(7, ssm.n_state_))
+    u = ssm.input_offset_ + rng.normal(size=(7, ssm.n_input_)) * 100.0
+    f, A, B = ssm.rhs_and_jacobians(x, u)
+    A2, B2 = ssm.rhs_jacobians(x, u)
+    np.testing.assert_allclose(f, ssm.rhs(x, u), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(A, A2, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(B, B2, rtol=1e-12, atol=1e-12)

@@ -191,3 +191,14 @@ def test_model_files_keep_the_input_delay(model, tmp_path: Path) -> None:
         model.input_delay_ = 0
         MODEL_KINDS.pop("polynomial-test", None)
     assert back.input_delay_ == 3
+
+
+def test_grid_keys_joined_by_plus_vary_fields_together() -> None:
+    grid = {"horizon": (10, 20), "estimator+disturbance": (("encoder", False), ("ekf", True))}
+    settings = settings_grid(grid)
+    assert len(settings) == 4
+    assert {(s.horizon, s.estimator, s.disturbance) for s in settings} == {
+        (10, "encoder", False), (10, "ekf", True), (20, "encoder", False), (20, "ekf", True)
+    }
+    with pytest.raises(ValueError, match="varies 2 fields together"):
+        settings_grid({"estimator+disturbance": ("ekf",)})

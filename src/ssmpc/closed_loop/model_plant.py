@@ -49,8 +49,11 @@ class ModelPlant:
     def reset(self, seed: int | None = None) -> np.ndarray:
         self._rng = np.random.default_rng(seed)
         self.x = self._x0.copy()
-        rest = np.clip(np.asarray(getattr(self.model, "input_offset_", self.input_lower), float),
-                       self.input_lower, self.input_upper)
+        rest = np.clip(
+            np.asarray(getattr(self.model, "input_offset_", self.input_lower), float),
+            self.input_lower,
+            self.input_upper,
+        )
         self._pending = [rest] * self.input_delay
         self.time = 0.0
         return self._measure()
@@ -68,7 +71,8 @@ class ModelPlant:
             raise ValueError(f"command must be {self.input_lower.shape[0]} finite values; received {command}")
         if np.any(command < self.input_lower - 1e-9) or np.any(command > self.input_upper + 1e-9):
             raise ValueError(
-                f"command {command.tolist()} outside [{self.input_lower.tolist()}, {self.input_upper.tolist()}]"
+                f"command {command.tolist()} outside "
+                f"[{self.input_lower.tolist()}, {self.input_upper.tolist()}]"
             )
         self._pending.append(command)
         self.x = self._discrete.step(self.x, self._pending.pop(0))

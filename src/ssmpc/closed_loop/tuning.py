@@ -21,13 +21,26 @@ from ssmpc.closed_loop.settings import TrackingSettings
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["DEFAULT_GRID", "TuningResult", "settings_grid", "tune_controller", "tuning_reference"]
+__all__ = [
+    "DEFAULT_GRID",
+    "TUNING_BASE",
+    "TuningResult",
+    "settings_grid",
+    "tune_controller",
+    "tuning_reference",
+]
 
-#: The grid every controller is tuned over.
+#: The grid every controller is tuned over. A key ``"a+b"`` varies fields ``a`` and ``b`` together
+#: (its values are pairs): the estimator is either the plain encoder or the EKF with the
+#: offset-free disturbance estimate.
 DEFAULT_GRID: Mapping[str, Sequence[Any]] = {
     "horizon": (10, 20),
-    "r_weight": (0.1, 0.3, 1.0, 3.0),
+    "r_weight": (0.1, 0.3, 1.0),
+    "cost": ("state", "tip"),
+    "estimator+disturbance": (("encoder", False), ("ekf", True)),
 }
+#: The settings the grid varies (the EKF's disturbance random walk as measured to work, 0.03 mm).
+TUNING_BASE = TrackingSettings(disturbance_noise_mm=0.03)
 #: What the tuning minimises (available on a real robot too).
 OBJECTIVE = "measured_mean_error_mm"
 
@@ -50,21 +63,35 @@ class TuningResult:
         }
 
 
-def settings_grid(grid: Mapping[str, Sequence[Any]], base: TrackingSettings | None = None) -> list[TrackingSettings]:
+def settings_grid(
+    grid: Mapping[str, Sequence[Any]], base: TrackingSettings | None = None
+) -> list[TrackingSettings]:
     """Every combination of ``grid`` values on top of ``base`` (validated)."""
-    base = base or TrackingSettings()
+    base = base or TUNING_BASE
     known = set(base.to_dict())
-    unknown = sorted(set(grid) - known)
+    fields = {key: key.split("+") for key in grid}
+    unknown = sorted({f for names in fields.values() for f in names} - known)
     if unknown:
         raise ValueError(f"unknown tuning parameter(s) {unknown}; expected some of {sorted(known)}")
     for key, values in grid.items():
         if len(values) == 0:
             raise ValueError(f"tuning grid `{key}` must list at least one value; received none")
+        if len(fields[key]) > 1 and any(
+            not isinstance(v, Sequence) or isinstance(v, str) or len(v) != len(fields[key]) for v in values
+        ):
+            raise ValueError(
+                f"tuning grid `{key}` varies {len(fields[key])} fields together: every value must be a "
+                f"sequence of {len(fields[key])}; received {list(values)!r}"
+            )
     keys = list(grid)
-    return [
-        dataclasses.replace(base, **dict(zip(keys, combo, strict=True)))
-        for combo in itertools.product(*(grid[k] for k in keys))
-    ]
+    settings = []
+    for combo in itertools.product(*(grid[k] for k in keys)):
+        changes: dict[str, Any] = {}
+        for key, value in zip(keys, combo, strict=True):
+            names = fields[key]
+            changes |= dict(zip(names, value, strict=True)) if len(names) > 1 else {key: value}
+        settings.append(dataclasses.replace(base, **changes))
+    return settings
 
 
 def tuning_reference(design: Any, seed: int = 0) -> Trajectory:

@@ -17,8 +17,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from ssmpc.closed_loop import TrackingSettings, track, tune_controller, tuning_reference
-from ssmpc.closed_loop.tuning import DEFAULT_GRID
+from ssmpc.closed_loop import track, tune_controller, tuning_reference
+from ssmpc.closed_loop.tuning import DEFAULT_GRID, TUNING_BASE
 from ssmpc.datasets import Trajectory, read_trajectories
 from ssmpc.models.delay import fit_model
 
@@ -77,18 +77,29 @@ def compare_controllers(
         model, delay_report = fit_model(kind, decays, forced, MODEL_CONFIGS[kind])
         fit_s = time.perf_counter() - started
         started = time.perf_counter()
-        tuned = tune_controller(plant, model, tuning, grid, TrackingSettings(), tuning_duration, seed, latency)
+        tuned = tune_controller(plant, model, tuning, grid, TUNING_BASE, tuning_duration, seed, latency)
         tune_s = time.perf_counter() - started
         results, logs = {}, []
         for name, reference in evaluation.items():
             run = track(plant, model, reference, tuned.best, duration, seed, latency)
             metrics = run.metrics
             logs.append(run.log.replace(metadata=dict(run.log.metadata, name=name)))
-            results[name] = {k: metrics[k] for k in (
-                "mean_error_mm", "p95_error_mm", "measured_mean_error_mm", "solve_ms_median",
-                "solve_ms_p99", "deadline_misses", "bound_violations")}
+            results[name] = {
+                k: metrics[k]
+                for k in (
+                    "mean_error_mm",
+                    "p95_error_mm",
+                    "measured_mean_error_mm",
+                    "solve_ms_median",
+                    "solve_ms_p99",
+                    "deadline_misses",
+                    "bound_violations",
+                )
+            }
             if progress:
-                print(f"  {controller:8s} {name:11s} mean {results[name]['mean_error_mm']:.3f} mm", flush=True)
+                print(
+                    f"  {controller:8s} {name:11s} mean {results[name]['mean_error_mm']:.3f} mm", flush=True
+                )
         out["controllers"][controller] = {
             "model": model.summary(),
             "model_config": MODEL_CONFIGS[kind],
@@ -107,7 +118,12 @@ def compare_controllers(
             folder.mkdir(parents=True, exist_ok=True)
             out["controllers"][controller]["files"] = {
                 "model": str(save_model(folder / f"{controller}.npz", model)),
-                "tracking": str(write_trajectories(folder / f"{controller}_tracking.h5", logs,
-                                                   {"design": plant.design.name, "controller": controller})),
+                "tracking": str(
+                    write_trajectories(
+                        folder / f"{controller}_tracking.h5",
+                        logs,
+                        {"design": plant.design.name, "controller": controller},
+                    )
+                ),
             }
     return out

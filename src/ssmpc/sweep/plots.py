@@ -25,7 +25,8 @@ def plot_error_vs_parameter(
 ) -> tuple[Any, Any]:
     """Scatter ``<controller>.<figure>`` against ``parameter`` over the points; returns (fig, ax).
 
-    Text-valued parameters (e.g. ``geometry.notch_shape``) are placed at category positions.
+    Text-valued parameters (e.g. ``geometry.notch_shape``) are placed at category positions; the
+    error axis is logarithmic when the errors span more than a factor of 20.
     """
     import matplotlib
 
@@ -51,6 +52,9 @@ def plot_error_vs_parameter(
         ax.scatter(xs, ys, s=18, alpha=0.8, marker=_MARKERS.get(controller, "o"), label=controller)
     if categories:
         ax.set_xticks(range(len(categories)), categories)
+    shown = [y for c in ax.collections for _, y in c.get_offsets()]
+    if shown and min(shown) > 0 and max(shown) / min(shown) > 20:
+        ax.set_yscale("log")  # failures and good points on one figure
     ax.set_xlabel(parameter)
     ax.set_ylabel(f"{figure.replace('_mm', '').replace('_', ' ')} (mm)")
     ax.grid(alpha=0.3)

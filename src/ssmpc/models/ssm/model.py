@@ -778,6 +778,37 @@ class SSMModel(SurrogateModel):
             B[..., :nc, :] = d_drive / self.input_scale_
         return A, B
 
+    def rhs_and_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rhs, d rhs/dx, d rhs/du) in one pass: the MPC's lineariser calls this on the hot path."""
+        self._check_fitted()
+        xs, a = self._states(x)
+        us = self._inputs(u)
+        phi, dphi = self._dynamics_lib.transform_and_jacobian(xs)
+        s = self.state_scale_
+        nc, n, m = self.n_chart_, self.n_state_, self.n_input_
+        batch = np.broadcast_shapes(xs.shape[:-1], us.shape[:-1])
+        dxs = phi @ self.dynamics_coefficients_.T
+        A = np.zeros(batch + (n, n))
+        B = np.zeros(batch + (n, m))
+        A[..., :nc, :nc] = (s[:, None] / s[None, :]) * (self.dynamics_coefficients_ @ dphi)
+        if m:
+            drive = a if self._n_lag else us
+            dxs = dxs + self._features(drive) @ self.control_coefficients_.T
+            d_drive = s[:, None] * (
+                self.control_coefficients_ @ _input_feature_jacobian(drive, self.input_features)
+            )
+            if self._n_lag:
+                A[..., :nc, nc:] = d_drive
+                A[..., nc:, nc:] = -np.eye(m) / self.input_lag_
+                B[..., nc:, :] = np.diag(1.0 / (self.input_lag_ * self.input_scale_))
+            else:
+                B[..., :nc, :] = d_drive / self.input_scale_
+        dx = np.broadcast_to(dxs * s, batch + (nc,))
+        if self._n_lag:
+            da = np.broadcast_to((us - a) / self.input_lag_, batch + (m,))
+            dx = np.concatenate([dx, da], axis=-1)
+        return dx, A, B
+
     def rhs_symbolic(self, x: Any, u: Any) -> Any:
         """:meth:`rhs` on CasADi column vectors (n_state_ x 1, n_input_ x 1)."""
         self._check_fitted()
