@@ -102,7 +102,9 @@ def test_tuning_keeps_the_best_setting_by_the_measured_error(model) -> None:
     plant = ModelPlant(model, DT, LOWER, UPPER, input_delay=1, noise_mm=0.05)
     model.input_delay_ = 1
     try:
-        result = tune_controller(plant, model, periodic_reference(model), {"r_weight": (1e-3, 10.0)}, duration=4.0)
+        result = tune_controller(
+            plant, model, periodic_reference(model), {"r_weight": (1e-3, 10.0)}, duration=4.0
+        )
     finally:
         model.input_delay_ = 0
     scores = [row["score"] for row in result.table]
@@ -143,9 +145,18 @@ def testbed_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     assert (
         main(
             [
-                "fit", "ssm", "--decays", str(folder / "data/decays.h5"), "--forced",
-                str(folder / "data/forced.h5"), "--out", str(path), "--input-delay", "1",
-                "--set", "reference_encoder=embedding",
+                "fit",
+                "ssm",
+                "--decays",
+                str(folder / "data/decays.h5"),
+                "--forced",
+                str(folder / "data/forced.h5"),
+                "--out",
+                str(path),
+                "--input-delay",
+                "1",
+                "--set",
+                "reference_encoder=embedding",
             ]
         )
         == 0
@@ -157,13 +168,34 @@ def test_track_cli_on_the_testbed(testbed_model: Path, tmp_path: Path, capsys: p
     capsys.readouterr()
     log = tmp_path / "log.h5"
     code = main(
-        ["track", "--model", str(testbed_model), "--reference", "circle_4s", "--duration", "5",
-         "--set", "horizon=10", "--set", "r_weight=1.0", "--out", str(log), "--json"]
+        [
+            "track",
+            "--model",
+            str(testbed_model),
+            "--reference",
+            "circle_4s",
+            "--duration",
+            "5",
+            "--set",
+            "horizon=10",
+            "--set",
+            "r_weight=1.0",
+            "--out",
+            str(log),
+            "--json",
+        ]
     )
     assert code == 0
     figures = json.loads(capsys.readouterr().out)
-    for key in ("mean_error_mm", "measured_mean_error_mm", "p95_error_mm", "solve_ms_median", "solve_ms_p99",
-                "deadline_misses", "bound_violations"):
+    for key in (
+        "mean_error_mm",
+        "measured_mean_error_mm",
+        "p95_error_mm",
+        "solve_ms_median",
+        "solve_ms_p99",
+        "deadline_misses",
+        "bound_violations",
+    ):
         assert key in figures
     assert figures["bound_violations"] == 0
     assert 0 < figures["mean_error_mm"] < 10.0  # tracks, roughly: an unstable loop wanders over 20 mm
@@ -198,7 +230,10 @@ def test_grid_keys_joined_by_plus_vary_fields_together() -> None:
     settings = settings_grid(grid)
     assert len(settings) == 4
     assert {(s.horizon, s.estimator, s.disturbance) for s in settings} == {
-        (10, "encoder", False), (10, "ekf", True), (20, "encoder", False), (20, "ekf", True)
+        (10, "encoder", False),
+        (10, "ekf", True),
+        (20, "encoder", False),
+        (20, "ekf", True),
     }
     with pytest.raises(ValueError, match="varies 2 fields together"):
         settings_grid({"estimator+disturbance": ("ekf",)})

@@ -30,7 +30,9 @@ def delay_inputs(trajectory: Trajectory, steps: int) -> Trajectory:
     if steps == 0 or trajectory.inputs is None:
         return trajectory
     inputs = trajectory.inputs
-    shifted = np.vstack([np.repeat(inputs[:1], min(steps, len(inputs)), axis=0), inputs[: len(inputs) - steps]])
+    shifted = np.vstack(
+        [np.repeat(inputs[:1], min(steps, len(inputs)), axis=0), inputs[: len(inputs) - steps]]
+    )
     return trajectory.replace(inputs=shifted[: len(inputs)])
 
 
