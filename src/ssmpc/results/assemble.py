@@ -10,20 +10,11 @@ from typing import Any
 import numpy as np
 
 from ssmpc.datasets import atomic_path
-from ssmpc.results.comparison import CONTROLLERS, MODEL_CONFIGS
+from ssmpc.results.comparison import CONTROLLERS, MODEL_CONFIGS, TRACKING_KEYS
 from ssmpc.results.schema import PAPER, SCHEMA_VERSION
 
 __all__ = ["assemble_results", "load_design_models", "prediction_comparison", "evaluate_goals"]
 
-TRACKING_KEYS = (
-    "mean_error_mm",
-    "p95_error_mm",
-    "measured_mean_error_mm",
-    "solve_ms_median",
-    "solve_ms_p99",
-    "deadline_misses",
-    "bound_violations",
-)
 PREDICTION_KEYS = ("mean_error_mm", "rmse_mm", "nmte_percent", "n_samples")
 
 

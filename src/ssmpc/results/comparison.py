@@ -24,6 +24,16 @@ from ssmpc.models.delay import fit_model
 
 __all__ = ["CONTROLLERS", "MODEL_CONFIGS", "compare_controllers"]
 
+#: The closed-loop figures kept per controller and reference.
+TRACKING_KEYS = (
+    "mean_error_mm",
+    "p95_error_mm",
+    "measured_mean_error_mm",
+    "solve_ms_median",
+    "solve_ms_p99",
+    "deadline_misses",
+    "bound_violations",
+)
 #: Controller name -> model kind.
 CONTROLLERS = {"SSM-MPC": "ssm", "LK-MPC": "koopman", "CC-MPC": "cc"}
 #: Model hyper-parameters used for every design. SSM: the delay-embedding encoder also maps the
@@ -84,18 +94,7 @@ def compare_controllers(
             run = track(plant, model, reference, tuned.best, duration, seed, latency)
             metrics = run.metrics
             logs.append(run.log.replace(metadata=dict(run.log.metadata, name=name)))
-            results[name] = {
-                k: metrics[k]
-                for k in (
-                    "mean_error_mm",
-                    "p95_error_mm",
-                    "measured_mean_error_mm",
-                    "solve_ms_median",
-                    "solve_ms_p99",
-                    "deadline_misses",
-                    "bound_violations",
-                )
-            }
+            results[name] = {k: metrics[k] for k in TRACKING_KEYS}
             if progress:
                 print(
                     f"  {controller:8s} {name:11s} mean {results[name]['mean_error_mm']:.3f} mm", flush=True
