@@ -166,3 +166,22 @@ def test_full_collect_sizes_and_wall_time(tmp_path):
     assert sum(f.duration for f in forced) > 100.0  # enough to regress a control matrix
     assert sorted({f.metadata["amplitude"] for f in forced}) == [0.25, 0.5, 0.75, 1.0]
     assert summary["wall_time_s"] > 0  # speed is measured by benchmarks/bench_testbed.py
+
+
+def test_forced_co_contraction_decorrelates_a_pairs_sum_from_its_difference():
+    from ssmpc.testbed import TestbedPlant
+    from ssmpc.testbed.protocols import ProtocolConfig, forced_tensions
+
+    plant = TestbedPlant("diamond_70A", seed=0)
+    time = np.arange(600) * plant.sample_period
+
+    def sum_difference_correlation(co: float) -> float:
+        tensions, _ = forced_tensions(plant, 1, time, 0.5, 0, 2.0, co)
+        assert np.all(tensions >= plant.input_lower) and np.all(tensions <= plant.input_upper)
+        pair_sum = tensions[:, 0] + tensions[:, 1]
+        return float(np.corrcoef(pair_sum, np.abs(tensions[:, 0] - tensions[:, 1]))[0, 1])
+
+    assert sum_difference_correlation(0.0) > 0.6
+    assert sum_difference_correlation(0.8) < 0.5 * sum_difference_correlation(0.0)
+    with pytest.raises(ValueError, match=r"`forced_co_contraction` must be a number in \[0, 1\]; received 2"):
+        ProtocolConfig(forced_co_contraction=2)
