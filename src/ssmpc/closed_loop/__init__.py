@@ -1,5 +1,6 @@
 """The closed loop: plant -> sensor -> encoder -> MPC -> actuators, its settings and their tuning."""
 
+from ssmpc.closed_loop.faults import FailingController, FaultyPlant
 from ssmpc.closed_loop.loop import ClosedLoopResult, Plant, reference_states, run_closed_loop, track
 from ssmpc.closed_loop.model_plant import ModelPlant
 from ssmpc.closed_loop.settings import TrackingSettings, build_controller, state_weights
@@ -14,6 +15,8 @@ from ssmpc.closed_loop.tuning import (
 __all__ = [
     "DEFAULT_GRID",
     "ClosedLoopResult",
+    "FailingController",
+    "FaultyPlant",
     "ModelPlant",
     "Plant",
     "TrackingSettings",

@@ -7,6 +7,18 @@ solve time, status) as one :class:`~ssmpc.datasets.Trajectory` whose measurement
 ``dropped`` (and ``disturbance:<ch>`` with an offset-free estimator); its inputs are the commanded
 tensions. The state estimate comes from the model's encoder on the raw window by default or from
 an estimator of :mod:`ssmpc.closed_loop.estimation` (``TrackingSettings.estimator``).
+
+Faults are survived, and counted in the metrics, without changing a run that has none:
+
+* a dropped frame (a non-finite measurement row): the state is predicted with the model and the
+  commands sent (the EKF skips its correction; the encoder's window is filled with the decoded
+  prediction, so it re-synchronises as soon as frames return), for at most ``max_predict_s``;
+  beyond that the last state is held (``dropped_frames``, ``predicted_frames``);
+* a failed solve (status not ok, or a non-finite input): the previous plan shifted by one step
+  is applied, and once it has run out a safe hold at the rest tension (``fallbacks``);
+* a solve slower than the sample period (``deadline_misses``);
+* every command is clipped into the plant's bounds before it is sent (``bound_violations``
+  counts the solver outputs that needed it).
 """
 
 from __future__ import annotations
@@ -40,6 +52,9 @@ __all__ = [
 
 #: Commands remembered for encoders that estimate input-lag states (1 s at 40 Hz).
 INPUT_HISTORY = 40
+
+#: The longest run of dropped frames (s) bridged by predicting with the model (then: hold).
+MAX_PREDICT_S = 0.5
 
 
 class Plant(Protocol):
@@ -122,6 +137,8 @@ def run_closed_loop(
     progress: bool = False,
     metadata: dict[str, Any] | None = None,
     estimator: StateEstimator | None = None,
+    max_predict_s: float = MAX_PREDICT_S,
+    log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
 ) -> ClosedLoopResult:
     """Run the loop for ``duration`` seconds on a periodic reference given on the control grid.
 
@@ -133,8 +150,14 @@ def run_closed_loop(
     model's encoder on the raw window) estimates the state at each measurement, e.g. a
     :class:`~ssmpc.closed_loop.estimation.ModelObserver`; when it estimates an output
     disturbance ``d``, the reference states are shifted by ``-E d`` (offset-free tracking, see
-    :func:`~ssmpc.closed_loop.estimation.reference_shift_matrix`).
+    :func:`~ssmpc.closed_loop.estimation.reference_shift_matrix`). ``max_predict_s`` is the
+    longest run of dropped frames bridged by predicting the state (see the module notes).
+    ``log_to(measurement_names, input_names)``, when given, is called once before the first step
+    and returns a writer (e.g. :class:`~ssmpc.datasets.IncrementalTrajectoryWriter`) whose
+    ``append(time, row, command)`` gets every log row as it happens; the caller closes it.
     """
+    if not (isinstance(max_predict_s, int | float) and np.isfinite(max_predict_s) and max_predict_s >= 0):
+        raise ValueError(f"`max_predict_s` must be a finite number >= 0; received {max_predict_s!r}")
     if tuple(plant.measurement_names) != tuple(model.measurement_names_):
         raise ValueError(
             f"plant measurements {list(plant.measurement_names)} must match the model's "
@@ -154,6 +177,8 @@ def run_closed_loop(
     lower, upper = np.asarray(plant.input_lower, float), np.asarray(plant.input_upper, float)
 
     z = plant.reset(seed=seed)
+    if not np.all(np.isfinite(np.asarray(z, float))):
+        raise ValueError(f"the plant's first measurement (at reset) must be finite; received {z}")
     window = np.repeat(np.asarray(z, float)[None], model.n_history_, axis=0)
     u = np.clip(np.asarray(getattr(model, "input_offset_", lower), float), lower, upper)
     # Dead time: the last `delay` commands have been sent but do not show in the measurement yet.
@@ -169,17 +194,37 @@ def run_closed_loop(
     log_d = np.zeros((steps, len(model.measurement_names_))) if shift is not None else None
 
     n_ch, n_x, n_u = len(model.measurement_names_), model.n_state_, model.n_input_
+    # allocated (and touched) up front: a long run's memory does not grow with its log
     log_meas = np.full((steps, n_ch), np.nan)
     log_true = np.full((steps, n_ch), np.nan)
-    log_ref = np.empty((steps, n_ch))
-    log_ref_true = np.empty((steps, n_ch))
-    log_x = np.empty((steps, n_x))
-    log_u = np.empty((steps, n_u))
+    log_ref = np.full((steps, n_ch), np.nan)
+    log_ref_true = np.full((steps, n_ch), np.nan)
+    log_x = np.full((steps, n_x), np.nan)
+    log_u = np.full((steps, n_u), np.nan)
     log_applied = np.full((steps, n_u), np.nan)
-    log_solve = np.empty(steps)
-    log_status = np.empty(steps)
+    log_solve = np.full(steps, np.nan)
+    log_status = np.full(steps, np.nan)
     log_dropped = np.zeros(steps)
+    names = (
+        [f"meas:{c}" for c in model.measurement_names_]
+        + [f"true:{c}" for c in model.measurement_names_]
+        + [f"ref:{c}" for c in model.measurement_names_]
+        + [f"ref_meas:{c}" for c in model.measurement_names_]
+        + [f"x{i}" for i in range(n_x)]
+        + [f"applied:{c}" for c in plant.input_names]
+        + ["solve_ms", "status", "dropped"]
+        + ([f"disturbance:{c}" for c in model.measurement_names_] if log_d is not None else [])
+    )
+    writer = log_to(tuple(names), tuple(plant.input_names)) if log_to is not None else None
     violations = 0
+    # fault handling: predicted frames, the last good plan and how far it has been used
+    max_predict = int(round(float(max_predict_s) / dt))
+    predicted_frames = fallbacks = 0
+    dropped_run = 0
+    x_estimate: np.ndarray | None = None  # the state at the latest measurement (encoder path)
+    plan: np.ndarray | None = None
+    plan_age = 0
+    u_hold = np.clip(np.asarray(controller.problem.u_rest, float), lower, upper)
 
     iterator: Any = range(steps)
     if progress:
@@ -190,14 +235,27 @@ def run_closed_loop(
         z = np.asarray(z, float)
         if np.all(np.isfinite(z)):
             window = np.vstack([window[1:], z])
+            dropped_run = 0
         else:
-            log_dropped[k] = 1.0  # hold the last valid window
+            log_dropped[k] = 1.0  # hold the last valid window (or predict, below)
+            dropped_run += 1
+        predict = dropped_run > 0 and dropped_run <= max_predict and k > 0
         if estimator is None:
-            x = model.encode(window, inputs=input_history[:INPUT_HISTORY])
+            if predict and x_estimate is not None:
+                # predict over the lost period with the command acting on it, and keep the
+                # window consistent with the prediction so that returning frames re-synchronise
+                x = discrete.step(x_estimate, input_history[INPUT_HISTORY - 1])
+                window = np.vstack([window[1:], np.asarray(model.decode(x), float)])
+            elif dropped_run > 0 and x_estimate is not None:
+                x = x_estimate  # too long without frames: hold the last estimate
+            else:
+                x = model.encode(window, inputs=input_history[:INPUT_HISTORY])
+            x_estimate = x
         elif k == 0:
             x = estimator.state_
         else:
-            x = estimator.update(window, input_history, z)
+            x = estimator.update(window, input_history, z)  # predicts only on a dropped frame
+        predicted_frames += int(predict)
         for pending in input_history[INPUT_HISTORY:]:
             x = discrete.step(x, pending)  # predict over the dead time with the inputs already sent
         index = (k + delay + np.arange(horizon + 1)) % period_samples
@@ -210,6 +268,16 @@ def run_closed_loop(
         result = controller.step(x, targets)
         solve = _time.perf_counter() - started
         u = np.asarray(result.u, float)
+        if result.status.ok and np.all(np.isfinite(u)):
+            plan, plan_age = np.asarray(result.u_plan, float), 0
+        else:
+            # failed solve: the previous plan shifted by one more step, then a safe hold
+            fallbacks += 1
+            plan_age += 1
+            u = plan[plan_age] if plan is not None and plan_age < len(plan) else u_hold
+            u = np.where(np.isfinite(u), u, u_hold)
+            if not np.all(np.isfinite(np.asarray(result.u_plan, float))):
+                controller.reset()  # never warm-start from a non-finite plan
         if np.any(u < lower - 1e-9) or np.any(u > upper + 1e-9) or not np.all(np.isfinite(u)):
             violations += 1
             u = np.clip(np.nan_to_num(u, nan=float(lower[0])), lower, upper)
@@ -224,6 +292,10 @@ def run_closed_loop(
         applied = getattr(plant, "applied_tensions", None)
         if applied is not None:
             log_applied[k] = applied
+        if writer is not None:
+            row = [log_meas[k], log_true[k], log_ref_true[k], log_ref[k], log_x[k], log_applied[k]]
+            row += [log_solve[k : k + 1], log_status[k : k + 1], log_dropped[k : k + 1]]
+            writer.append(k * dt, np.concatenate(row + ([log_d[k]] if log_d is not None else [])), u)
 
     skip = period_samples if steps > 2 * period_samples else 0
     measured_tip = log_meas[:, tip_index]
@@ -238,19 +310,11 @@ def run_closed_loop(
         "deadline_misses": int(np.sum(log_solve > 1e3 * dt)),
         "bound_violations": int(violations),
         "dropped_frames": int(log_dropped.sum()),
+        "predicted_frames": int(predicted_frames),
+        "fallbacks": int(fallbacks),
         "steps": steps,
         "skipped_samples": skip,
     }
-    names = (
-        [f"meas:{c}" for c in model.measurement_names_]
-        + [f"true:{c}" for c in model.measurement_names_]
-        + [f"ref:{c}" for c in model.measurement_names_]
-        + [f"ref_meas:{c}" for c in model.measurement_names_]
-        + [f"x{i}" for i in range(n_x)]
-        + [f"applied:{c}" for c in plant.input_names]
-        + ["solve_ms", "status", "dropped"]
-        + ([f"disturbance:{c}" for c in model.measurement_names_] if log_d is not None else [])
-    )
     log = Trajectory(
         time=np.arange(steps) * dt,
         measurements=np.column_stack(
@@ -276,12 +340,14 @@ def track(
     seed: int = 0,
     latency_s: float | None = None,
     progress: bool = False,
+    log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
 ) -> ClosedLoopResult:
     """Build the MPC of ``model`` with ``settings`` and track ``reference`` on ``plant``.
 
     ``latency_s`` is the tracker latency the reference is delayed by (``None``: the plant's
     ``latency_s`` attribute, or 0); ``settings.compensate_latency=False`` disables it.
-    ``duration`` defaults to three periods of the reference.
+    ``duration`` defaults to three periods of the reference; ``log_to`` streams the log rows (see
+    :func:`run_closed_loop`).
     """
     settings = settings or TrackingSettings()
     dt = float(plant.sample_period)
@@ -319,6 +385,7 @@ def track(
         z_ref_true=z_ref_true,
         progress=progress,
         estimator=estimator,
+        log_to=log_to,
         metadata={
             "reference": reference.metadata.get("name", ""),
             "settings": settings.to_dict(),
