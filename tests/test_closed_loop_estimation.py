@@ -31,8 +31,8 @@ class LinearModel(SurrogateModel):
     def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, z0: np.ndarray, dt: float = 0.025):
         self.A, self.B, self.C, self.z0, self.dt = A, B, C, z0, dt
 
-    def fit(self, decays, forced=()):  # noqa: ANN001, ANN201 (not used)
-        raise NotImplementedError
+    def fit(self, decays, forced=()):  # noqa: ANN001, ANN201
+        raise TypeError("this test model is built from known matrices (set_fitted), not fitted")
 
     def set_fitted(self) -> LinearModel:
         self.n_state_, self.n_input_ = self.A.shape[0], self.B.shape[1]

@@ -290,6 +290,10 @@ def build_physics_model(design: Design, gravity: tuple[float, float, float] | No
     return model
 
 
+class _UnsupportedTendonLayout(Exception):
+    """The fast per-segment cable Jacobian cannot represent this tendon layout (use mj_tendon)."""
+
+
 class CableJacobian:
     """Jacobian ``dL/dq`` (4, nv) of the cable lengths of a full model, cheaply.
 
@@ -315,7 +319,7 @@ class CableJacobian:
         self.matrix = np.zeros((len(self.tendons), model.nv))
         try:
             xml, self._qpos_index, self._segment_rows, self._segment_dofs = self._segment_mjcf(model)
-        except NotImplementedError:
+        except _UnsupportedTendonLayout:
             self.model = model
             self._data = mujoco.MjData(model)
             self._segments = False
@@ -358,10 +362,10 @@ class CableJacobian:
         segments: dict[int, list[tuple[int, int, int]]] = {}  # child body -> [(row, parent site, child site)]
         for row, tendon in enumerate(self.tendons):
             if int(model.tendon_type[tendon]) != int(mujoco.mjtTendon.mjTENDON_SPATIAL):
-                raise NotImplementedError
+                raise _UnsupportedTendonLayout
             adr, num = model.tendon_adr[tendon], model.tendon_num[tendon]
             if np.any(model.wrap_type[adr : adr + num] != int(mujoco.mjtWrap.mjWRAP_SITE)):
-                raise NotImplementedError
+                raise _UnsupportedTendonLayout
             sites = model.wrap_objid[adr : adr + num]
             for a, b in zip(sites[:-1], sites[1:], strict=True):
                 body_a, body_b = model.site_bodyid[a], model.site_bodyid[b]
@@ -373,12 +377,13 @@ class CableJacobian:
                     model.body_parentid[body_b] != body_a
                     or model.body_dofnum[body_b] != model.body_jntnum[body_b]
                 ):
-                    raise NotImplementedError  # skips a body, runs backwards, or crosses a ball/free joint
+                    # skips a body, runs backwards, or crosses a ball/free joint
+                    raise _UnsupportedTendonLayout
                 joints = range(
                     model.body_jntadr[body_b], model.body_jntadr[body_b] + model.body_jntnum[body_b]
                 )
                 if any(int(model.jnt_type[j]) not in kinds for j in joints):
-                    raise NotImplementedError
+                    raise _UnsupportedTendonLayout
                 segments.setdefault(int(body_b), []).append((row, int(a), int(b)))
         lines = ['<mujoco model="cable_segments">', '  <compiler angle="radian"/>', "  <worldbody>"]
         qpos_index, dofs, tendon_rows, tendon_lines = [], [], [], []
@@ -410,7 +415,7 @@ class CableJacobian:
                 for row, a, _ in segments[body]
             ]
         if not segments:
-            raise NotImplementedError
+            raise _UnsupportedTendonLayout
         # Tendons ordered by cable, then along the cable: ten_J is then the dense Jacobian row by row.
         lines += ["  </worldbody>", "  <tendon>"]
         for row, body in sorted(tendon_lines):
