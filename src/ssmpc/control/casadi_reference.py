@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ssmpc.control.problem import MPCProblem
+from ssmpc.models.discretization import integrate
 
 __all__ = ["CasadiReference", "CASADI_SOLVERS"]
 
@@ -24,20 +25,9 @@ CASADI_SOLVERS = ("ipopt", "qrqp-rti", "qrqp")
 
 
 def _symbolic_step(problem: MPCProblem, x: Any, u: Any) -> Any:
-    model, h = problem.model, problem.dt / problem.substeps
     if problem.method == "exact":
-        return model.transition_symbolic(x, u)
-    f = model.rhs_symbolic
-    for _ in range(problem.substeps):
-        if problem.method == "euler":
-            x = x + h * f(x, u)
-        else:
-            k1 = f(x, u)
-            k2 = f(x + 0.5 * h * k1, u)
-            k3 = f(x + 0.5 * h * k2, u)
-            k4 = f(x + h * k3, u)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
+        return problem.model.transition_symbolic(x, u)
+    return integrate(problem.model.rhs_symbolic, x, u, problem.dt, problem.method, problem.substeps)
 
 
 class CasadiReference:

@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ssmpc.models.discretization import DiscreteModel
+from ssmpc.models.discretization import DiscreteModel, integrate
 
 __all__ = ["make_linearizer", "Linearizer"]
 
@@ -125,18 +125,7 @@ def make_casadi_linearizer(discrete: DiscreteModel) -> Linearizer:
     if discrete.method == "exact":
         xn = model.transition_symbolic(xs, us)
     else:
-        h = discrete.dt / discrete.substeps
-        f = model.rhs_symbolic
-        xn = xs
-        for _ in range(discrete.substeps):
-            if discrete.method == "euler":
-                xn = xn + h * f(xn, us)
-            else:
-                k1 = f(xn, us)
-                k2 = f(xn + 0.5 * h * k1, us)
-                k3 = f(xn + 0.5 * h * k2, us)
-                k4 = f(xn + h * k3, us)
-                xn = xn + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        xn = integrate(model.rhs_symbolic, xs, us, discrete.dt, discrete.method, discrete.substeps)
     # one output matrix [F | dF/dx | dF/du] per stage (n x (1 + n + m)), mapped over the batch
     stage = ca.Function("stage", [xs, us], [ca.horzcat(xn, ca.jacobian(xn, xs), ca.jacobian(xn, us))])
     maps: dict[int, ca.Function] = {}

@@ -4,15 +4,34 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Literal
+from collections.abc import Callable
+from typing import Any, Literal
 
 import numpy as np
 
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["DiscreteModel", "discretize", "METHODS"]
+__all__ = ["DiscreteModel", "discretize", "integrate", "METHODS"]
 
 METHODS = ("euler", "rk4")
+
+
+def integrate(rhs: Callable[[Any, Any], Any], x: Any, u: Any, dt: float, method: str, substeps: int) -> Any:
+    """Forward Euler or RK4 over ``dt`` in ``substeps`` steps, ``u`` held.
+
+    Only arithmetic is used, so ``x``/``u`` may be NumPy arrays (batched) or CasADi symbols.
+    """
+    h = dt / substeps
+    for _ in range(substeps):
+        if method == "euler":
+            x = x + h * rhs(x, u)
+        else:
+            k1 = rhs(x, u)
+            k2 = rhs(x + 0.5 * h * k1, u)
+            k3 = rhs(x + 0.5 * h * k2, u)
+            k4 = rhs(x + h * k3, u)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,18 +46,7 @@ class DiscreteModel:
     def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         if self.method == "exact":
             return self.model.transition(x, u)
-        h = self.dt / self.substeps
-        f = self.model.rhs
-        for _ in range(self.substeps):
-            if self.method == "euler":
-                x = x + h * f(x, u)
-            else:
-                k1 = f(x, u)
-                k2 = f(x + 0.5 * h * k1, u)
-                k3 = f(x + 0.5 * h * k2, u)
-                k4 = f(x + h * k3, u)
-                x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return x
+        return integrate(self.model.rhs, x, u, self.dt, self.method, self.substeps)
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(F(x, u), dF/dx, dF/du), batched: shapes (..., n), (..., n, n), (..., n, m)."""
