@@ -55,7 +55,9 @@ def stabilize_linear_part(linear: np.ndarray, min_damping: float) -> tuple[np.nd
     (real; rho the spectral radius); eigenvectors are kept. Returns (matrix, changed).
     """
     eigenvalues, vectors = np.linalg.eig(linear)
-    rho = float(np.max(np.abs(eigenvalues))) or 1.0
+    rho = float(np.max(np.abs(eigenvalues)))
+    if not rho > 1e-150:  # a (numerically) zero linear part: damp on the unit scale, not underflow
+        rho = 1.0
     zeta = max(float(min_damping), 1e-6)
     limit = np.where(
         np.abs(eigenvalues.imag) > 1e-12 * rho,
