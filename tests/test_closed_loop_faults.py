@@ -148,13 +148,13 @@ class RecordingController:
         return result
 
 
-def run_failing(model, reference, fail_steps, horizon=8, duration=4.0):
+def run_failing(model, reference, fail_steps, horizon=8, duration=4.0, raises=None):
     s = TrackingSettings(r_weight=1e-4, horizon=horizon)
     plant = ModelPlant(model, DT, LOWER, UPPER)
     z_ref, x_ref = reference_states(model, reference, DT)
     x_rest = model.encode(np.repeat(plant.reset()[None], model.n_history_, axis=0))
     recorder = RecordingController(build_controller(model, s, DT, LOWER, UPPER, x_ref, x_rest))
-    controller = FailingController(recorder, fail_steps)
+    controller = FailingController(recorder, fail_steps, raises=raises)
     result = run_closed_loop(
         plant, model, controller, z_ref, x_ref, duration, true_measurement=plant.true_measurement
     )
@@ -178,6 +178,22 @@ def test_failed_solves_fall_back_to_the_shifted_plan_then_to_a_safe_hold(model, 
     status = result.log.channels(["status"])[:, 0]
     assert np.all(status[first : first + failing] == list(SolveStatus).index(SolveStatus.QP_FAILED))
     assert window_mean(true_error(result.log), 3.0, 4.0) < 0.05  # and it recovers
+
+
+def test_exceptions_raised_by_the_solver_are_failed_solves(model, reference) -> None:
+    error = np.linalg.LinAlgError("singular matrix")
+    result, recorder, controller = run_failing(model, reference, range(60, 64), raises=error)
+    m = result.metrics
+    assert controller.failures_ == 4 and m["fallbacks"] == 4 and m["bound_violations"] == 0
+    assert_within_bounds(result.log)
+    plan = recorder.plans[59]
+    for i in range(1, 5):  # the shifted plan, as for a failed status
+        np.testing.assert_array_equal(result.log.inputs[59 + i], plan[i])
+    status = result.log.channels(["status"])[:, 0]
+    assert np.all(status[60:64] == list(SolveStatus).index(SolveStatus.NONFINITE))
+    assert window_mean(true_error(result.log), 3.0, 4.0) < 0.05
+    with pytest.raises(ValueError, match="raises"):
+        FailingController(object(), [1], raises="boom")
 
 
 def test_a_controller_that_always_fails_holds_the_rest_tension(model, reference) -> None:
@@ -268,13 +284,13 @@ def testbed_ssm(tmp_path_factory: pytest.TempPathFactory):
 def test_testbed_recovers_within_one_second_after_a_half_second_dropout(testbed_ssm) -> None:
     """0.5 s without frames on diamond_70A (SSM-MPC, encoder estimate predicted over the gap).
 
-    This model tracks the circle at about 0.4 mm mean error, with peaks near 1 mm, so the
-    criterion is on the mean over the second after recovery: under 0.5 mm and within 0.1 mm of
-    the same window in the run without the dropout.
+    This model tracks the circle at about 0.4 mm mean error (tip cost, r 0.1: the setting the
+    tuning picks for SSM), with peaks near 1 mm, so the criterion is on the mean over the second
+    after recovery: under 0.5 mm and within 0.1 mm of the same window in the run without the dropout.
     """
     from ssmpc.testbed import TestbedPlant, load_reference
 
-    s = TrackingSettings(horizon=10, r_weight=1.0)
+    s = TrackingSettings(horizon=10, r_weight=0.1, cost="tip")
     plant = TestbedPlant("diamond_70A")
     reference = load_reference("circle_4s", plant.design, seed=0)
     base = track(plant, testbed_ssm, reference, s, duration=11.0)

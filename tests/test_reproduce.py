@@ -85,6 +85,21 @@ def test_tasks_have_stable_keys_that_follow_the_configuration() -> None:
     for task in tasks:
         assert (fewer[task.name] == task.key) == (task.kind == "collect")
     assert task_key({"a": 1, "b": 2}) == task_key({"b": 2, "a": 1}) != task_key({"a": 1, "b": 3})
+    # and the decay release changes the collect tasks (and, through data_key, every control task)
+    cables = {t.name: t.key for t in plan_tasks(ReproduceConfig(decay_release="cables"))}
+    assert all(cables[t.name] != t.key for t in tasks)
+    with pytest.raises(ValueError, match="decay_release"):
+        ReproduceConfig(decay_release="feet")
+
+
+def test_cache_keys_follow_the_code(monkeypatch) -> None:
+    import ssmpc.results.reproduce as reproduce
+
+    fingerprint = reproduce.code_fingerprint()
+    assert len(fingerprint) == 16 and fingerprint == reproduce.code_fingerprint()
+    before = task_key({"a": 1})
+    monkeypatch.setattr(reproduce, "code_fingerprint", lambda: "0" * 16)  # as if a source file changed
+    assert task_key({"a": 1}) != before
 
 
 def test_cache_skips_finished_tasks_and_recomputes_changed_or_broken_ones(tmp_path, monkeypatch) -> None:

@@ -29,6 +29,7 @@ def test_interface(plant):
     np.testing.assert_allclose(plant.input_lower, 0.3)
     np.testing.assert_allclose(plant.input_upper, 1.5)
     assert plant.sample_period == pytest.approx(1 / 40)
+    assert plant.latency_s == pytest.approx(0.03)  # what track() delays the reference by
     first = plant.reset()
     assert first.shape == (6,) and plant.time == 0.0
     y = plant.step(plant.input_lower)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -15,6 +16,7 @@ from ssmpc.testbed.protocols import (
     ProtocolConfig,
     collect_decays,
     collect_forced,
+    decay_pushes,
     decay_tensions,
 )
 from ssmpc.testbed.references import ReferenceSpec, generate_reference, lujan_phase, reference_spec
@@ -29,6 +31,10 @@ def test_protocol_config_validation():
         ProtocolConfig(decay_fraction=(0.5, 0.2))
     with pytest.raises(ValueError, match="references"):
         ProtocolConfig(references=("circle_3s",))
+    with pytest.raises(ValueError, match="decay_release.*'finger'"):
+        ProtocolConfig(decay_release="finger")
+    with pytest.raises(ValueError, match="decay_deflection_mm"):
+        ProtocolConfig(decay_deflection_mm=(0.0, 5.0))
 
 
 def test_decay_holds_are_distinct_and_within_limits():
@@ -51,12 +57,49 @@ def test_decays_are_released_and_deterministic():
     assert decay.measurement_names == TestbedPlant.measurement_names
     assert decay.metadata["kind"] == "decay" and decay.metadata["seed"] == 7
     assert decay.sample_period == pytest.approx(0.025)
-    np.testing.assert_allclose(decay.inputs, 0.3)  # released to pretension
+    np.testing.assert_allclose(decay.inputs, 0.3)  # the cables stay at pretension
+    assert decay.metadata["release"] == "hand" and decay.metadata["released_at_s"] == pytest.approx(-0.05)
     rest = TestbedPlant("diamond_70A").true_measurement()[:3]
     held = np.linalg.norm(np.subtract(decay.metadata["held_tip_mm"], rest))
-    assert 2.5 < held < 12.0  # like the real decays' 3-11 mm
+    assert 5.0 < held < 14.0  # like the real decays' 6-12.5 mm
     tip = decay.tip[np.all(np.isfinite(decay.tip), axis=1)]
     assert np.linalg.norm(tip[-1] - rest) < 0.5 * held  # it decays
+    # released by hand, the record starts in free motion: the tip already moves between the first
+    # two frames (a cable release would still hold it while the lead screws let go)
+    assert np.linalg.norm(tip[1] - tip[0]) > 0.05
+
+
+def test_hand_pushes_span_directions_and_the_deflection_range():
+    plant = TestbedPlant("diamond_70A", sensor_noise_mm=0.0, dropout_probability=0.0)
+    pushes = decay_pushes(plant, 18, seed=0)
+    assert pushes.shape == (18, 3) and np.all(pushes[:, 0] == 0.0)  # transverse
+    angles = np.sort(np.arctan2(pushes[:, 2], pushes[:, 1]))
+    assert np.max(np.diff(np.r_[angles, angles[0] + 2 * np.pi])) < 2 * np.pi / 18 + 0.31
+    sizes = np.linalg.norm(pushes, axis=1)
+    assert sizes.max() / sizes.min() == pytest.approx(2.0, rel=1e-6)  # 7.5 to 15 mm nominal
+    rest = plant.true_measurement()[:3]
+    plant.push_tip(pushes[0])
+    plant.settle(plant.input_lower, 0.5, damping_scale=8.0)
+    deflection = np.linalg.norm(plant.true_measurement()[:3] - rest)
+    assert 0.7 * 7.5 < deflection < 7.5 * 1.05  # the stiffening makes it somewhat smaller
+    plant.push_tip(None)
+    plant.settle(plant.input_lower, 2.5)
+    assert np.linalg.norm(plant.true_measurement()[:3] - rest) < 0.3
+
+
+def test_push_tip_rejects_bad_forces():
+    plant = TestbedPlant("diamond_70A")
+    with pytest.raises(ValueError, match="force_n"):
+        plant.push_tip(np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match="force_n"):
+        plant.push_tip(np.ones(2))
+
+
+def test_cable_release_is_still_available():
+    config = dataclasses.replace(SMALL, n_decays=2, decay_release="cables")
+    decays = collect_decays("diamond_70A", seed=3, config=config, progress=False)
+    assert decays[0].metadata["release"] == "cables" and "hold_tensions_n" in decays[0].metadata
+    assert decays[0].metadata["released_at_s"] == 0.0
 
 
 def test_forced_runs_cover_both_excitations_and_the_tension_range():
@@ -140,10 +183,37 @@ def test_cli_collect_quick_writes_datasets_and_plots(tmp_path, capsys):
     assert load_design(out / "design.toml") == resolve_design("diamond_70A")
     decays = read_trajectories(out / "decays.h5")
     assert len(decays) == 4 and decays[0].metadata["design"] == "diamond_70A"
+    assert decays[0].metadata["release"] == "hand"
     assert read_dataset_metadata(out / "decays.h5")["quick"] is True
     references = read_trajectories(out / "references.h5")
     assert sorted(r.metadata["name"] for r in references) == sorted(REFERENCE_NAMES)
     assert load_reference(f"{out / 'references.h5'}::circle_8s").metadata["period_s"] == 8.0
+
+
+def test_cli_collect_with_cable_release(tmp_path):
+    out = tmp_path / "cables"
+    assert (
+        main(
+            [
+                "collect",
+                "--design",
+                "diamond_70A",
+                "--out",
+                str(out),
+                "--quick",
+                "--decay-release",
+                "cables",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    decays = read_trajectories(out / "decays.h5")
+    assert {d.metadata["release"] for d in decays} == {"cables"}
+    assert read_dataset_metadata(out / "decays.h5")["protocol"]["decay_release"] == "cables"
+    with pytest.raises(SystemExit) as exit_info:  # a usage error: one line, exit code 2
+        main(["collect", "--design", "diamond_70A", "--out", str(out), "--decay-release", "foot"])
+    assert exit_info.value.code == 2
 
 
 def test_cli_designs_and_errors(capsys, tmp_path):

@@ -202,6 +202,34 @@ def test_track_cli_on_the_testbed(testbed_model: Path, tmp_path: Path, capsys: p
     assert log.exists()
 
 
+def test_track_cli_keeps_the_steps_logged_before_a_failure(
+    testbed_model: Path, tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from ssmpc.datasets import read_trajectories
+    from ssmpc.testbed.plant import TestbedPlant
+
+    step = TestbedPlant.step
+    calls = {"n": 0}
+
+    def failing_step(self, tensions):
+        calls["n"] += 1
+        if calls["n"] > 60:
+            raise RuntimeError("tracker cable unplugged")
+        return step(self, tensions)
+
+    monkeypatch.setattr(TestbedPlant, "step", failing_step)
+    log = tmp_path / "log.h5"
+    args = ["track", "--model", str(testbed_model), "--reference", "circle_4s", "--duration", "5"]
+    code = main([*args, "--set", "r_weight=1.0", "--out", str(log)])
+    err = capsys.readouterr().err
+    assert code == 2 and "tracker cable unplugged" in err and "log.partial.h5" in err
+    assert not log.exists()
+    (partial,) = read_trajectories(tmp_path / "log.partial.h5")
+    assert partial.n_samples == 60 and np.all(np.isfinite(partial.inputs))
+    assert main([*args, "--out", str(tmp_path / "log.txt")]) == 2
+    assert "`--out` must be an HDF5 log path ending in .h5 or .hdf5" in capsys.readouterr().err
+
+
 def test_track_cli_rejects_bad_settings(testbed_model: Path, capsys: pytest.CaptureFixture) -> None:
     code = main(["track", "--model", str(testbed_model), "--reference", "circle_4s", "--set", "horizon=-2"])
     assert code == 2

@@ -58,6 +58,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument(
+        "--decay-release",
+        choices=("hand", "cables"),
+        default=None,
+        help="how the testbed's decays are released (default hand, like the real rig)",
+    )
+    parser.add_argument(
         "--jobs",
         type=int,
         default=None,
@@ -107,6 +113,8 @@ def run_reproduce_command(args: argparse.Namespace) -> int:
     changes: dict[str, Any] = {"seed": args.seed}
     if args.designs is not None:
         changes["designs"] = tuple(args.designs)
+    if args.decay_release is not None:
+        changes["decay_release"] = args.decay_release
     if args.references is not None:
         changes["references"] = tuple(args.references)
     config = ReproduceConfig.quick(**changes) if args.quick else ReproduceConfig(**changes)

@@ -81,6 +81,7 @@ def _collect(args: argparse.Namespace) -> int:
         quick=args.quick,
         plots=args.plots,
         progress=not args.no_progress,
+        decay_release=args.decay_release,
     )
     if args.json:
         print_json(result)
@@ -116,6 +117,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     collect.add_argument("--out", required=True, help="output directory")
     collect.add_argument("--seed", type=int, default=0)
     collect.add_argument("--quick", action="store_true", help="fewer, shorter runs (CI)")
+    collect.add_argument(
+        "--decay-release",
+        choices=("hand", "cables"),
+        default=None,
+        help="how decays are released: the tip pushed by hand and let go (default, like the real rig) "
+        "or the cables pulled and released to pretension",
+    )
     collect.add_argument("--plots", action="store_true", help="also write PNG plots and a rendered image")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bars (stderr)")
     collect.add_argument("--json", action="store_true", help="print a JSON summary")

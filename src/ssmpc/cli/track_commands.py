@@ -11,7 +11,7 @@ from typing import Any
 from ssmpc.cli.common import CommandError, print_json
 from ssmpc.closed_loop.loop import track
 from ssmpc.closed_loop.settings import TrackingSettings
-from ssmpc.datasets import write_hdf5
+from ssmpc.datasets import IncrementalTrajectoryWriter, write_hdf5
 from ssmpc.models import load_model
 
 #: The figures ``ssmpc track --json`` prints (at least).
@@ -26,6 +26,11 @@ TRACK_KEYS = (
     "bound_violations",
     "dropped_frames",
 )
+
+
+def _partial_path(out: Path) -> Path:
+    """Where the log streams while the loop runs (kept if the run fails or is interrupted)."""
+    return out.with_name(out.stem + ".partial" + (out.suffix or ".h5"))
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -81,6 +86,8 @@ def run_track(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise CommandError(f"`--duration` must be positive seconds; received {args.duration}")
+    if args.out and Path(args.out).suffix.lower() not in (".h5", ".hdf5"):
+        raise CommandError(f"`--out` must be an HDF5 log path ending in .h5 or .hdf5; received {args.out!r}")
     settings = parse_tracking_settings(args.settings)
     model = load_model(args.model)
     plant = TestbedPlant(args.design, seed=args.seed)
@@ -96,18 +103,48 @@ def run_track(args: argparse.Namespace) -> int:
             f"{len(plant.input_names)} {list(plant.input_names)}"
         )
     reference = load_reference(args.reference, plant.design, seed=args.seed)
-    result = track(
-        plant,
-        model,
-        reference,
-        settings,
-        duration=args.duration,
-        seed=args.seed,
-        latency_s=plant.design.sensor.latency_s,
-        progress=not args.no_progress and not args.json,
-    )
+    root = {"design": plant.design.name, "model": args.model}
+    partial = _partial_path(Path(args.out)) if args.out else None
+    writers: list[IncrementalTrajectoryWriter] = []
+
+    def log_to(names: tuple[str, ...], inputs: tuple[str, ...]) -> IncrementalTrajectoryWriter:
+        writers.append(
+            IncrementalTrajectoryWriter(
+                partial,
+                names,
+                inputs,
+                metadata={"kind": "closed_loop", "partial": True},
+                dataset_metadata=root,
+            )
+        )
+        return writers[-1]
+
+    try:
+        result = track(
+            plant,
+            model,
+            reference,
+            settings,
+            duration=args.duration,
+            seed=args.seed,
+            latency_s=plant.design.sensor.latency_s,
+            progress=not args.no_progress and not args.json,
+            log_to=log_to if partial is not None else None,
+        )
+    except BaseException as error:
+        for writer in writers:
+            writer.close()
+        if writers and not isinstance(error, KeyboardInterrupt | SystemExit):
+            raise CommandError(
+                f"tracking failed ({error}); the steps logged so far are in {partial}"
+            ) from error
+        raise
+    for writer in writers:
+        writer.close()
     if args.out:
-        write_hdf5(Path(args.out), [result.log], metadata={"design": plant.design.name, "model": args.model})
+        write_hdf5(Path(args.out), [result.log], metadata=root)
+        if partial is not None:
+            partial.unlink(missing_ok=True)
     figures = {key: result.metrics[key] for key in TRACK_KEYS}
     summary = {
         "model": args.model,

@@ -187,13 +187,19 @@ class FailingController:
     """An MPC controller that fails at given steps (every :meth:`step` call since construction).
 
     At a failing step the wrapped controller still solves (its warm start stays as it was), but
-    the returned :class:`~ssmpc.control.ControlStep` has status ``status`` and NaN inputs and plan.
+    the returned :class:`~ssmpc.control.ControlStep` has status ``status`` and NaN inputs and plan;
+    with ``raises`` set (an exception instance, e.g. ``numpy.linalg.LinAlgError("singular")``) the
+    step raises it instead, like a numerical failure inside the solver.
     Every other attribute passes through to the wrapped controller; :meth:`reset` resets the
     wrapped controller but not the step count (the loop resets after a non-finite plan).
     """
 
     def __init__(
-        self, controller: Any, fail_steps: Iterable[int], status: SolveStatus = SolveStatus.QP_FAILED
+        self,
+        controller: Any,
+        fail_steps: Iterable[int],
+        status: SolveStatus = SolveStatus.QP_FAILED,
+        raises: BaseException | None = None,
     ) -> None:
         steps = list(fail_steps)
         if not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in steps):
@@ -202,7 +208,10 @@ class FailingController:
             raise ValueError(f"`status` must be a failed SolveStatus; received {status!r}")
         self.controller = controller
         self.fail_steps = frozenset(steps)
+        if raises is not None and not isinstance(raises, Exception):
+            raise ValueError(f"`raises` must be an exception instance or None; received {raises!r}")
         self.status = status
+        self.raises = raises
         self.step_ = 0
         self.failures_ = 0
 
@@ -221,6 +230,8 @@ class FailingController:
         if k not in self.fail_steps:
             return result
         self.failures_ += 1
+        if self.raises is not None:
+            raise self.raises
         failed = dataclasses.replace(
             result.result, u=np.full_like(result.result.u, np.nan), status=self.status
         )

@@ -14,8 +14,9 @@ Faults are survived, and counted in the metrics, without changing a run that has
   commands sent (the EKF skips its correction; the encoder's window is filled with the decoded
   prediction, so it re-synchronises as soon as frames return), for at most ``max_predict_s``;
   beyond that the last state is held (``dropped_frames``, ``predicted_frames``);
-* a failed solve (status not ok, or a non-finite input): the previous plan shifted by one step
-  is applied, and once it has run out a safe hold at the rest tension (``fallbacks``);
+* a failed solve (status not ok, a non-finite input, or a numerical exception raised by the
+  controller): the previous plan shifted by one step is applied, and once it has run out a safe
+  hold at the rest tension (``fallbacks``);
 * a solve slower than the sample period (``deadline_misses``);
 * every command is clipped into the plant's bounds before it is sent (``bound_violations``
   counts the solver outputs that needed it).
@@ -265,18 +266,27 @@ def run_closed_loop(
             d = estimator.disturbance_
             targets = targets - shift @ d
             log_d[k] = d
-        result = controller.step(x, targets)
+        try:
+            result = controller.step(x, targets)
+            status, u, u_plan = result.status, np.asarray(result.u, float), np.asarray(result.u_plan, float)
+        except (np.linalg.LinAlgError, ArithmeticError, ValueError):
+            # a numerical failure inside the solver (e.g. a non-finite state from a diverging
+            # estimate) is one more failed solve: fall back, never stop the loop
+            status, u, u_plan = (
+                SolveStatus.NONFINITE,
+                np.full(len(lower), np.nan),
+                np.full((1, len(lower)), np.nan),
+            )
         solve = _time.perf_counter() - started
-        u = np.asarray(result.u, float)
-        if result.status.ok and np.all(np.isfinite(u)):
-            plan, plan_age = np.asarray(result.u_plan, float), 0
+        if status.ok and np.all(np.isfinite(u)):
+            plan, plan_age = u_plan, 0
         else:
             # failed solve: the previous plan shifted by one more step, then a safe hold
             fallbacks += 1
             plan_age += 1
             u = plan[plan_age] if plan is not None and plan_age < len(plan) else u_hold
             u = np.where(np.isfinite(u), u, u_hold)
-            if not np.all(np.isfinite(np.asarray(result.u_plan, float))):
+            if not np.all(np.isfinite(u_plan)):
                 controller.reset()  # never warm-start from a non-finite plan
         if np.any(u < lower - 1e-9) or np.any(u > upper + 1e-9) or not np.all(np.isfinite(u)):
             violations += 1
@@ -284,7 +294,7 @@ def run_closed_loop(
         log_meas[k], log_x[k], log_u[k] = z, x, u
         log_ref[k], log_ref_true[k] = z_ref[k % period_samples], z_ref_true[k % period_samples]
         log_solve[k] = 1e3 * solve
-        log_status[k] = float(STATUS_CODES[result.status])
+        log_status[k] = float(STATUS_CODES[status])
         if true_measurement is not None:
             log_true[k] = true_measurement()
         z = plant.step(u)

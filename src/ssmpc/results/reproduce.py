@@ -21,6 +21,7 @@ and a changed configuration recomputes. :func:`run_reproduce` then assembles ``D
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -93,6 +94,7 @@ class ReproduceConfig:
     controllers : some of :data:`ssmpc.results.comparison.CONTROLLERS`.
     seed : base seed; every task derives its own seeds from it.
     protocol_quick : use the CI-sized data protocols (:meth:`ProtocolConfig.quick`).
+    decay_release : how the decays are released (``"hand"``, like the real rig, or ``"cables"``).
     duration_s : closed-loop duration per reference (None: three periods).
     tuning_duration_s, grid : the shared tuning procedure's run length and grid.
     spot_duration_s : length of the laser-spot run.
@@ -111,6 +113,7 @@ class ReproduceConfig:
     controllers: tuple[str, ...] = tuple(CONTROLLERS)
     seed: int = 0
     protocol_quick: bool = False
+    decay_release: str = "hand"
     duration_s: float | None = None
     tuning_duration_s: float = 6.0
     grid: Mapping[str, tuple[Any, ...]] = dataclasses.field(
@@ -129,6 +132,12 @@ class ReproduceConfig:
             raise ValueError(f"`seed` must be an integer >= 0; received {self.seed!r}")
         if not isinstance(self.protocol_quick, bool):
             raise ValueError(f"`protocol_quick` must be true or false; received {self.protocol_quick!r}")
+        from ssmpc.testbed.protocols import DECAY_RELEASES
+
+        if self.decay_release not in DECAY_RELEASES:
+            raise ValueError(
+                f"`decay_release` must be one of {list(DECAY_RELEASES)}; received {self.decay_release!r}"
+            )
         object.__setattr__(self, "duration_s", _seconds("duration_s", self.duration_s, allow_none=True))
         object.__setattr__(self, "tuning_duration_s", _seconds("tuning_duration_s", self.tuning_duration_s))
         object.__setattr__(self, "spot_duration_s", _seconds("spot_duration_s", self.spot_duration_s))
@@ -197,11 +206,26 @@ class Task:
         return Path(out_dir) / "cache" / f"{self.name}-{self.key}.json"
 
 
+@functools.cache
+def code_fingerprint() -> str:
+    """SHA-256 of the installed package's source and design files: a code change invalidates the
+    cache even when the version number stays the same (an editable install under development)."""
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted(p for p in root.rglob("*") if p.suffix in (".py", ".toml") and p.is_file()):
+        digest.update(path.relative_to(root).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def task_key(params: Mapping[str, Any]) -> str:
-    """Short hash of a task's resolved parameters (JSON, sorted keys) and the package version."""
+    """Short hash of a task's resolved parameters (JSON, sorted keys), the package version and
+    :func:`code_fingerprint`."""
     from ssmpc import __version__
 
-    text = json.dumps({"params": params, "ssmpc": __version__}, sort_keys=True, default=str)
+    text = json.dumps(
+        {"params": params, "ssmpc": __version__, "code": code_fingerprint()}, sort_keys=True, default=str
+    )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -217,6 +241,7 @@ def plan_tasks(config: ReproduceConfig) -> list[Task]:
             "design": design,
             "seed": config.seed,
             "protocol_quick": config.protocol_quick,
+            "decay_release": config.decay_release,
             "heldout_runs": config.heldout_runs,
             "heldout_seed": config.seed + HELDOUT_SEED_OFFSET,
         }
@@ -266,7 +291,12 @@ def _run_collect(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
 
     folder = Path(out_dir) / "data" / _design_label(params["design"])
     summary = collect_all(
-        params["design"], folder, seed=params["seed"], quick=params["protocol_quick"], progress=False
+        params["design"],
+        folder,
+        seed=params["seed"],
+        quick=params["protocol_quick"],
+        progress=False,
+        decay_release=params.get("decay_release", "hand"),
     )
     base = ProtocolConfig.quick() if params["protocol_quick"] else ProtocolConfig()
     held = dataclasses.replace(base, n_forced=int(params["heldout_runs"]))

@@ -24,10 +24,14 @@ from ssmpc.testbed.protocols import ProtocolConfig, collect_decays
 __all__ = ["characterize_design", "characterize_real", "gravity_sag", "tip_range", "SUMMARY_KEYS"]
 
 SUMMARY_KEYS = ("first_mode_hz", "damping_ratio", "settling_time_s", "axial_range_mm")
-#: Simulated decays are analysed from 0.1 s after the release command: the lead screws take
-#: ~60-70 ms to drop the tension and the tracker lags 30 ms. (The real records start ~33 ms
-#: after a release by hand, which is instantaneous.)
+#: Decays released by the cables are analysed from 0.1 s after the release command: the lead
+#: screws take ~60-70 ms to drop the tension and the tracker lags 30 ms. Decays released by hand
+#: (the default, like the real records, which start ~33 ms after release) are analysed whole.
 RELEASE_TRANSIENT_S = 0.1
+
+
+def _release_transient_s(decay: Any) -> float:
+    return RELEASE_TRANSIENT_S if decay.metadata.get("release", "cables") == "cables" else 0.0
 
 
 def gravity_sag(design: Design | str) -> dict[str, Any]:
@@ -79,7 +83,8 @@ def characterize_design(
     wall = _time.perf_counter() - start
     simulated = n_decays * (config.hold_s + config.decay_duration_s)
     analyses = [
-        analyse_decay(d, equilibrium=rest, axial_direction=axis, start_s=RELEASE_TRANSIENT_S) for d in decays
+        analyse_decay(d, equilibrium=rest, axial_direction=axis, start_s=_release_transient_s(d))
+        for d in decays
     ]
     summary = summarize_decays(analyses)
     out: dict[str, Any] = {"source": "simulated", "design": design.name}

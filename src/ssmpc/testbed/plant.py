@@ -108,6 +108,7 @@ class TestbedPlant:
         self._physics_fibre_site = mujoco.mj_name2id(
             self._physics_model, mujoco.mjtObj.mjOBJ_SITE, "fibre_tip"
         )
+        self._tip_body = int(self._physics_model.site_bodyid[self._physics_fibre_site])
         self._tip_xpos = self._physics.site_xpos[self._physics_fibre_site]  # views, (3,) and (9,)
         self._tip_xmat = self._physics.site_xmat[self._physics_fibre_site]
         self._cables = CableJacobian(self.model, self._info.tendons)
@@ -203,6 +204,7 @@ class TestbedPlant:
         self._tension = self.input_lower.copy()
         self._stiffening = np.zeros(self.model.nv)
         self._jacobian_age = 0
+        self._physics.xfrc_applied[:] = 0.0
         mujoco.mj_kinematics(self.model, self._data)
         rest_tip = self._data.site_xpos[self._info.fibre_site].copy()
         half = self.design.tissue.size_mm[0] * 5e-4
@@ -360,6 +362,12 @@ class TestbedPlant:
         return self.tracker.sample(self.time)
 
     # ---------------------------------------------------------------- views
+    @property
+    def latency_s(self) -> float:
+        """The simulated tracker's latency (s): what :func:`ssmpc.closed_loop.track` delays the
+        reference by so that the true tip, not the late measurement, is on time."""
+        return float(self.design.sensor.latency_s)
+
     def true_measurement(self) -> np.ndarray:
         """Noise-free, latency-free tip points now (6,), mm, world frame."""
         position, rotation = self._tip_pose()
@@ -386,6 +394,20 @@ class TestbedPlant:
     def tendon_forces(self) -> np.ndarray:
         """Tension (N) each cable exerts on the body now (never negative: cables do not push)."""
         return self.data.actuator_force[self._info.actuators].copy()
+
+    def push_tip(self, force_n: np.ndarray | None) -> None:
+        """Push the tip cap with a constant force (N, world frame), like a finger; ``None`` lets go.
+
+        The force acts until changed (also through :meth:`step` and :meth:`settle`); letting go is
+        instantaneous, as when the real tip is deflected by hand and released. ``reset`` removes it.
+        """
+        if force_n is None:
+            self._physics.xfrc_applied[self._tip_body, :3] = 0.0
+            return
+        force = np.asarray(force_n, dtype=float)
+        if force.shape != (3,) or not np.all(np.isfinite(force)):
+            raise ValueError(f"`force_n` must be 3 finite numbers (N) or None; received {force_n!r}")
+        self._physics.xfrc_applied[self._tip_body, :3] = force
 
     def settle(self, tensions: np.ndarray, duration: float, damping_scale: float = 1.0) -> np.ndarray:
         """Hold ``tensions`` for ``duration`` s (time advances); returns the last measurement.

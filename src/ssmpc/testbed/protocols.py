@@ -1,7 +1,11 @@
 """Data protocols of the paper (Steps 1 and 3), deterministic for a seed.
 
-(a) :func:`collect_decays`: free decays from distinct initial deflections (cables pulled, held
-    while the tip is steadied, released to pretension, recorded).
+(a) :func:`collect_decays`: free decays from distinct initial deflections. By default
+    (``decay_release="hand"``, like the real rig, whose tip was deflected by hand) a constant push on
+    the tip cap deflects it, the tip is steadied, the push is let go at once and the record starts
+    with the first tracker frame taken after the release (the tracker's latency later);
+    ``"cables"`` pulls the cables instead and releases them to pretension (the lead screws then take
+    60-70 ms to let go, so the records start with a release transient that is not a free decay).
 (b) :func:`collect_forced`: forced runs under smooth periodic (multisine) and smooth random
     tensions at several amplitudes, for regressing the control matrix.
 (c) :func:`collect_references`: the periodic reference trajectories of
@@ -34,12 +38,16 @@ from ssmpc.testbed.references import REFERENCE_NAMES, generate_reference
 __all__ = [
     "ProtocolConfig",
     "decay_tensions",
+    "decay_pushes",
     "collect_decays",
     "collect_forced",
     "collect_references",
     "collect_all",
     "plot_dataset",
 ]
+
+
+DECAY_RELEASES = ("hand", "cables")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +58,12 @@ class ProtocolConfig:
     decay_duration_s: float = 2.5
     hold_s: float = 0.8
     decay_fraction: tuple[float, float] = (0.15, 0.6)  # of the tension range: ~3-11 mm deflections
+    #: "hand" (push the tip, let go at once, like the real rig) or "cables" (pull, release to pretension)
+    decay_release: str = "hand"
+    #: nominal deflections of the hand-held tip (mm; from the tip's stiffness under a small probe
+    #: push, so the notch stiffening makes them ~15 % smaller): the first recorded samples are then
+    #: 6-12.5 mm from rest on diamond_70A, like the real records (6.0-12.5 mm)
+    decay_deflection_mm: tuple[float, float] = (7.5, 15.0)
     n_forced: int = 8
     forced_duration_s: float = 15.0
     forced_amplitudes: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
@@ -88,6 +102,15 @@ class ProtocolConfig:
         if not 0 < low <= high <= 1:
             raise ValueError(
                 f"`decay_fraction` must satisfy 0 < low <= high <= 1; received {self.decay_fraction}"
+            )
+        if self.decay_release not in DECAY_RELEASES:
+            raise ValueError(
+                f"`decay_release` must be one of {list(DECAY_RELEASES)}; received {self.decay_release!r}"
+            )
+        low_mm, high_mm = self.decay_deflection_mm
+        if not 0 < low_mm <= high_mm:
+            raise ValueError(
+                f"`decay_deflection_mm` must satisfy 0 < low <= high; received {self.decay_deflection_mm}"
             )
         unknown = [r for r in self.references if r not in REFERENCE_NAMES]
         if unknown:
@@ -157,25 +180,65 @@ def _record(plant: TestbedPlant, commands: np.ndarray, first: np.ndarray) -> np.
     return np.array(rows)
 
 
+def decay_pushes(
+    plant: TestbedPlant, n: int = 18, seed: int = 0, deflection_mm: tuple[float, float] = (7.5, 15.0)
+) -> np.ndarray:
+    """(n, 3) distinct tip pushes (N): transverse directions over 360 deg, sized for ``deflection_mm``.
+
+    The size comes from the tip's transverse stiffness, measured once with a small probe push
+    (linear estimate: the notch-closing stiffening makes large deflections somewhat smaller).
+    """
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 3]))
+    plant.reset()
+    rest = plant.true_measurement()[:3]
+    probe = 0.01
+    plant.push_tip(np.array([0.0, probe, 0.0]))
+    plant.settle(plant.input_lower, 0.5, damping_scale=8.0)
+    plant.settle(plant.input_lower, 0.3)
+    deflection = float(np.linalg.norm(plant.true_measurement()[:3] - rest))
+    plant.reset()
+    newton_per_mm = probe / max(deflection, 1e-6)
+    k = np.arange(n)
+    angle = 2 * np.pi * k / max(n, 1) + rng.uniform(-0.15, 0.15, n)
+    levels = (k * 7) % max(n, 1) / max(n - 1, 1)
+    size = newton_per_mm * (deflection_mm[0] + (deflection_mm[1] - deflection_mm[0]) * levels)
+    return np.column_stack([np.zeros(n), size * np.cos(angle), size * np.sin(angle)])
+
+
 def collect_decays(
     design: Design | str, seed: int = 0, config: ProtocolConfig | None = None, progress: bool = True
 ) -> list[Trajectory]:
-    """Free decays from ``config.n_decays`` distinct initial deflections."""
+    """Free decays from ``config.n_decays`` distinct initial deflections (see the module notes)."""
     config = config or ProtocolConfig()
     design = resolve_design(design)
     plant = TestbedPlant(design, seed=seed)
-    holds = decay_tensions(design, config.n_decays, seed, config.decay_fraction)
     count = int(round(config.decay_duration_s / plant.sample_period)) + 1
+    by_hand = config.decay_release == "hand"
+    if by_hand:
+        holds = decay_pushes(plant, config.n_decays, seed, config.decay_deflection_mm)
+        # frames sampled before latency has passed still show the held tip: start after them
+        skip = int(math.ceil(design.sensor.latency_s / plant.sample_period - 1e-9))
+    else:
+        holds = decay_tensions(design, config.n_decays, seed, config.decay_fraction)
+        skip = 0
     out = []
     for index, hold in enumerate(
         tqdm(holds, desc=f"decays {design.name}", disable=not progress, leave=False)
     ):
         plant.reset(seed=int(np.random.SeedSequence([int(seed), 2, index]).generate_state(1)[0]))
-        plant.settle(hold, 0.6 * config.hold_s, damping_scale=8.0)  # the hand steadies the tip
-        first = plant.settle(hold, 0.4 * config.hold_s)
+        tensions = plant.input_lower if by_hand else hold
+        if by_hand:
+            plant.push_tip(hold)
+        plant.settle(tensions, 0.6 * config.hold_s, damping_scale=8.0)  # the hand steadies the tip
+        first = plant.settle(tensions, 0.4 * config.hold_s)
         held_truth = plant.true_measurement()
+        if by_hand:
+            plant.push_tip(None)
+            for _ in range(skip):
+                first = plant.step(plant.input_lower)
         commands = np.tile(plant.input_lower, (count, 1))
         measurements = _record(plant, commands, first)
+        release = {"push_n": hold.tolist()} if by_hand else {"hold_tensions_n": hold.tolist()}
         out.append(
             Trajectory(
                 time=np.arange(count) * plant.sample_period,
@@ -191,9 +254,10 @@ def collect_decays(
                     "design": design.name,
                     "seed": int(seed),
                     "sample_rate_hz": 1.0 / plant.sample_period,
-                    "hold_tensions_n": hold.tolist(),
+                    "release": config.decay_release,
+                    **release,
                     "held_tip_mm": held_truth[:3].tolist(),
-                    "released_at_s": 0.0,
+                    "released_at_s": -skip * plant.sample_period,
                 },
             )
         )
@@ -317,10 +381,17 @@ def collect_all(
     quick: bool = False,
     plots: bool = False,
     progress: bool = True,
+    decay_release: str | None = None,
 ) -> dict[str, Any]:
-    """Run every protocol and write DIR/decays.h5, forced.h5, references.h5, design.toml."""
+    """Run every protocol and write DIR/decays.h5, forced.h5, references.h5, design.toml.
+
+    ``decay_release`` (``"hand"`` or ``"cables"``, None: the protocol's default) says how the decays
+    are released (see :class:`ProtocolConfig`).
+    """
     design = resolve_design(design)
     config = ProtocolConfig.quick() if quick else ProtocolConfig()
+    if decay_release is not None:
+        config = dataclasses.replace(config, decay_release=decay_release)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     start = _time.perf_counter()
