@@ -101,6 +101,15 @@ def main(argv: list[str] | None = None) -> int:
             f"({result['n_samples']} samples): "
             f"min {result['fit_seconds_min']:.2f} s, median {result['fit_seconds_median']:.2f} s"
         )
+        summary = result["summary"] or {}
+        print(
+            "  state "
+            + ", ".join(
+                f"{key} {summary[key]}"
+                for key in ("n_state", "input_lag_s", "input_features", "creep_time_constants_s")
+                if key in summary
+            )
+        )
         for name, figures in result.get("holdout", {}).items():
             if name.startswith("held_out"):
                 print(f"  {name}: " + ", ".join(f"{k} {v:.4g}" for k, v in figures.items()))

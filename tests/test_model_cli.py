@@ -85,7 +85,7 @@ def test_fit_json(run, tmp_path: Path) -> None:
     assert result["config"]["n_state"] == 4 and result["config"]["order_grid"] == [1, 2]
     summary = result["summary"]
     assert summary["n_chart"] == 4 and summary["max_real_eigenvalue"] < 0
-    assert summary["n_state"] == 4 + 2 * (summary["input_lag_s"] > 0)
+    assert summary["n_state"] == 4 + 2 * (summary["input_lag_s"] > 0) + summary["n_creep"]
     assert result["fit_seconds"] > 0  # speed is a benchmark figure (benchmarks/bench_fit.py), not a test
     assert load_model(out).n_chart_ == 4
 

@@ -35,7 +35,10 @@ def model(real: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
 @pytest.fixture(scope="module")
 def lagged(real: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
     decays, forced = real
-    return SSMModel(n_state=4, order=2, alpha=1e-6, input_lag=0.1).fit(decays, forced[:1])
+    # the lag alone (no creep states, linear C_r u): the automatic choices would add both here
+    return SSMModel(
+        n_state=4, order=2, alpha=1e-6, input_lag=0.1, creep_time_constants=(), input_features="linear"
+    ).fit(decays, forced[:1])
 
 
 def test_dimensions_and_offsets(model: SSMModel) -> None:
@@ -253,9 +256,9 @@ def test_abs_input_features_jacobians_and_symbolic(
     real: tuple[list[Trajectory], list[Trajectory]], lag: float
 ) -> None:
     decays, forced = real
-    model = SSMModel(n_state=4, order=1, alpha=1e-6, input_lag=lag, input_features="abs").fit(
-        decays, forced[:1]
-    )
+    model = SSMModel(
+        n_state=4, order=1, alpha=1e-6, input_lag=lag, input_features="abs", creep_time_constants=()
+    ).fit(decays, forced[:1])
     assert model.control_coefficients_.shape == (4, 4) and model.control_matrix_.shape == (4, 2)
     rng = np.random.default_rng(3)
     n = model.n_state_

@@ -24,7 +24,8 @@ def data() -> tuple[list[Trajectory], list[Trajectory]]:
 @pytest.fixture(scope="module")
 def model(data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
     decays, forced = data
-    # with the default input lag chosen by CV: the state holds 4 chart coordinates + 2 lag states
+    # with the defaults chosen by CV: 4 chart coordinates + 2 lag states + 16 creep states
+    # (4 time constants x [v, |v|] of the 2 inputs)
     return SSMModel(n_state=4, order="cv", alpha=1e-6, order_grid=(1, 2)).fit(decays, forced[:1])
 
 
@@ -35,15 +36,19 @@ def test_round_trip_is_exact(
     loaded = load_model(path)
     assert isinstance(loaded, SSMModel) and loaded.get_config() == model.get_config()
     assert loaded.summary() == json.loads(json.dumps(model.summary()))
-    assert model.n_state_ == 6 and model.input_lag_ > 0
+    assert model.n_state_ == 22 and model.input_lag_ > 0 and model.n_creep_ == 16
+    np.testing.assert_array_equal(loaded.creep_time_constants_, model.creep_time_constants_)
+    assert loaded.input_features_ == model.input_features_ == "abs"
     rng = np.random.default_rng(0)
-    x = rng.normal(size=(6, 6)) * np.concatenate([model.state_scale_, [1.0, 1.0]])
+    x = rng.normal(size=(6, 22)) * np.concatenate([model.state_scale_, np.full(18, 0.5)])
     u = rng.uniform(-500, 500, size=(6, 2))
     np.testing.assert_array_equal(loaded.rhs(x, u), model.rhs(x, u))
     for a, b in zip(loaded.rhs_jacobians(x, u), model.rhs_jacobians(x, u), strict=True):
         np.testing.assert_array_equal(a, b)
     z = data[1][1].measurements[:50]
     np.testing.assert_array_equal(loaded.encode(z[:2]), model.encode(z[:2]))
+    history = data[1][1].inputs[:60]
+    np.testing.assert_array_equal(loaded.encode(z[:2], inputs=history), model.encode(z[:2], inputs=history))
     np.testing.assert_array_equal(loaded.encode_sequence(z), model.encode_sequence(z))
     np.testing.assert_array_equal(loaded.decode(x), model.decode(x))
     short = data[1][1].slice(0, 200)
@@ -59,7 +64,8 @@ def test_file_has_no_pickle_and_a_documented_manifest(model: SSMModel, tmp_path:
         assert all(archive[name].dtype != object for name in archive.files)
     assert manifest["kind"] == "ssm" and manifest["schema_version"] == 1
     assert set(manifest["arrays"]) == set(SSMModel._ARRAYS)
-    assert manifest["values"]["n_chart_"] == 4 and manifest["values"]["n_state_"] == 6
+    assert manifest["values"]["n_chart_"] == 4 and manifest["values"]["n_state_"] == 22
+    assert manifest["values"]["creep_time_constants_"] == [0.5, 3.0, 20.0, 100.0]
 
 
 def _rewrite(path: Path, out: Path, edit) -> Path:
@@ -116,3 +122,26 @@ def test_inconsistent_arrays_are_refused(model: SSMModel) -> None:
     del arrays2["encoder_coefficients_"]
     with pytest.raises(KeyError, match="encoder_coefficients_"):
         SSMModel(**model.get_config()).load_fitted(values2, arrays2)
+
+
+def test_files_without_creep_entries_still_load(data: tuple[list[Trajectory], list[Trajectory]]) -> None:
+    """Files written before creep states and fitted input features hold neither entry."""
+    decays, forced = data
+    old = SSMModel(
+        n_state=4, order=1, alpha=1e-6, input_lag=0.1, creep_time_constants=(), input_features="linear"
+    ).fit(decays[:4], forced[:1])
+    values, arrays = old.fitted_arrays()
+    del values["creep_time_constants_"], values["input_features_"]
+    loaded = SSMModel(**old.get_config())
+    loaded.load_fitted(values, arrays)
+    assert loaded.n_state_ == 6 and loaded.n_creep_ == 0
+    x = np.concatenate([old.state_scale_ * 0.3, [0.1, -0.2]])
+    np.testing.assert_array_equal(
+        loaded.rhs(x, np.array([100.0, -50.0])), old.rhs(x, np.array([100.0, -50.0]))
+    )
+    values["creep_time_constants_"] = [-1.0]
+    with pytest.raises(ValueError, match="creep_time_constants_"):
+        SSMModel(**old.get_config()).load_fitted(values, arrays)
+    values["creep_time_constants_"] = [5.0]  # creep states the arrays do not hold
+    with pytest.raises(ValueError, match="control_coefficients_"):
+        SSMModel(**old.get_config()).load_fitted(values, arrays)

@@ -2,17 +2,22 @@
 
 Fit on 8 of the 10 decays and one forced run; predict the other forced run open loop over its
 whole 120 s and the two held-out decays. Figures measured on the development machine (default
-hyper-parameters; n from the singular values = 4, input lag chosen 0.1 s):
+hyper-parameters: n from the singular values = 4, input lag chosen 0.1 s, input features chosen
+``"abs"`` (the commands are signed), creep time constants chosen (0.5, 3, 20, 100) s: 22 states):
 
-* run1 held out: mean error 1.195 mm, NMTE 8.4 % (restarting every 1 s: 1.21 mm);
-  run0 held out (slow test): 1.144 mm, NMTE 10.2 %;
-* decays 08, 09 held out: mean error 0.74 mm, NMTE 9.7 %;
+* run1 held out: mean error 0.800 mm, NMTE 5.6 % (restarting every 1 s: 0.89 mm);
+  run0 held out (slow test): 0.578 mm, NMTE 5.2 %;
+* decays 08, 09 held out: mean error 0.76 mm, NMTE 10.3 % (the creep states stay at rest);
 * a plain linear ARX model with one delay (y[k+1] from y[k], y[k-1], u[k]) on the same split:
-  1.14 mm (run1) and 0.95 mm (run0): the default SSM model does NOT do clearly better on these data;
-* with ``input_features="abs"`` (C_r acting on [v, |v|] of the lagged input v): 1.106 mm (run1)
-  and 0.883 mm (run0), 3 % and 7 % below the ARX model.
+  1.139 mm (run1) and 0.949 mm (run0): the default SSM model is 30 % and 39 % below it;
+* the same ARX model with the creep features as extra inputs (first-order low-pass filters of u
+  and |u| with the same time constants): 0.926 mm (run1) and 0.776 mm (run0), so the SSM model
+  is 14 % and 26 % below that too (slow test);
+* without creep states (before them): default 1.195 mm / 1.144 mm, ``input_features="abs"``
+  1.106 mm / 0.883 mm; creep with linear features: 1.161 mm / 0.837 mm; the paper's plain
+  structure (no lag, derivative fit of C_r): 2.03 mm (run1).
 
-The tolerances below are regression bounds ~15 % above the measured figures.
+The tolerances below are regression bounds ~10-15 % above the measured figures.
 """
 
 from __future__ import annotations
@@ -39,16 +44,37 @@ def _fit(data: tuple[list[Trajectory], list[Trajectory]], train_run: int) -> SSM
     return SSMModel().fit(decays[:8], [forced[train_run]])
 
 
-def _arx_mean_error(train: Trajectory, test: Trajectory) -> float:
-    """Open-loop mean tip error of a linear ARX model with one delay."""
+def _arx_mean_error(train: Trajectory, test: Trajectory, creep: tuple[float, ...] = ()) -> float:
+    """Open-loop mean tip error of a linear ARX model with one delay; with ``creep`` time constants
+    the inputs also hold first-order low-pass filters of u and |u| (from zero), and |u| itself."""
+
+    def inputs(t: Trajectory) -> np.ndarray:
+        u = t.inputs / 1000.0
+        if not creep:
+            return u
+        columns = [u]
+        for signal in (u, np.abs(u)):
+            if signal is not u:
+                columns.append(signal)
+            for tau in creep:
+                state, out = np.zeros(u.shape[1]), np.empty_like(u)
+                for k in range(len(u)):
+                    state = state + t.sample_period / tau * (signal[k] - state)
+                    out[k] = state
+                columns.append(out)
+        return np.hstack(columns)
 
     def rows(t: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-        y, u = t.measurements, t.inputs / 1000.0
+        y, u = t.measurements, inputs(t)
         return np.hstack([y[1:-1], y[:-2], u[1:-1], np.ones((len(y) - 2, 1))]), y[2:]
 
     features, targets = rows(train)
-    weights = np.linalg.lstsq(features, targets, rcond=None)[0]
-    y, u = test.measurements, test.inputs / 1000.0
+    if creep:  # the ridge of the lead's analysis (the filters are nearly collinear)
+        gram = features.T @ features + 1e-6 * len(features) * np.eye(features.shape[1])
+        weights = np.linalg.solve(gram, features.T @ targets)
+    else:
+        weights = np.linalg.lstsq(features, targets, rcond=None)[0]
+    y, u = test.measurements, inputs(test)
     predicted = np.array(y)
     for k in range(1, len(y) - 1):
         predicted[k + 1] = np.hstack([predicted[k], predicted[k - 1], u[k], 1.0]) @ weights
@@ -63,6 +89,12 @@ def model(data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
 def test_model_structure_on_real_data(model: SSMModel) -> None:
     assert model.n_chart_ == 4  # two bending directions, position and velocity
     assert model.input_lag_ == pytest.approx(0.1)
+    # signed commands: [v, |v|] features; slow creep/relaxation: the bank of four filters
+    assert model.input_features_ == "abs"
+    np.testing.assert_array_equal(model.creep_time_constants_, [0.5, 3.0, 20.0, 100.0])
+    assert model.n_state_ == 4 + 2 + 16
+    none, bank = model.cv_["creep_costs"]
+    assert bank < 0.6 * none  # measured 0.122 vs 0.248
     eigenvalues = model.linear_eigenvalues()
     frequencies = np.abs(eigenvalues.imag) / (2 * np.pi)
     damping = -eigenvalues.real / np.abs(eigenvalues)
@@ -77,31 +109,46 @@ def test_held_out_forced_run_open_loop(
     run1 = data[1][1]
     whole = prediction_errors([run1], [model.predict(run1)], skip=model.n_history_)
     assert whole["n_samples"] > 4700
-    assert whole["mean_error_mm"] < 1.4
-    assert whole["nmte_percent"] < 10.0
+    assert whole["mean_error_mm"] < 0.90  # measured 0.800 mm
+    assert whole["nmte_percent"] < 6.3  # measured 5.63 %
     restarted = prediction_errors([run1], [model.predict(run1, horizon=1.0)], skip=model.n_history_)
-    assert restarted["mean_error_mm"] < 1.4
+    assert restarted["mean_error_mm"] < 1.0  # measured 0.887 mm
+
+
+def test_default_model_clearly_beats_the_arx_baseline(
+    model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
+) -> None:
+    forced = data[1]
+    error = prediction_errors([forced[1]], [model.predict(forced[1])], skip=model.n_history_)["mean_error_mm"]
+    arx = _arx_mean_error(forced[0], forced[1])
+    assert arx == pytest.approx(1.139, abs=0.01)
+    assert error < 0.8 * arx  # measured 0.800 mm = 0.70 x ARX
 
 
 def test_held_out_decays(model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]) -> None:
     held = data[0][8:]
     errors = prediction_errors(held, [model.predict(d) for d in held], skip=model.n_history_)
-    assert errors["mean_error_mm"] < 0.85
-    assert errors["nmte_percent"] < 11.5
+    assert errors["mean_error_mm"] < 0.85  # measured 0.763 mm
+    assert errors["nmte_percent"] < 11.5  # measured 10.26 %
 
 
 def test_input_lag_and_simulation_fit_matter(data: tuple[list[Trajectory], list[Trajectory]]) -> None:
-    """The paper's plain structure (no lag, C_r from the derivative residual) predicts worse."""
+    """The paper's plain structure (no lag, C_r from the derivative residual) predicts worse.
+
+    (With ``control_fit="derivative"`` the automatic creep and input-feature choices mean none and
+    linear, so this is still exactly the paper's model.)"""
     decays, forced = data
     plain = SSMModel(input_lag=0.0, control_fit="derivative").fit(decays[:8], forced[:1])
+    assert plain.n_state_ == 4 and plain.n_creep_ == 0 and plain.input_features_ == "linear"
     run1 = forced[1]
     error = prediction_errors([run1], [plain.predict(run1)], skip=plain.n_history_)["mean_error_mm"]
     assert error > 1.8  # measured 2.03 mm
 
 
 def test_abs_input_features_beat_the_arx_baseline(data: tuple[list[Trajectory], list[Trajectory]]) -> None:
+    """|v| features alone (no creep states) already beat the ARX baseline, narrowly."""
     decays, forced = data
-    model = SSMModel(input_features="abs").fit(decays[:8], forced[:1])
+    model = SSMModel(input_features="abs", creep_time_constants=()).fit(decays[:8], forced[:1])
     run1 = forced[1]
     error = prediction_errors([run1], [model.predict(run1)], skip=model.n_history_)["mean_error_mm"]
     assert error < 1.13  # measured 1.106 mm
@@ -114,9 +161,28 @@ def test_other_split_and_arx_baseline(data: tuple[list[Trajectory], list[Traject
     model = _fit(data, 1)
     run0 = forced[0]
     errors = prediction_errors([run0], [model.predict(run0)], skip=model.n_history_)
-    assert errors["mean_error_mm"] < 1.35 and errors["nmte_percent"] < 12.0
-    assert _arx_mean_error(forced[1], forced[0]) == pytest.approx(0.949, abs=0.01)
-    abs_model = SSMModel(input_features="abs").fit(decays[:8], forced[1:])
+    assert errors["mean_error_mm"] < 0.66 and errors["nmte_percent"] < 5.9  # measured 0.578 mm, 5.17 %
+    arx = _arx_mean_error(forced[1], forced[0])
+    assert arx == pytest.approx(0.949, abs=0.01)
+    assert errors["mean_error_mm"] < 0.7 * arx  # measured 0.61 x ARX
+    abs_model = SSMModel(input_features="abs", creep_time_constants=()).fit(decays[:8], forced[1:])
     error = prediction_errors([run0], [abs_model.predict(run0)], skip=abs_model.n_history_)["mean_error_mm"]
-    assert error < 0.92  # measured 0.883 mm
+    assert error < 0.97  # measured 0.883 mm
     assert _arx_mean_error(forced[0], forced[1]) == pytest.approx(1.139, abs=0.01)
+
+
+@pytest.mark.slow
+def test_default_model_beats_an_arx_model_with_the_same_creep_features(
+    model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
+) -> None:
+    """The honest comparison: ARX with the creep filters of u and |u| as extra inputs."""
+    forced = data[1]
+    taus = tuple(float(t) for t in model.creep_time_constants_)
+    arx_run1 = _arx_mean_error(forced[0], forced[1], creep=taus)
+    arx_run0 = _arx_mean_error(forced[1], forced[0], creep=taus)
+    assert arx_run1 == pytest.approx(0.926, abs=0.02) and arx_run0 == pytest.approx(0.776, abs=0.02)
+    error = prediction_errors([forced[1]], [model.predict(forced[1])], skip=model.n_history_)["mean_error_mm"]
+    assert error < 0.95 * arx_run1
+    other = _fit(data, 1)
+    error = prediction_errors([forced[0]], [other.predict(forced[0])], skip=other.n_history_)["mean_error_mm"]
+    assert error < 0.85 * arx_run0

@@ -22,6 +22,7 @@ from ssmpc.control.testing import PolynomialTestModel
 from ssmpc.datasets import Trajectory
 from ssmpc.models import discretize, save_model
 from ssmpc.models.delay import delay_inputs
+from ssmpc.models.ssm import SSMModel
 
 DT = 0.025
 LOWER, UPPER = np.full(4, 0.5), np.full(4, 8.0)
@@ -265,3 +266,45 @@ def test_grid_keys_joined_by_plus_vary_fields_together() -> None:
     }
     with pytest.raises(ValueError, match="varies 2 fields together"):
         settings_grid({"estimator+disturbance": ("ekf",)})
+
+
+def test_the_loop_carries_slow_creep_states_beyond_its_input_memory() -> None:
+    """A creep model (real data: filters up to 100 s) on its own plant: after 30 s the loop's state
+    estimate holds the plant's creep states, which the remembered 1 s of inputs cannot give."""
+    from ssmpc.datasets import read_real_npz
+
+    real = Path("/work/shared/data/sorolaser_real")
+    decays, forced = read_real_npz(real / "decays.npz"), read_real_npz(real / "forced.npz")
+    creep_model = SSMModel().fit(decays[:8], forced[:1])
+    k = creep_model.n_creep_
+    assert k > 0
+    states: list[np.ndarray] = []
+
+    class RecordingPlant(ModelPlant):
+        def step(self, command: np.ndarray) -> np.ndarray:
+            out = super().step(command)
+            states.append(self.x.copy())
+            return out
+
+    lower, upper = np.full(2, -1100.0), np.full(2, 1100.0)
+    dt = creep_model.dt_
+    t = np.arange(int(round(8.0 / dt))) * dt
+    u = 600.0 * np.column_stack([np.sin(2 * np.pi * t / 8.0), np.cos(2 * np.pi * t / 8.0)])
+    x = creep_model.simulate(np.zeros(creep_model.n_state_), u, dt)
+    reference = Trajectory(
+        time=t,
+        measurements=creep_model.decode(x),
+        inputs=u,
+        measurement_names=creep_model.measurement_names_,
+        metadata={"name": "slow_circle", "period_s": 8.0},
+    )
+    plant = RecordingPlant(creep_model, dt, lower, upper)
+    result = track(plant, creep_model, reference, TrackingSettings(r_weight=1e-3, horizon=10), duration=30.0)
+    estimate = result.log.channels([f"x{i}" for i in range(creep_model.n_state_)])
+    truth = np.array(states[:-1])  # the plant's state at each measurement after the first
+    creep_error = np.abs(estimate[1:, -k:] - truth[:, -k:])
+    scale = np.max(np.abs(truth[:, -k:]))
+    assert scale > 0.05  # the creep states moved
+    assert np.max(creep_error[-200:]) < 1e-3 * max(scale, 1.0)
+    remembered = creep_model.creep_states(np.asarray(result.log.inputs)[-40:])  # what 1 s would give
+    assert np.max(np.abs(remembered - truth[-1, -k:])) > 10 * np.max(creep_error[-1])

@@ -185,6 +185,10 @@ def run_closed_loop(
     # Dead time: the last `delay` commands have been sent but do not show in the measurement yet.
     delay = int(model.input_delay_)
     input_history = np.repeat(u[None], INPUT_HISTORY + delay, axis=0)
+    # slow input states (the SSM's creep filters, time constants up to minutes) are carried
+    # forward one effective input at a time: the remembered second of commands is too short
+    carries_creep = getattr(model, "n_creep_", 0) > 0
+    creep = model.creep_states(input_history[:INPUT_HISTORY]) if carries_creep else None
     discrete = controller.problem.discrete
     controller.reset()
     if estimator is not None:
@@ -250,7 +254,10 @@ def run_closed_loop(
             elif dropped_run > 0 and x_estimate is not None:
                 x = x_estimate  # too long without frames: hold the last estimate
             else:
-                x = model.encode(window, inputs=input_history[:INPUT_HISTORY])
+                if creep is None:
+                    x = model.encode(window, inputs=input_history[:INPUT_HISTORY])
+                else:
+                    x = model.encode(window, inputs=input_history[:INPUT_HISTORY], creep=creep)
             x_estimate = x
         elif k == 0:
             x = estimator.state_
@@ -299,6 +306,8 @@ def run_closed_loop(
             log_true[k] = true_measurement()
         z = plant.step(u)
         input_history = np.vstack([input_history[1:], u])
+        if creep is not None:  # the command that has just taken effect (after the dead time)
+            creep = model.creep_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=creep)
         applied = getattr(plant, "applied_tensions", None)
         if applied is not None:
             log_applied[k] = applied

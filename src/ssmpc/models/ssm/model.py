@@ -22,6 +22,16 @@ Pipeline (:meth:`SSMModel.fit`):
    with a lag ``tau`` the state is ``[x, a]`` with ``a' = (u_s - a) / tau`` and
    ``x' = r(x) + C_r a`` (``u_s`` the scaled ``u - u_rest``). ``input_lag=0`` and
    ``control_fit="derivative"`` give exactly the paper's model.
+   **Slow input states** ("creep": the silicone's and the cables' slow relaxation, hysteresis):
+   with ``creep_time_constants`` ``(tau_1, ..., tau_k)`` the state also holds ``c_i`` with
+   ``c_i' = (g(u_s) - c_i) / tau_i``, ``g`` the input features (``u_s`` or ``[u_s, |u_s|]``), and
+   ``x' = r(x) + C_r g(a) + sum_i C_i c_i``; ``C_i`` is fitted with ``C_r`` (same ridge and refinement).
+   ``"cv"`` picks the set from ``creep_grid`` by two-fold cross-validation over the forced runs
+   (or, with a single run, by its own simulation cost, as the input lag) with a parsimony rule.
+   The creep states are functions of the input history alone (:meth:`creep_states`).
+   ``input_features="auto"`` uses ``[u_s, |u_s|]`` for signed inputs.
+   The automatic choices (``"cv"`` creep, ``"auto"`` features) act with the simulation fit only, so
+   ``input_lag=0`` and ``control_fit="derivative"`` still give the paper's model.
 5. **Decoder** (parametrisation): polynomial ``x -> y`` (current measurement), fitted on all data.
 6. **Encoder** ``v_z`` (the paper's Eq. 3): polynomial map from the current, non-delayed
    measurement to ``x``, fitted on all data.
@@ -65,9 +75,18 @@ _REFERENCE_ENCODERS = ("vz", "embedding")
 _CV_METRICS = ("prediction", "derivative")
 _CONTROL_FITS = ("simulation", "derivative")
 _EQUILIBRIA = ("decay_ends", "zero")
-_INPUT_FEATURES = ("linear", "abs")
+_INPUT_FEATURES = ("linear", "abs", "auto")
+#: input_features="auto": "abs" when every input swings both ways about its rest value by at least
+#: this fraction of its largest deviation (signed commands of antagonistic cable pairs)
+_SIGNED_FRACTION = 0.25
 #: smoothing of |v| in the "abs" input features: sqrt(v^2 + d^2) - d on scaled inputs
 _ABS_SMOOTHING = 0.05
+#: creep "cv" with one forced run (its own cost, which always favours larger sets): the smallest set
+#: of time constants whose cost is within this of the best (the real robot's data: the bank of four
+#: filters lowers it by a factor 1.9-2.0; a synthetic system without creep: by 1.45)
+_CREEP_PARSIMONY = 0.6
+#: the same with held-out forced runs (their costs do not favour larger sets)
+_CREEP_HELDOUT_PARSIMONY = 0.05
 
 
 def _input_features(v: np.ndarray, kind: str) -> np.ndarray:
@@ -131,6 +150,20 @@ def _check_positive(name: str, value: Any, allow_zero: bool = True) -> None:
         )
 
 
+def _check_taus(name: str, taus: Any) -> None:
+    ok = not isinstance(taus, str) and isinstance(taus, Sequence | np.ndarray)
+    ok = ok and all(
+        isinstance(v, int | float | np.floating | np.integer)
+        and not isinstance(v, bool)
+        and math.isfinite(v)
+        and v > 0
+        for v in taus
+    )
+    ok = ok and len(set(float(v) for v in taus)) == len(taus)
+    if not ok:
+        raise ValueError(f"`{name}` must hold distinct finite time constants (s) > 0; received {taus!r}")
+
+
 class SSMModel(SurrogateModel):
     """Spectral-submanifold surrogate: delay embedding, SVD chart, polynomial reduced dynamics.
 
@@ -159,7 +192,19 @@ class SSMModel(SurrogateModel):
         e.g. the cable tension still relaxing, is not on the SSM).
     input_features : ``"linear"`` (the paper: ``C_r u``) or ``"abs"``: ``C_r [v, |v|]`` with ``v`` the
         (lagged) scaled input and ``|v|`` smoothed (``sqrt(v^2 + 0.05^2) - 0.05``); for signed
-        commands of antagonistic cable pairs, where pulling either way shortens the manipulator.
+        commands of antagonistic cable pairs, where pulling either way shortens the manipulator;
+        ``"auto"``: ``"abs"`` when every input of the forced runs swings both ways about its rest
+        value (each sign reaching 25 % of its largest deviation), else ``"linear"`` (one-sided
+        tensions, where ``|v| = v`` would only duplicate the regressors); with
+        ``control_fit="derivative"`` ``"auto"`` is ``"linear"`` (the paper). Fitted: ``input_features_``.
+    creep_time_constants : time constants (s) of slow first-order filters of the input features whose
+        outputs act on the dynamics like the input (creep / slow relaxation); ``()`` (the paper) for
+        none, or ``"cv"``: from ``creep_grid``, by the simulation cost of held-out forced runs (two
+        folds over the runs; the smallest set within 5 % of the best) or, with a single forced
+        run, by its own cost (the smallest set within 60 % of the best). State layout
+        ``[x, a, c_1, ..., c_k]``, each ``c_i`` with one entry per input feature (the lag states
+        ``a`` only with an input lag). With ``control_fit="derivative"`` ``"cv"`` means none.
+    creep_grid : candidate sets of time constants for ``creep_time_constants="cv"``.
     reference_encoder : ``"vz"`` or ``"embedding"``; what :meth:`encode_sequence` uses.
     cv_metric : ``"prediction"`` (held-out open-loop simulation) or ``"derivative"``.
     energy : fraction of squared singular values for ``n_state="svd"``.
@@ -168,7 +213,8 @@ class SSMModel(SurrogateModel):
     equilibrium_samples : last samples of each decay averaged to estimate the equilibrium.
 
     Fitted attributes (besides the base class's): ``n_chart_`` (chart dimension), ``input_lag_``
-    (s, 0 = none; then ``n_state_ = n_chart_``, else ``n_chart_ + n_input_``), ``order_``,
+    (s, 0 = none; then ``n_state_ = n_chart_``, else ``n_chart_ + n_input_``; plus ``n_creep_``),
+    ``creep_time_constants_`` (s, empty = none), ``n_creep_`` (creep states), ``order_``,
     ``alpha_``, ``equilibrium_``, ``input_offset_``, ``basis_``, ``singular_values_``,
     ``state_scale_``, ``input_scale_``, ``linear_part_`` (R1), ``control_matrix_`` (C_r),
     ``fit_info_`` (unconstrained and final largest real part of R1's eigenvalues, whether it was
@@ -195,7 +241,9 @@ class SSMModel(SurrogateModel):
         input_lag: float | str = "cv",
         input_lag_grid: Sequence[float] = (0.0, 0.025, 0.05, 0.1, 0.15),
         decay_trim: float = 0.0,
-        input_features: str = "linear",
+        input_features: str = "auto",
+        creep_time_constants: Sequence[float] | str = "cv",
+        creep_grid: Sequence[Sequence[float]] = ((), (0.5, 3.0, 20.0, 100.0)),
         reference_encoder: str = "vz",
         cv_metric: str = "prediction",
         energy: float = 0.99,
@@ -221,6 +269,8 @@ class SSMModel(SurrogateModel):
         self.input_lag_grid = input_lag_grid
         self.decay_trim = decay_trim
         self.input_features = input_features
+        self.creep_time_constants = creep_time_constants
+        self.creep_grid = creep_grid
         self.reference_encoder = reference_encoder
         self.cv_metric = cv_metric
         self.energy = energy
@@ -249,6 +299,12 @@ class SSMModel(SurrogateModel):
             "input_lag_grid": [float(v) for v in self.input_lag_grid],
             "decay_trim": self.decay_trim,
             "input_features": self.input_features,
+            "creep_time_constants": (
+                self.creep_time_constants
+                if isinstance(self.creep_time_constants, str)
+                else [float(v) for v in self.creep_time_constants]
+            ),
+            "creep_grid": [[float(v) for v in taus] for taus in self.creep_grid],
             "reference_encoder": self.reference_encoder,
             "cv_metric": self.cv_metric,
             "energy": self.energy,
@@ -294,6 +350,20 @@ class SSMModel(SurrogateModel):
             raise ValueError(
                 f"`input_features` must be one of {_INPUT_FEATURES}; received {self.input_features!r}"
             )
+        if isinstance(self.creep_time_constants, str):
+            if self.creep_time_constants != "cv":
+                raise ValueError(
+                    "`creep_time_constants` must be a sequence of time constants (s) > 0 or 'cv'; "
+                    f"received {self.creep_time_constants!r}"
+                )
+            if isinstance(self.creep_grid, str) or len(self.creep_grid) == 0:
+                raise ValueError(
+                    f"`creep_grid` must hold at least one set of time constants; received {self.creep_grid!r}"
+                )
+            for taus in self.creep_grid:
+                _check_taus("creep_grid", taus)
+        else:
+            _check_taus("creep_time_constants", self.creep_time_constants)
         if self.control_fit not in _CONTROL_FITS:
             raise ValueError(f"`control_fit` must be one of {_CONTROL_FITS}; received {self.control_fit!r}")
         if self.reference_encoder not in _REFERENCE_ENCODERS:
@@ -371,7 +441,8 @@ class SSMModel(SurrogateModel):
             )
         embed_dim = n_channels * self.n_history_
         self.cv_ = {}
-        for name in ("order_", "alpha_", "n_state_", "n_chart_", "input_lag_"):  # a refit starts from scratch
+        # a refit starts from scratch
+        for name in ("order_", "alpha_", "n_state_", "n_chart_", "input_lag_", "input_features_"):
             if hasattr(self, name):
                 delattr(self, name)
         if self.n_state == "cv":
@@ -389,6 +460,7 @@ class SSMModel(SurrogateModel):
         self.singular_values_ = chart.singular_values_
         self.n_chart_ = chart.n_state_
         self.input_lag_ = 0.0
+        self.creep_time_constants_ = np.zeros(0)
         decay_x = [self._chart(e) for e in decay_emb]
         forced_x = [self._chart(e) for e in forced_emb]
         finite_x = np.vstack([x[np.all(np.isfinite(x), axis=1)] for x in decay_x])
@@ -418,6 +490,7 @@ class SSMModel(SurrogateModel):
                 "no decay is long enough to estimate derivatives (need at least 5 complete samples)"
             )
         self.input_scale_ = self._input_scale(forced)
+        self.input_features_ = self._choose_input_features(forced)
         forced_data = self._forced_data(forced, forced_x) if (forced and self.n_input_) else []
         order, alpha = self.order, self.alpha
         candidates = [(int(order) if order != "cv" else None, float(alpha) if alpha != "cv" else None)]
@@ -468,7 +541,8 @@ class SSMModel(SurrogateModel):
         self.order_, self.alpha_ = int(self.order_), float(self.alpha_)
         self.fit_info_ = dict(info)
         self._build_libraries()
-        if forced_data and (self.control_fit == "simulation" or self.input_lag != 0):
+        creep_wanted = self._creep_wanted()
+        if forced_data and (self.control_fit == "simulation" or self.input_lag != 0 or creep_wanted):
             lags = (
                 [float(v) for v in self.input_lag_grid] if self.input_lag == "cv" else [float(self.input_lag)]
             )
@@ -481,9 +555,96 @@ class SSMModel(SurrogateModel):
             self.control_coefficients_, self.input_lag_ = results[best_lag][0], lags[best_lag]
             if len(lags) > 1:
                 self.cv_.update({"input_lags": lags, "input_lag_costs": costs})
-        self.n_state_ = self.n_chart_ + (self.n_input_ if self.input_lag_ > 0 else 0)
+            if creep_wanted:
+                self._choose_creep(forced_data, costs[best_lag])
+        self.n_state_ = self.n_chart_ + self._n_lag + self._n_creep
         self._build_libraries()
         return self
+
+    def _creep_wanted(self) -> bool:
+        """Creep states are considered: explicit time constants, or "cv" with the simulation fit
+        (with ``control_fit="derivative"``, ``"cv"`` means none: the paper's model)."""
+        if isinstance(self.creep_time_constants, str):  # "cv" (validated)
+            return self.control_fit == "simulation" and any(len(t) for t in self.creep_grid)
+        return len(self.creep_time_constants) > 0
+
+    def _choose_creep(self, forced_data: list[Any], base_cost: float) -> None:
+        """Creep time constants (fixed or from ``creep_grid``) and C_r, C_i refitted with them.
+
+        With ``"cv"`` and two or more forced runs, every candidate set (with the input lag chosen
+        without creep) is scored by two-fold cross-validation over the runs (fit on the even runs,
+        simulation cost on the odd ones, and vice versa); the smallest set within 5 % of the best
+        held-out cost wins. With one forced run there is nothing to hold out: the sets are scored,
+        like the input lag, by that run's own cost (``base_cost``: that of no creep), and as a
+        larger set always fits it better, the smallest set within ``_CREEP_PARSIMONY`` (60 %) of
+        the best cost wins. The chosen set is then fitted on all runs.
+        """
+        if isinstance(self.creep_time_constants, str):  # "cv" (validated)
+            grid = [tuple(float(v) for v in taus) for taus in self.creep_grid]
+        else:
+            grid = [tuple(float(v) for v in self.creep_time_constants)]
+        lag = float(self.input_lag_)
+        library, coefficients = self._dynamics_lib, self.dynamics_coefficients_
+        results: dict[int, tuple[np.ndarray, float]] = {}
+        if len(grid) > 1 and len(forced_data) >= 2:
+            folds = (forced_data[0::2], forced_data[1::2])
+            costs = []
+            for taus in grid:
+                held = []
+                for train, test in (folds, folds[::-1]):
+                    control, _ = self._fit_control(library, coefficients, train, lag=lag, creep=taus)
+                    held.append(self._control_cost(control, test, lag, taus))
+                costs.append(float(np.mean(held)))
+            margin = _CREEP_HELDOUT_PARSIMONY
+        else:
+            for i, taus in enumerate(grid):
+                results[i] = (
+                    (self.control_coefficients_, base_cost)
+                    if not taus
+                    else self._fit_control(library, coefficients, forced_data, lag=lag, creep=taus)
+                )
+            costs = [results[i][1] for i in range(len(grid))]
+            margin = _CREEP_PARSIMONY
+        costs = [float(cost) if np.isfinite(cost) else np.inf for cost in costs]
+        chosen = 0
+        best = min(costs)
+        if np.isfinite(best):
+            near = [i for i, cost in enumerate(costs) if cost <= (1.0 + margin) * best]
+            chosen = min(near, key=lambda i: (len(grid[i]), costs[i]))
+        if len(grid) > 1:
+            self.cv_.update({"creep_sets": [list(t) for t in grid], "creep_costs": costs})
+        if chosen not in results:
+            results[chosen] = (
+                (self.control_coefficients_, base_cost)
+                if not grid[chosen]
+                else self._fit_control(library, coefficients, forced_data, lag=lag, creep=grid[chosen])
+            )
+        self.control_coefficients_ = results[chosen][0]
+        self.creep_time_constants_ = np.array(grid[chosen], dtype=float)
+
+    def _control_cost(
+        self, control: np.ndarray, forced_data: list[Any], lag: float, creep: Sequence[float]
+    ) -> float:
+        """Mean squared output error of the forced runs' segments with a given (scaled) C_r, C_i."""
+        taus = np.asarray(creep, dtype=float)
+        runs = []
+        for xs, us, _, _, y in forced_data:
+            stage = self._features(self._lagged(us, lag))
+            if taus.size:
+                stage = np.concatenate([stage, self._creep_stages(us, taus)], axis=-1)
+            runs.append((xs, stage, y))
+        segment = None if self.control_horizon is None else max(1, round(self.control_horizon / self.dt_))
+        _, _, cost = refine_control_by_simulation(
+            self.dynamics_coefficients_,
+            self._dynamics_lib,
+            control,
+            runs,
+            self.dt_,
+            self._decode_scaled,
+            segment,
+            0,
+        )
+        return float(cost)
 
     def _validate_data(self, decays: list[Trajectory], forced: list[Trajectory]) -> None:
         if not decays:
@@ -547,6 +708,17 @@ class SSMModel(SurrogateModel):
         block = TrajectoryBlock(xs[index], dxs[index], self.dt_)
         return (block, index) if keep_index else block
 
+    def _choose_input_features(self, forced: list[Trajectory]) -> str:
+        if self.input_features != "auto":
+            return str(self.input_features)
+        if not (forced and self.n_input_) or self.control_fit == "derivative":
+            return "linear"  # with the derivative fit "auto" is the paper's linear C_r u
+        du = np.vstack([t.inputs - self.input_offset_ for t in forced]) / self.input_scale_
+        signed = np.all(np.max(du, axis=0) >= _SIGNED_FRACTION) and np.all(
+            -np.min(du, axis=0) >= _SIGNED_FRACTION
+        )
+        return "abs" if signed else "linear"
+
     def _input_scale(self, forced: list[Trajectory]) -> np.ndarray:
         if not (forced and self.n_input_):
             return np.ones(self.n_input_)
@@ -576,16 +748,28 @@ class SSMModel(SurrogateModel):
         forced_data: list[Any],
         refine: bool = True,
         lag: float = 0.0,
+        creep: Sequence[float] = (),
     ) -> Any:
         """C_r (scaled) by ridge regression of the forced runs' residual x' - r(x) on u - u_rest
         (or on the lagged inputs), refined on the simulation error with ``control_fit="simulation"``.
 
+        With ``creep`` time constants the regressors also hold the creep states (filtered input
+        features, see :meth:`_creep_stages`), so the matrix gets their columns too.
         With ``refine=False`` returns the matrix; otherwise (matrix, mean squared output error).
         """
+        taus = np.asarray(creep, dtype=float)
         if not forced_data:
-            empty = np.zeros((self.n_chart_, self._n_features))
+            empty = np.zeros((self.n_chart_, self._n_features * (1 + taus.size)))
             return empty if not refine else (empty, float("nan"))
         stages = [self._features(self._lagged(us, lag)) for _, us, _, _, _ in forced_data]
+        if taus.size:
+            stages = [
+                np.concatenate([st, self._creep_stages(us, taus)], axis=-1)
+                for st, (_, us, _, _, _) in zip(stages, forced_data, strict=True)
+            ]
+        segment = None if self.control_horizon is None else max(1, round(self.control_horizon / self.dt_))
+        iterations = 6 if self.control_fit == "simulation" else 0
+
         states = np.vstack([b.states for _, _, b, _, _ in forced_data])
         rates = np.vstack([b.derivatives for _, _, b, _, _ in forced_data])
         inputs = np.vstack(
@@ -596,8 +780,6 @@ class SSMModel(SurrogateModel):
         if not refine:
             return control
         runs = [(xs, st, y) for st, (xs, _, _, _, y) in zip(stages, forced_data, strict=True)]
-        segment = None if self.control_horizon is None else max(1, round(self.control_horizon / self.dt_))
-        iterations = 6 if self.control_fit == "simulation" else 0
         _, control, cost = refine_control_by_simulation(
             coefficients, library, control, runs, self.dt_, self._decode_scaled, segment, iterations
         )
@@ -617,6 +799,47 @@ class SSMModel(SurrogateModel):
             a = us[k] + (a - us[k]) * full
             out[k, 2] = a
         return out
+
+    def _creep_stages(
+        self, us: np.ndarray, taus: np.ndarray, initial: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(T, 3, k * features): creep states at the start, middle and end of each step for scaled
+        inputs ``us`` (T, m) held per step (exact), from ``initial`` (the states before the first
+        step) or at rest on the first input's features. Layout: time constant major."""
+        g = np.tile(self._features(us), taus.size)  # (T, k * F), time constant major
+        rates = np.repeat(1.0 / taus, g.shape[1] // max(taus.size, 1))
+        full, half = np.exp(-self.dt_ * rates), np.exp(-0.5 * self.dt_ * rates)
+        out = np.empty((g.shape[0], 3, g.shape[1]))
+        c = g[0].copy() if initial is None else np.asarray(initial, dtype=float).copy()
+        for k in range(g.shape[0]):
+            out[k, 0] = c
+            out[k, 1] = g[k] + (c - g[k]) * half
+            c = g[k] + (c - g[k]) * full
+            out[k, 2] = c
+        return out
+
+    def creep_states(self, inputs: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+        """The creep states (``n_creep_``,) after the input history ``inputs`` (samples, n_input_),
+        oldest first, each held for ``dt_``; starting from ``initial`` (the creep states before the
+        first of them, e.g. those this returned one step earlier) or at rest on the first input.
+        Empty without creep states.
+
+        A controller that keeps only a short input history carries the creep states forward:
+        ``c = model.creep_states(history)`` once, then ``c = model.creep_states(u[None], initial=c)``
+        for every input ``u`` that enters the history, and ``model.encode(window, inputs, creep=c)``.
+        """
+        self._check_fitted()
+        if not self._n_creep:
+            return np.zeros(0)
+        us = self._inputs(np.atleast_2d(inputs))
+        if initial is not None:
+            initial = np.asarray(initial, dtype=float)
+            if initial.shape != (self._n_creep,):
+                raise ValueError(
+                    f"`initial` must have shape ({self._n_creep},) (the creep states); "
+                    f"received {initial.shape}"
+                )
+        return self._creep_stages(us, self.creep_time_constants_, initial)[-1, 2]
 
     def lag_states(self, inputs: np.ndarray) -> np.ndarray:
         """The lag states ``a`` after the input history ``inputs`` (samples, n_input_), oldest first,
@@ -686,19 +909,43 @@ class SSMModel(SurrogateModel):
         self._decoder_lib = PolynomialFeatures(self.n_chart_, int(self.decoder_order))
         self._encoder_lib = PolynomialFeatures(len(self.measurement_names_), int(self.encoder_order))
         if hasattr(self, "control_coefficients_") and self.control_coefficients_.size:
-            # quasi-static lag states: the a that holds x at rest, B a = -A phi(x), least squares
-            self._control_pinv = np.linalg.pinv(self.control_coefficients_[:, : self.n_input_], rcond=1e-6)
+            # quasi-static input states: the a that holds x at rest, G a = -A phi(x), least squares,
+            # with G the static gain of the linear input terms (creep states at rest equal them)
+            m, F = self.n_input_, self._n_features
+            gain = self.control_coefficients_[:, :m].copy()
+            for i in range(self._n_creep // max(F, 1)):
+                gain += self.control_coefficients_[:, F + i * F : F + i * F + m]
+            self._control_pinv = np.linalg.pinv(gain, rcond=1e-6)
 
     @property
     def _n_features(self) -> int:
-        return self.n_input_ * (2 if self.input_features == "abs" else 1)
+        return self.n_input_ * (2 if self._feature_kind == "abs" else 1)
+
+    @property
+    def _feature_kind(self) -> str:
+        return getattr(self, "input_features_", self.input_features)
 
     def _features(self, v: np.ndarray) -> np.ndarray:
-        return _input_features(v, self.input_features)
+        return _input_features(v, self._feature_kind)
 
     @property
     def _n_lag(self) -> int:
         return self.n_input_ if getattr(self, "input_lag_", 0.0) > 0 else 0
+
+    @property
+    def _n_creep(self) -> int:
+        return int(np.size(getattr(self, "creep_time_constants_", ()))) * self._n_features
+
+    @property
+    def n_creep_(self) -> int:
+        """Number of creep states (time constants x input features); 0 without creep."""
+        self._check_fitted()
+        return self._n_creep
+
+    @property
+    def _creep_rates(self) -> np.ndarray:
+        """(n_creep,) 1 / tau of every creep state."""
+        return np.repeat(1.0 / np.asarray(self.creep_time_constants_, dtype=float), self._n_features)
 
     # ---------------------------------------------------------------- dynamics
     @property
@@ -716,6 +963,16 @@ class SSMModel(SurrogateModel):
         linear = self.control_coefficients_[:, : self.n_input_]
         return self.state_scale_[:, None] * linear / self.input_scale_[None, :]
 
+    @property
+    def creep_matrices_(self) -> np.ndarray:
+        """C_i (k, n_chart_, features): dx/dt per unit of each creep state (scaled input features:
+        ``(u - input_offset_) / input_scale_``, and their smoothed magnitudes with ``"abs"``)."""
+        self._check_fitted()
+        F = self._n_features
+        k = self._n_creep // max(F, 1)
+        blocks = self.control_coefficients_[:, F:].reshape(self.n_chart_, k, F)
+        return self.state_scale_[None, :, None] * np.transpose(blocks, (1, 0, 2))
+
     def linear_eigenvalues(self) -> np.ndarray:
         """Eigenvalues of R1 (1/s), sorted by imaginary part magnitude then real part."""
         values = np.linalg.eigvals(self.linear_part_)
@@ -730,148 +987,159 @@ class SSMModel(SurrogateModel):
             )
         return (u - self.input_offset_) / self.input_scale_
 
-    def _states(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(scaled chart coordinates, lag states) of full states (..., n_state_)."""
+    def _states(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(scaled chart coordinates, lag states, creep states) of full states (..., n_state_)."""
         x = np.asarray(x, dtype=float)
         if x.shape[-1:] != (self.n_state_,):
             raise ValueError(f"`x` must end with the {self.n_state_} model states; received shape {x.shape}")
-        return x[..., : self.n_chart_] / self.state_scale_, x[..., self.n_chart_ :]
+        nc, nl = self.n_chart_, self._n_lag
+        return x[..., :nc] / self.state_scale_, x[..., nc : nc + nl], x[..., nc + nl :]
 
-    def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def _rhs_parts(
+        self, x: np.ndarray, u: np.ndarray, jacobians: bool
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """rhs and, with ``jacobians``, (d rhs/dx, d rhs/du); batched over leading axes."""
         self._check_fitted()
-        xs, a = self._states(x)
+        xs, a, c = self._states(x)
         us = self._inputs(u)
-        dxs = self._dynamics_lib.transform(xs) @ self.dynamics_coefficients_.T
-        if self.n_input_:
-            dxs = dxs + self._features(a if self._n_lag else us) @ self.control_coefficients_.T
-        dx = dxs * self.state_scale_
-        if not self._n_lag:
-            return dx
-        da = (us - a) / self.input_lag_
-        batch = np.broadcast_shapes(dx.shape[:-1], da.shape[:-1])
-        dx = np.broadcast_to(dx, batch + dx.shape[-1:])
-        da = np.broadcast_to(da, batch + da.shape[-1:])
-        return np.concatenate([dx, da], axis=-1)
-
-    def rhs_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        self._check_fitted()
-        xs, a = self._states(x)
-        us = self._inputs(u)
-        _, dphi = self._dynamics_lib.transform_and_jacobian(xs)
         s = self.state_scale_
+        nc, nl, ncr, n, m = self.n_chart_, self._n_lag, self._n_creep, self.n_state_, self.n_input_
         batch = np.broadcast_shapes(xs.shape[:-1], us.shape[:-1])
-        nc, n, m = self.n_chart_, self.n_state_, self.n_input_
-        A = np.zeros(batch + (n, n))
-        B = np.zeros(batch + (n, m))
-        A[..., :nc, :nc] = (s[:, None] / s[None, :]) * (self.dynamics_coefficients_ @ dphi)
-        if not m:
-            return A, B
-        drive = a if self._n_lag else us
-        d_drive = s[:, None] * (
-            self.control_coefficients_ @ _input_feature_jacobian(drive, self.input_features)
-        )
-        if self._n_lag:
-            A[..., :nc, nc:] = d_drive
-            A[..., nc:, nc:] = -np.eye(m) / self.input_lag_
-            B[..., nc:, :] = np.diag(1.0 / (self.input_lag_ * self.input_scale_))
+        if jacobians:
+            phi, dphi = self._dynamics_lib.transform_and_jacobian(xs)
         else:
-            B[..., :nc, :] = d_drive / self.input_scale_
-        return A, B
-
-    def rhs_and_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(rhs, d rhs/dx, d rhs/du) in one pass: the MPC's lineariser calls this on the hot path."""
-        self._check_fitted()
-        xs, a = self._states(x)
-        us = self._inputs(u)
-        phi, dphi = self._dynamics_lib.transform_and_jacobian(xs)
-        s = self.state_scale_
-        nc, n, m = self.n_chart_, self.n_state_, self.n_input_
-        batch = np.broadcast_shapes(xs.shape[:-1], us.shape[:-1])
+            phi, dphi = self._dynamics_lib.transform(xs), None
         dxs = phi @ self.dynamics_coefficients_.T
+        F = self._n_features
+        drive = a if nl else us
+        if m:
+            dxs = dxs + self._features(drive) @ self.control_coefficients_[:, :F].T
+        if ncr:
+            dxs = dxs + c @ self.control_coefficients_[:, F:].T
+        parts = [np.broadcast_to(dxs * s, batch + (nc,))]
+        if nl:
+            parts.append(np.broadcast_to((us - a) / self.input_lag_, batch + (nl,)))
+        rates = self._creep_rates if ncr else None
+        if ncr:
+            g = np.tile(self._features(us), len(self.creep_time_constants_))
+            parts.append(np.broadcast_to((g - c) * rates, batch + (ncr,)))
+        dx = np.concatenate(parts, axis=-1) if len(parts) > 1 else parts[0]
+        if not jacobians:
+            return dx, None, None
         A = np.zeros(batch + (n, n))
         B = np.zeros(batch + (n, m))
         A[..., :nc, :nc] = (s[:, None] / s[None, :]) * (self.dynamics_coefficients_ @ dphi)
         if m:
-            drive = a if self._n_lag else us
-            dxs = dxs + self._features(drive) @ self.control_coefficients_.T
             d_drive = s[:, None] * (
-                self.control_coefficients_ @ _input_feature_jacobian(drive, self.input_features)
+                self.control_coefficients_[:, :F] @ _input_feature_jacobian(drive, self._feature_kind)
             )
-            if self._n_lag:
-                A[..., :nc, nc:] = d_drive
-                A[..., nc:, nc:] = -np.eye(m) / self.input_lag_
-                B[..., nc:, :] = np.diag(1.0 / (self.input_lag_ * self.input_scale_))
+            if nl:
+                A[..., :nc, nc : nc + nl] = d_drive
+                A[..., nc : nc + nl, nc : nc + nl] = -np.eye(m) / self.input_lag_
+                B[..., nc : nc + nl, :] = np.diag(1.0 / (self.input_lag_ * self.input_scale_))
             else:
                 B[..., :nc, :] = d_drive / self.input_scale_
-        dx = np.broadcast_to(dxs * s, batch + (nc,))
-        if self._n_lag:
-            da = np.broadcast_to((us - a) / self.input_lag_, batch + (m,))
-            dx = np.concatenate([dx, da], axis=-1)
+        if ncr:
+            A[..., :nc, nc + nl :] = s[:, None] * self.control_coefficients_[:, F:]
+            A[..., nc + nl :, nc + nl :] = -np.diag(rates)
+            dg = _input_feature_jacobian(us, self._feature_kind) / self.input_scale_  # (..., F, m)
+            dg = np.concatenate([dg] * len(self.creep_time_constants_), axis=-2)
+            B[..., nc + nl :, :] = rates[:, None] * dg
         return dx, A, B
+
+    def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self._rhs_parts(x, u, jacobians=False)[0]
+
+    def rhs_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, A, B = self._rhs_parts(x, u, jacobians=True)
+        return A, B
+
+    def rhs_and_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rhs, d rhs/dx, d rhs/du) in one pass: the MPC's lineariser calls this on the hot path."""
+        return self._rhs_parts(x, u, jacobians=True)
 
     def rhs_symbolic(self, x: Any, u: Any) -> Any:
         """:meth:`rhs` on CasADi column vectors (n_state_ x 1, n_input_ x 1)."""
         self._check_fitted()
         import casadi
 
-        nc = self.n_chart_
+        nc, nl, ncr, m = self.n_chart_, self._n_lag, self._n_creep, self.n_input_
+        F = self._n_features
         xs = casadi.vertcat(*[x[i] / float(self.state_scale_[i]) for i in range(nc)])
         phi = casadi.vertcat(*self._dynamics_lib.symbolic(xs))
         dxs = casadi.mtimes(casadi.DM(self.dynamics_coefficients_), phi)
-        us = None
-        if self.n_input_:
-            us = casadi.vertcat(
-                *[
-                    (u[j] - float(self.input_offset_[j])) / float(self.input_scale_[j])
-                    for j in range(self.n_input_)
-                ]
-            )
-            drive = casadi.vertcat(*[x[nc + j] for j in range(self.n_input_)]) if self._n_lag else us
-            if self.input_features == "abs":
+
+        def features(v: Any) -> Any:
+            if self._feature_kind == "abs":
                 d = _ABS_SMOOTHING
-                drive = casadi.vertcat(
-                    drive, *[casadi.sqrt(drive[j] ** 2 + d**2) - d for j in range(self.n_input_)]
-                )
-            dxs = dxs + casadi.mtimes(casadi.DM(self.control_coefficients_), drive)
+                return casadi.vertcat(v, *[casadi.sqrt(v[j] ** 2 + d**2) - d for j in range(m)])
+            return v
+
+        us = None
+        if m:
+            us = casadi.vertcat(
+                *[(u[j] - float(self.input_offset_[j])) / float(self.input_scale_[j]) for j in range(m)]
+            )
+            drive = casadi.vertcat(*[x[nc + j] for j in range(m)]) if nl else us
+            dxs = dxs + casadi.mtimes(casadi.DM(self.control_coefficients_[:, :F]), features(drive))
+        if ncr:
+            c = casadi.vertcat(*[x[nc + nl + j] for j in range(ncr)])
+            dxs = dxs + casadi.mtimes(casadi.DM(self.control_coefficients_[:, F:]), c)
         out = [dxs[i] * float(self.state_scale_[i]) for i in range(nc)]
-        if self._n_lag:
-            out += [(us[j] - x[nc + j]) / float(self.input_lag_) for j in range(self.n_input_)]
+        if nl:
+            out += [(us[j] - x[nc + j]) / float(self.input_lag_) for j in range(m)]
+        if ncr:
+            g = features(us)
+            rates = self._creep_rates
+            out += [(g[j % F] - x[nc + nl + j]) * float(rates[j]) for j in range(ncr)]
         return casadi.vertcat(*out)
 
     # ---------------------------------------------------------- encode/decode
     def _with_lag_states(self, chart: np.ndarray) -> np.ndarray:
-        """Append quasi-static lag states (the lagged inputs that hold the chart state at rest)."""
-        if not self._n_lag:
+        """Append quasi-static input states: the lagged inputs that hold the chart state at rest, and
+        the creep states at rest on them."""
+        if not (self._n_lag or self._n_creep):
             return chart
         xs = chart / self.state_scale_
         a = -(self._dynamics_lib.transform(xs) @ self.dynamics_coefficients_.T) @ self._control_pinv.T
-        return np.concatenate([chart, a], axis=-1)
+        parts = [chart]
+        if self._n_lag:
+            parts.append(a)
+        if self._n_creep:
+            parts.append(np.tile(self._features(a), len(self.creep_time_constants_)))
+        return np.concatenate(parts, axis=-1)
 
     def fitted_config(self) -> dict[str, Any]:
-        """The configuration with the cross-validated choices (n, order, alpha, lag) fixed."""
+        """The configuration with the cross-validated choices (n, order, alpha, lag, creep) fixed."""
         self._check_fitted()
         return self.get_config() | {
             "n_state": int(self.n_chart_),
             "order": int(self.order_),
             "alpha": float(self.alpha_),
             "input_lag": float(self.input_lag_),
+            "creep_time_constants": [float(v) for v in self.creep_time_constants_],
+            "input_features": self._feature_kind,
         }
 
     def tracking_mask(self) -> np.ndarray:
-        """The chart coordinates; the input-lag states (if any) are not part of the pose."""
+        """The chart coordinates; the input-lag and creep states (if any) are not part of the pose."""
         self._check_fitted()
         mask = np.zeros(self.n_state_)
         mask[: self.n_chart_] = 1.0
         return mask
 
-    def encode(self, window: np.ndarray, inputs: np.ndarray | None = None) -> np.ndarray:
+    def encode(
+        self, window: np.ndarray, inputs: np.ndarray | None = None, creep: np.ndarray | None = None
+    ) -> np.ndarray:
         """State from the latest ``n_history_`` measurements (..., n_history_, channels), oldest first.
 
-        The chart coordinates come from the causal delay embedding. With an input lag, the lag
-        states come from ``inputs`` (the inputs applied up to the latest sample, oldest first, see
-        :meth:`lag_states`) when given, else from the quasi-static estimate (the lagged inputs that
-        would hold the chart state at rest). A dropped frame (NaN row) in a window is replaced by the
-        nearest complete row of that window.
+        The chart coordinates come from the causal delay embedding. The input-driven states (the
+        lag states and the creep states, if any) come from ``inputs`` (the inputs applied up to the
+        latest sample, oldest first, see :meth:`lag_states` and :meth:`creep_states`) when given, else
+        from the quasi-static estimate (the lagged inputs that would hold the chart state at rest).
+        ``creep`` (``n_creep_``,) gives the creep states directly (a controller that carries them
+        forward; a short input history cannot hold the slow ones). A dropped frame (NaN row) in a
+        window is replaced by the nearest complete row of that window.
         """
         self._check_fitted()
         w = np.asarray(window, dtype=float)
@@ -879,15 +1147,33 @@ class SSMModel(SurrogateModel):
             w = _fill_window(w)
         embedded = embed_window(w, self.n_history_, len(self.measurement_names_))
         chart = self._chart(embedded)
-        if inputs is None or not self._n_lag:
-            return self._with_lag_states(chart)
-        lag = np.broadcast_to(self.lag_states(inputs), chart.shape[:-1] + (self.n_input_,))
-        return np.concatenate([chart, lag], axis=-1)
+        nl, ncr = self._n_lag, self._n_creep
+        if not (nl or ncr):
+            return chart
+        if inputs is None:
+            state = self._with_lag_states(chart)
+        else:
+            parts = [chart]
+            if nl:
+                parts.append(np.broadcast_to(self.lag_states(inputs), chart.shape[:-1] + (nl,)))
+            if ncr:
+                parts.append(np.broadcast_to(self.creep_states(inputs), chart.shape[:-1] + (ncr,)))
+            state = np.concatenate(parts, axis=-1)
+        if creep is not None and ncr:
+            creep = np.asarray(creep, dtype=float)
+            if creep.shape[-1:] != (ncr,):
+                raise ValueError(
+                    f"`creep` must end with the {ncr} creep states; received shape {creep.shape}"
+                )
+            state = np.array(state)
+            state[..., self.n_chart_ + nl :] = creep
+        return state
 
     def _predict(self, trajectory: Trajectory, horizon: float | None = None) -> Trajectory:
-        """Open-loop prediction as :meth:`SurrogateModel.predict`; with an input lag, the lag states
-        at each (re)start come from the trajectory's own inputs (rest inputs when it has none)."""
-        if not getattr(self, "_n_lag", 0):
+        """Open-loop prediction as :meth:`SurrogateModel.predict`; with an input lag or creep states,
+        those states at each (re)start come from the trajectory's own inputs (from its start, at rest
+        on its first input; rest inputs when it has none)."""
+        if not (getattr(self, "_n_lag", 0) or getattr(self, "_n_creep", 0)):
             return super()._predict(trajectory, horizon)
         from ssmpc.models.discretization import discretize
 
@@ -920,14 +1206,20 @@ class SSMModel(SurrogateModel):
             if trajectory.inputs is not None
             else np.broadcast_to(self.input_offset_, (trajectory.n_samples, self.n_input_))
         )
-        lag = self._lagged(self._inputs(inputs), self.input_lag_ * dt / self.dt_)  # a[k] = lag[k, 0]
+        us = self._inputs(inputs)
+        driven = []  # input-driven states at the start of each step: (T, n_lag + n_creep)
+        if self._n_lag:
+            driven.append(self._lagged(us, self.input_lag_ * dt / self.dt_)[:, 0])
+        if self._n_creep:
+            driven.append(self._creep_stages(us, self.creep_time_constants_ * self.dt_ / dt)[:, 0])
+        driven = np.concatenate(driven, axis=-1)
         restart = trajectory.n_samples if horizon is None else max(1, int(round(horizon / dt)))
         predicted = np.array(z, dtype=float)
         x = None
         for k in range(h - 1, trajectory.n_samples):
             if (k - (h - 1)) % restart == 0:
                 x = self.encode(z[k - h + 1 : k + 1])
-                x[self.n_chart_ :] = lag[k, 0]
+                x[self.n_chart_ :] = driven[k]
             else:
                 x = step.step(x, inputs[k - 1])
             predicted[k] = self.decode(x)
@@ -964,7 +1256,7 @@ class SSMModel(SurrogateModel):
     def decode(self, x: np.ndarray) -> np.ndarray:
         """Current measurements (..., channels) from states (..., n_state_)."""
         self._check_fitted()
-        xs, _ = self._states(x)
+        xs = self._states(x)[0]
         return self.equilibrium_ + self._decoder_lib.transform(xs) @ self.decoder_coefficients_.T
 
     # ------------------------------------------------------------------- files
@@ -991,6 +1283,8 @@ class SSMModel(SurrogateModel):
             "n_state_": int(self.n_state_),
             "n_chart_": int(self.n_chart_),
             "input_lag_": float(self.input_lag_),
+            "creep_time_constants_": [float(v) for v in self.creep_time_constants_],
+            "input_features_": self._feature_kind,
             "n_input_": int(self.n_input_),
             "n_history_": int(self.n_history_),
             "dt_": float(self.dt_),
@@ -1019,10 +1313,17 @@ class SSMModel(SurrogateModel):
         n = int(values["n_chart_"])
         self.n_chart_ = n
         self.input_lag_ = float(values["input_lag_"])
+        features = values.get("input_features_", self.input_features)  # absent in older files
+        if features not in ("linear", "abs"):
+            raise ValueError(f"`input_features_` must be 'linear' or 'abs'; received {features!r}")
+        self.input_features_ = features
+        taus = values.get("creep_time_constants_", [])  # absent in files written before creep states
+        _check_taus("creep_time_constants_", taus)
+        self.creep_time_constants_ = np.array(taus, dtype=float)
         channels = len(self.measurement_names_)
         expected = {
             "basis_": (channels * self.n_history_, n),
-            "control_coefficients_": (n, self._n_features),
+            "control_coefficients_": (n, self._n_features + self._n_creep),
             "equilibrium_": (channels,),
             "state_scale_": (n,),
         }
@@ -1038,9 +1339,10 @@ class SSMModel(SurrogateModel):
                 f"{(n, self._dynamics_lib.n_features)}; "
                 f"received {self.dynamics_coefficients_.shape}"
             )
-        if int(values["n_state_"]) != n + self._n_lag:
-            raise ValueError(f"`n_state_` must be {n + self._n_lag}; received {values['n_state_']}")
-        self.n_state_ = n + self._n_lag
+        total = n + self._n_lag + self._n_creep
+        if int(values["n_state_"]) != total:
+            raise ValueError(f"`n_state_` must be {total}; received {values['n_state_']}")
+        self.n_state_ = total
 
     def summary(self) -> dict[str, Any]:
         out = super().summary()
@@ -1053,6 +1355,9 @@ class SSMModel(SurrogateModel):
                 "stabilized": bool(self.fit_info_.get("stabilized", False)),
                 "n_chart": int(self.n_chart_),
                 "input_lag_s": float(self.input_lag_),
+                "creep_time_constants_s": [float(v) for v in self.creep_time_constants_],
+                "n_creep": int(self._n_creep),
+                "input_features": self._feature_kind,
             }
         )
         return out

@@ -68,11 +68,28 @@ def stabilize_linear_part(linear: np.ndarray, min_damping: float) -> tuple[np.nd
     if not np.any(bad):
         return linear, False
     fixed = np.where(bad, limit + 1j * eigenvalues.imag, eigenvalues)
+    shift = np.max(eigenvalues.real - limit) + 1e-9 * rho
     if np.linalg.cond(vectors) < 1e10:
         projected = (vectors @ np.diag(fixed) @ np.linalg.inv(vectors)).real
-    else:  # (nearly) defective: shift the whole spectrum instead
-        projected = linear - (np.max(eigenvalues.real - limit) + 1e-9 * rho) * np.eye(linear.shape[0])
+        if _damped(projected, zeta):
+            return projected, True
+    # (nearly) defective: the eigenvector projection is unreliable; shift the whole spectrum instead
+    # (a defective eigenvalue splits by ~sqrt(eps) under rounding, hence the growing margin)
+    for _ in range(60):
+        projected = linear - shift * np.eye(linear.shape[0])
+        if _damped(projected, zeta):
+            break
+        shift = 2.0 * shift + 1e-6 * rho
     return projected, True
+
+
+def _damped(matrix: np.ndarray, zeta: float) -> bool:
+    """Every eigenvalue has a negative real part and a damping ratio >= ``zeta`` (to rounding)."""
+    eigenvalues = np.linalg.eigvals(matrix)
+    return bool(
+        np.all(eigenvalues.real < 0)
+        and np.all(-eigenvalues.real >= zeta * np.abs(eigenvalues) * (1 - 1e-7) - 1e-10)
+    )
 
 
 def fit_reduced_dynamics(
@@ -223,7 +240,9 @@ def refine_control_by_simulation(
             traj[0] = x
 
             def f(x: np.ndarray, k: int, stage: int, inputs: np.ndarray = inputs) -> np.ndarray:
-                out = np.einsum("bnk,bsk->bsn", linear, x) + np.einsum("bnm,sm->bsn", b, inputs[:, k, stage])
+                out = np.matmul(x, np.swapaxes(linear, 1, 2)) + np.matmul(
+                    inputs[:, k, stage], np.swapaxes(b, 1, 2)
+                )
                 if nonlinear.shape[1]:
                     out = out + library.transform(x)[..., n:] @ nonlinear.T
                 return out
@@ -257,7 +276,7 @@ def refine_control_by_simulation(
         trajs = simulate(perturbed)
         r0 = residuals(trajs, 0)
         jac = np.column_stack([(residuals(trajs, j + 1) - r0) / step for j in range(p)])
-        delta = np.linalg.lstsq(jac, -r0, rcond=None)[0]
+        delta = _least_squares_step(jac, r0)
         r1 = residuals(simulate((theta + delta)[None]), 0)
         cost1 = float(r1 @ r1)
         if not np.isfinite(cost1) or cost1 >= cost:
@@ -270,6 +289,19 @@ def refine_control_by_simulation(
     refined = coefficients.copy()
     refined[:, :n] = linear[0]
     return refined, b[0].copy(), cost / max(r0.size, 1)
+
+
+def _least_squares_step(jac: np.ndarray, r0: np.ndarray) -> np.ndarray:
+    """argmin ||jac d + r0|| by the normal equations (fast for the tall Jacobians here), solved in
+    the eigenbasis of ``jac^T jac`` without the directions below 1e-12 of its largest eigenvalue
+    (a truncated-SVD step: collinear regressors, e.g. overlapping creep filters, get no wild step)."""
+    gram = jac.T @ jac
+    w, v = np.linalg.eigh(gram)
+    keep = w > 1e-12 * max(float(w[-1]), 1e-300)
+    if not np.any(keep):
+        return np.zeros(jac.shape[1])
+    v = v[:, keep]
+    return -(v @ ((v.T @ (jac.T @ r0)) / w[keep]))
 
 
 def _prediction_error(coefficients: np.ndarray, library: PolynomialFeatures, block: TrajectoryBlock) -> float:
