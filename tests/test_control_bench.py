@@ -18,19 +18,45 @@ KEYS = {"solver", "horizon", "median_ms", "p99_ms", "cost"}
 
 
 def test_bench_mpc_json_rows(capsys: pytest.CaptureFixture[str]) -> None:
-    code = main(["bench", "mpc", "--json", "--horizons", "4", "6", "--steps", "6", "--warmup", "2"])
+    args = ["--json", "--model", "synthetic", "--horizons", "4", "6", "--steps", "6", "--warmup", "2"]
+    code = main(["bench", "mpc", *args])
     assert code == 0
     rows = json.loads(capsys.readouterr().out)
     assert [(r["solver"], r["horizon"]) for r in rows] == [(s, n) for n in (4, 6) for s in BENCH_SOLVERS]
     for row in rows:
-        assert set(row) == KEYS
+        assert KEYS <= set(row) and (row["model"], row["n_state"], row["n_input"]) == ("synthetic", 3, 4)
         assert 0 < row["median_ms"] <= row["p99_ms"]
+        # the synthetic model has symbolic dynamics: the default derivatives are CasADi's
+        assert row["derivatives"] == "casadi"
     by = {(r["solver"], r["horizon"]): r["cost"] for r in rows}
     for n in (4, 6):
         # all four solve the same problem on the same states: the plans' costs agree closely
         assert by[("ssmpc-converged", n)] == pytest.approx(by[("ipopt", n)], rel=1e-6)
         assert by[("ssmpc-rti", n)] == pytest.approx(by[("ssmpc-converged", n)], rel=1e-3)
         assert by[("casadi-qrqp-rti", n)] == pytest.approx(by[("ssmpc-converged", n)], rel=1e-3)
+
+
+def test_default_bench_model_is_an_ssm_of_the_testbed(capsys: pytest.CaptureFixture[str]) -> None:
+    # no --model: an SSM fitted in memory on a quick collection of the default design
+    code = main(["bench", "mpc", "--json", "--horizons", "5", "--steps", "4", "--warmup", "1"])
+    assert code == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["solver"] for r in rows] == list(BENCH_SOLVERS)
+    assert {r["model"] for r in rows} == {"ssm:diamond_70A"}
+    assert rows[0]["n_state"] >= 4 and rows[0]["n_input"] == 4
+    assert rows[0]["derivatives"] == "casadi"
+    by = {r["solver"]: r["cost"] for r in rows}
+    assert by["ssmpc-converged"] == pytest.approx(by["ipopt"], rel=1e-6)
+    assert by["ssmpc-rti"] == pytest.approx(by["ssmpc-converged"], rel=1e-3)
+
+
+def test_bench_model_names() -> None:
+    from ssmpc.control.benchmark import bench_model
+
+    synthetic = bench_model("synthetic")
+    assert (synthetic.label, synthetic.problem_options, synthetic.model.n_state_) == ("synthetic", {}, 3)
+    with pytest.raises(ValueError, match="`model` must be 'ssm', 'synthetic' or an existing model file"):
+        bench_model("/nonexistent/model.npz")
 
 
 def test_bench_mpc_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
@@ -55,6 +81,8 @@ def test_wrapper_script_prints_the_same_rows() -> None:
             sys.executable,
             str(ROOT / "benchmarks" / "bench_mpc.py"),
             "--json",
+            "--model",
+            "synthetic",
             "--horizons",
             "3",
             "--steps",
@@ -71,7 +99,7 @@ def test_wrapper_script_prints_the_same_rows() -> None:
         timeout=120,
     )
     rows = json.loads(out.stdout)
-    assert [r["solver"] for r in rows] == ["ssmpc-rti", "ssmpc-converged"] and set(rows[0]) == KEYS
+    assert [r["solver"] for r in rows] == ["ssmpc-rti", "ssmpc-converged"] and KEYS <= set(rows[0])
 
 
 def test_problem_options_reach_the_problem() -> None:

@@ -11,14 +11,13 @@ __all__ = ["register"]
 
 
 def _bench_mpc(args: argparse.Namespace) -> int:
-    from ssmpc.control.benchmark import BENCH_SOLVERS, run_mpc_benchmark
+    from ssmpc.control.benchmark import BENCH_SOLVERS, bench_model, check_options, run_mpc_benchmark
 
-    model = None
-    if args.model is not None:
-        from ssmpc.models import load_model
-
-        model = load_model(args.model)
     solvers = args.solvers or list(BENCH_SOLVERS)
+    check_options(args.horizons, args.steps, args.warmup, solvers)
+    if not args.json and args.model == "ssm":
+        print(f"fitting the benchmark SSM on a quick collection of {args.design} ...", file=sys.stderr)
+    model = bench_model(args.model, design=args.design, seed=args.seed)
     options = {
         key: value
         for key, value in (
@@ -44,6 +43,8 @@ def _bench_mpc(args: argparse.Namespace) -> int:
     if args.json:
         print_json(rows)
         return 0
+    first = rows[0] if rows else {}
+    print(f"model {first.get('model')}: {first.get('n_state')} states, {first.get('n_input')} inputs")
     print(f"{'solver':<18} {'N':>4} {'median ms':>10} {'p99 ms':>9} {'cost':>12}")
     for row in rows:
         print(
@@ -60,7 +61,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mpc = bench_sub.add_parser(
         "mpc", help="time the MPC step (median, p99, one core) against CasADi sqpmethod+qrqp RTI and IPOPT"
     )
-    mpc.add_argument("--model", help="model file (.npz from `ssmpc fit`); default: the synthetic test model")
+    mpc.add_argument(
+        "--model",
+        default="ssm",
+        help="'ssm' (default: an SSM fitted in memory on a quick seeded testbed collection of --design, "
+        "~10 s), 'synthetic' (the 3-state polynomial test model) or a model file (.npz from `ssmpc fit`)",
+    )
+    mpc.add_argument(
+        "--design", default="diamond_70A", help="testbed design of the 'ssm' model (default diamond_70A)"
+    )
+    mpc.add_argument("--seed", type=int, default=0, help="seed of the default SSM model's data (default 0)")
     mpc.add_argument(
         "--horizons", type=int, nargs="+", default=[10, 20, 50], help="horizons (default 10 20 50)"
     )
@@ -74,16 +84,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="subset of ssmpc-rti ssmpc-converged casadi-qrqp-rti ipopt (default all)",
     )
-    mpc.add_argument("--u-min", type=float, help="lower input bound (default 0.5 N)")
-    mpc.add_argument("--u-max", type=float, help="upper input bound (default 8 N)")
+    mpc.add_argument(
+        "--u-min", type=float, help="lower input bound (default: the design's pretension for 'ssm'; 0.5 N)"
+    )
+    mpc.add_argument(
+        "--u-max", type=float, help="upper input bound (default: the design's maximum tension for 'ssm'; 8 N)"
+    )
     mpc.add_argument("--u-rest", type=float, help="input at rest (default: the lower bound)")
     mpc.add_argument("--input-weight", type=float, help="weight R on (u - u_rest)^2 (default 1e-3)")
     mpc.add_argument("--rate-weight", type=float, help="weight on input steps (default 1e-3)")
     mpc.add_argument(
         "--derivatives",
-        choices=["numpy", "casadi"],
-        default="numpy",
-        help="how our solver evaluates the model's derivatives (default numpy; casadi: compiled)",
+        choices=["auto", "numpy", "casadi"],
+        default="auto",
+        help="how our solver evaluates the model's derivatives (default auto: CasADi's when the model "
+        "has symbolic dynamics, else NumPy)",
     )
     mpc.add_argument("--json", action="store_true", help="print a JSON list of rows")
     mpc.set_defaults(handler=_bench_mpc)

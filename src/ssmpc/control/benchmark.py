@@ -7,6 +7,11 @@ the converged controller; all solvers see the same states and references, taking
 blocks of 20 steps so that load on the machine affects them alike. Everything runs on one
 core: BLAS threads are limited to one and the process is pinned to a single CPU while timing.
 
+Model: by default an SSM fitted in memory on a quick, seeded testbed collection of the default
+design (:func:`bench_model`, ~10 s, nothing cached), with the design's tension bounds; ``"synthetic"``
+is the 3-state polynomial test model (:class:`~ssmpc.control.testing.PolynomialTestModel`) and a
+path loads a fitted model file.
+
 Solvers: ``ssmpc-rti`` (one Gauss-Newton iteration per step), ``ssmpc-converged`` (to
 ``tol=1e-8``), ``casadi-qrqp-rti`` (``sqpmethod`` + ``qrqp``, ``max_iter=1``, exact Hessian,
 warm-started primal and dual) and ``ipopt`` (tolerance 1e-8, primal warm start). Our time is
@@ -19,9 +24,11 @@ comparable.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,9 +37,65 @@ from ssmpc.control.controller import MPCController
 from ssmpc.control.problem import MPCProblem
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["BENCH_SOLVERS", "run_mpc_benchmark", "default_problem", "reachable_reference", "single_core"]
+__all__ = [
+    "BENCH_SOLVERS",
+    "BENCH_DESIGN",
+    "BenchModel",
+    "bench_model",
+    "check_options",
+    "run_mpc_benchmark",
+    "default_problem",
+    "reachable_reference",
+    "single_core",
+]
 
 BENCH_SOLVERS = ("ssmpc-rti", "ssmpc-converged", "casadi-qrqp-rti", "ipopt")
+#: the testbed design whose quick collection the default benchmark model is fitted on
+BENCH_DESIGN = "diamond_70A"
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchModel:
+    """A model to benchmark, its label and the problem fields it needs (e.g. tension bounds)."""
+
+    model: SurrogateModel
+    label: str
+    problem_options: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+def bench_model(
+    name: str | os.PathLike[str] = "ssm", design: str = BENCH_DESIGN, seed: int = 0
+) -> BenchModel:
+    """The benchmark's model: ``"ssm"`` (default), ``"synthetic"`` or a path to a fitted model file.
+
+    ``"ssm"`` collects a quick testbed data set of ``design`` (seeded) in memory, fits an SSM on it
+    the way ``ssmpc fit ssm`` does (input lag and delay chosen by cross-validation) and bounds the
+    tensions by the design's pretension and maximum tension (the rest input is the pretension).
+    """
+    if str(name) == "synthetic":
+        from ssmpc.control.testing import PolynomialTestModel
+
+        return BenchModel(PolynomialTestModel().fit(), "synthetic")
+    if str(name) == "ssm":
+        from ssmpc.models.delay import fit_model
+        from ssmpc.testbed.design import resolve_design
+        from ssmpc.testbed.protocols import ProtocolConfig, collect_decays, collect_forced
+
+        resolved = resolve_design(design)
+        config = ProtocolConfig.quick()
+        decays = collect_decays(resolved, seed, config, progress=False)
+        forced = collect_forced(resolved, seed, config, progress=False)
+        model, _ = fit_model("ssm", decays, forced)
+        low, high = float(resolved.actuation.pretension_n), float(resolved.actuation.max_tension_n)
+        return BenchModel(model, f"ssm:{resolved.name}", {"u_min": low, "u_max": high, "u_rest": low})
+    from ssmpc.models import load_model
+
+    path = Path(name)
+    if not path.exists():
+        raise ValueError(
+            f"`model` must be 'ssm', 'synthetic' or an existing model file; received {str(name)!r}"
+        )
+    return BenchModel(load_model(path), str(path))
 
 
 @contextlib.contextmanager
@@ -99,24 +162,10 @@ def _percentile_ms(times: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(times) * 1e3, q))
 
 
-def run_mpc_benchmark(
-    model: SurrogateModel | None = None,
-    horizons: Sequence[int] = (10, 20, 50),
-    steps: int = 200,
-    warmup: int = 10,
-    solvers: Sequence[str] = BENCH_SOLVERS,
-    progress: Callable[[str], None] | None = None,
-    block: int = 20,
-    problem_options: dict[str, Any] | None = None,
-    derivatives: str = "numpy",
-) -> list[dict[str, Any]]:
-    """Rows ``{"solver", "horizon", "median_ms", "p99_ms", "cost"}`` for every solver and horizon.
-
-    Solvers take turns every ``block`` steps (``block=1`` interleaves them step by step, which
-    also measures each with caches cooled by the others). ``problem_options`` override fields
-    of :func:`default_problem` (the control period is 0.025 s, the tracker's 40 Hz, unless given);
-    ``derivatives`` is passed to our solvers (``"casadi"``: CasADi-compiled model derivatives).
-    """
+def check_options(
+    horizons: Sequence[int], steps: int, warmup: int, solvers: Sequence[str], block: int = 20
+) -> None:
+    """Validate the options of :func:`run_mpc_benchmark` (before any expensive work)."""
     if not (isinstance(block, int) and block >= 1):
         raise ValueError(f"`block` must be an integer >= 1; received {block!r}")
     unknown = set(solvers) - set(BENCH_SOLVERS)
@@ -129,10 +178,39 @@ def run_mpc_benchmark(
     for horizon in horizons:
         if not (isinstance(horizon, int) and horizon >= 1):
             raise ValueError(f"every horizon must be an integer >= 1; received {horizon!r}")
-    if model is None:
-        from ssmpc.control.testing import PolynomialTestModel
 
-        model = PolynomialTestModel().fit()
+
+def run_mpc_benchmark(
+    model: SurrogateModel | BenchModel | str | None = None,
+    horizons: Sequence[int] = (10, 20, 50),
+    steps: int = 200,
+    warmup: int = 10,
+    solvers: Sequence[str] = BENCH_SOLVERS,
+    progress: Callable[[str], None] | None = None,
+    block: int = 20,
+    problem_options: dict[str, Any] | None = None,
+    derivatives: str = "auto",
+) -> list[dict[str, Any]]:
+    """Rows ``{"solver", "horizon", "median_ms", "p99_ms", "cost"}`` for every solver and horizon.
+
+    ``model``: a fitted model, a :class:`BenchModel`, or a name for :func:`bench_model` (``None``
+    means ``"ssm"``, the SSM fitted on a quick testbed collection). Each row also says ``model``
+    (its label), ``n_state``, ``n_input`` and, for our solvers, ``derivatives`` (the evaluation
+    of the model's derivatives actually used, see :class:`~ssmpc.control.sqp.SQPSolver`).
+
+    Solvers take turns every ``block`` steps (``block=1`` interleaves them step by step, which
+    also measures each with caches cooled by the others). ``problem_options`` override fields
+    of :func:`default_problem` (the control period is 0.025 s, the tracker's 40 Hz, unless given);
+    ``derivatives`` is passed to our solvers (``"auto"``, ``"numpy"`` or ``"casadi"``).
+    """
+    check_options(horizons, steps, warmup, solvers, block)
+    if model is None or isinstance(model, str | os.PathLike):
+        model = bench_model("ssm" if model is None else model)
+    if isinstance(model, BenchModel):
+        label, base_options, model = model.label, dict(model.problem_options), model.model
+    else:
+        label, base_options = type(model).__name__, {}
+    options = {**base_options, **(problem_options or {})}
     rows: list[dict[str, Any]] = []
     with single_core():
         for horizon in horizons:
@@ -145,10 +223,14 @@ def run_mpc_benchmark(
                     list(solvers),
                     progress,
                     block,
-                    dict(problem_options or {}),
+                    options,
                     derivatives,
                 )
             )
+    for row in rows:
+        row["model"] = label
+        row["n_state"] = int(model.n_state_)
+        row["n_input"] = int(model.n_input_)
     return rows
 
 
@@ -161,7 +243,7 @@ def _bench_horizon(
     progress: Callable[[str], None] | None,
     block: int,
     problem_options: dict[str, Any],
-    derivatives: str = "numpy",
+    derivatives: str = "auto",
 ) -> list[dict[str, Any]]:
     problem = default_problem(model, horizon, **problem_options)
     total = warmup + steps
@@ -178,11 +260,14 @@ def _bench_horizon(
     # validation and solve) against CasADi's solver call alone (its Python-side argument
     # packing and warm-start shifting are not counted)
     calls: dict[str, Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None, float]]] = {}
+    used: dict[str, str] = {}  # how each solver evaluates the model's derivatives
     for name in solvers:
+        used[name] = "casadi"
         if name.startswith("ssmpc-"):
             controller = MPCController(
                 problem, name.removeprefix("ssmpc-"), tol=1e-8, derivatives=derivatives
             )
+            used[name] = controller.solver.derivatives_
 
             def call(x0: np.ndarray, x_ref: np.ndarray, c: MPCController = controller) -> Any:
                 u_prev = c.u_prev_
@@ -233,6 +318,7 @@ def _bench_horizon(
             "median_ms": _percentile_ms(times[name], 50),
             "p99_ms": _percentile_ms(times[name], 99),
             "cost": float(np.mean(costs[name])),
+            "derivatives": used[name],
         }
         rows.append(row)
         if progress is not None:

@@ -6,17 +6,24 @@ sensitivities with respect to ``x`` and ``u`` are propagated together as one
 ``rhs_jacobians`` and one batched matrix product. A model may offer the optional method
 ``rhs_and_jacobians(x, u) -> (f, df/dx, df/du)`` (same arrays as ``rhs`` and ``rhs_jacobians``,
 for ``x`` and ``u`` with equal batch shapes) to share work between the two; it is used when present.
+
+:func:`make_casadi_linearizer` evaluates the same map from the model's symbolic dynamics in C
+(CasADi), and :func:`choose_linearizer` picks between the two (``derivatives="auto"`` of
+:class:`~ssmpc.control.SQPSolver`): on the fitted 8-state testbed SSM at N = 20 the CasADi path
+takes ~25 us against ~360 us for the NumPy one.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
+from ssmpc.models.base import SurrogateModel
 from ssmpc.models.discretization import DiscreteModel, integrate
 
-__all__ = ["make_linearizer", "Linearizer"]
+__all__ = ["make_linearizer", "make_casadi_linearizer", "choose_linearizer", "casadi_applies", "Linearizer"]
 
 #: (x (N, n), u (N, m)) -> (F (N, n), dF/dx (N, n, n), dF/du (N, n, m))
 Linearizer = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
@@ -109,13 +116,16 @@ def make_linearizer(discrete: DiscreteModel) -> Linearizer:
 
 
 def make_casadi_linearizer(discrete: DiscreteModel) -> Linearizer:
-    """The same ``(x, u) -> (F, A, B)`` compiled by CasADi from the model's symbolic dynamics.
+    """The same ``(x, u) -> (F, A, B)`` evaluated by CasADi from the model's symbolic dynamics.
 
-    Optional accelerator (``SQPSolver(..., derivatives="casadi")``): the discrete map of
-    :func:`ssmpc.models.discretize` (Euler/RK4 substeps or the exact transition) is built on
-    CasADi SX symbols from ``rhs_symbolic``/``transition_symbolic``, differentiated by CasADi's
-    algorithmic differentiation, and mapped over the horizon, so one call evaluates every
-    stage in C. Needs casadi (imported here) and a model with the symbolic method.
+    Accelerator (``SQPSolver(..., derivatives="casadi")``, chosen by ``"auto"`` when it applies):
+    the discrete map of :func:`ssmpc.models.discretize` (Euler/RK4 substeps or the exact
+    transition) is built on CasADi SX symbols from ``rhs_symbolic``/``transition_symbolic``,
+    differentiated by CasADi's algorithmic differentiation and mapped over the batch, so one
+    call evaluates every stage in C. The call goes through CasADi's ``Function.buffer`` on
+    preallocated NumPy arrays (no argument conversion: ~1.5 us per stage of the 8-state SSM
+    plus ~5 us per call, against ~60 us for a plain call and ~70 us to convert its result).
+    Needs casadi (imported here) and a model with the symbolic method.
     """
     import casadi as ca
 
@@ -126,21 +136,128 @@ def make_casadi_linearizer(discrete: DiscreteModel) -> Linearizer:
         xn = model.transition_symbolic(xs, us)
     else:
         xn = integrate(model.rhs_symbolic, xs, us, discrete.dt, discrete.method, discrete.substeps)
-    # one output matrix [F | dF/dx | dF/du] per stage (n x (1 + n + m)), mapped over the batch
-    stage = ca.Function("stage", [xs, us], [ca.horzcat(xn, ca.jacobian(xn, xs), ca.jacobian(xn, us))])
-    maps: dict[int, ca.Function] = {}
     width = 1 + n + m
+    # one dense (1 + n + m) x n output per stage, [F | dF/dx | dF/du]': its column-major nonzeros
+    # are the row-major (n, 1 + n + m) block, so a batch of stages is a C-order (batch, n, width) array
+    block = ca.densify(ca.horzcat(xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)).T)
+    stage = ca.Function("stage", [xs, us], [block])
+    # per batch shape: (buffer object, evaluate, x in, u in, out); the buffers must stay alive
+    entries: dict[tuple[int, ...], tuple[Any, Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def entry(batch: tuple[int, ...]) -> tuple[Any, Any, np.ndarray, np.ndarray, np.ndarray]:
+        count = int(np.prod(batch)) if batch else 1
+        fmap = stage if count == 1 else stage.map(count, "serial")
+        xin, uin, out = np.zeros(batch + (n,)), np.zeros(batch + (m,)), np.zeros(batch + (n, width))
+        if hasattr(fmap, "buffer"):
+            fb, evaluate = fmap.buffer()
+            fb.set_arg(0, memoryview(xin.reshape(-1)))
+            fb.set_arg(1, memoryview(uin.reshape(-1)))
+            fb.set_res(0, memoryview(out.reshape(-1)))
+        else:  # pragma: no cover - CasADi without Function.buffer: a plain (slower) call
+            fb = None
+
+            def evaluate() -> None:
+                result = fmap(xin.reshape(count, n).T, uin.reshape(count, m).T)
+                out.reshape(-1)[:] = np.asarray(result.full()).reshape(-1, order="F")
+
+        entries[batch] = (fb, evaluate, xin, uin, out)
+        return entries[batch]
 
     def linearize(x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         batch = x.shape[:-1]
-        count = int(np.prod(batch)) if batch else 1
-        fmap = maps.get(count)
-        if fmap is None:
-            fmap = maps[count] = stage.map(count, "serial")
-        out = fmap(x.reshape(count, n).T, np.broadcast_to(u, batch + (m,)).reshape(count, m).T)
-        X = np.asarray(out).reshape(n, count, width).transpose(1, 0, 2).reshape(batch + (n, width))
+        if u.shape[:-1] != batch:
+            batch = np.broadcast_shapes(batch, u.shape[:-1])
+        fb, evaluate, xin, uin, out = entries.get(batch) or entry(batch)
+        xin[...] = x
+        uin[...] = u
+        evaluate()
+        if fb is not None and fb.ret() != 0:
+            raise RuntimeError(f"the CasADi derivatives of {type(model).__name__} returned status {fb.ret()}")
+        X = out.copy()  # the caller may keep the arrays past the next call
         return np.ascontiguousarray(X[..., 0]), X[..., 1 : 1 + n], X[..., 1 + n :]
 
     return linearize
+
+
+_NUMERIC_METHODS = {
+    "continuous": ("rhs", "rhs_jacobians", "rhs_and_jacobians"),
+    "discrete": ("transition", "transition_jacobians"),
+}
+_SYMBOLIC_METHOD = {"continuous": "rhs_symbolic", "discrete": "transition_symbolic"}
+
+
+def _defining_class(cls: type, name: str) -> type | None:
+    for klass in cls.__mro__:
+        if name in vars(klass):
+            return klass
+    return None
+
+
+def casadi_applies(model: SurrogateModel) -> bool:
+    """Whether the model's symbolic dynamics can stand in for its NumPy ones.
+
+    True when casadi is importable, the model's class implements the symbolic method of its
+    time domain, and no numeric method (``rhs``, ``rhs_jacobians``, ``rhs_and_jacobians`` or the
+    ``transition`` pair) is overridden below the class that defines the symbolic one or on the
+    instance: a subclass that changes the numbers without the symbols keeps the NumPy path.
+    """
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return False
+    domain = model.time_domain
+    symbolic = _SYMBOLIC_METHOD.get(domain)
+    if symbolic is None:
+        return False
+    cls = type(model)
+    owner = _defining_class(cls, symbolic)
+    if owner is None or owner is SurrogateModel:
+        return False
+    for name in (symbolic, *_NUMERIC_METHODS[domain]):
+        if name in vars(model):
+            return False
+        numeric_owner = _defining_class(cls, name)
+        if numeric_owner is not None and not issubclass(owner, numeric_owner):
+            return False
+    return True
+
+
+def choose_linearizer(
+    discrete: DiscreteModel,
+    derivatives: str = "auto",
+    x_check: np.ndarray | None = None,
+    u_check: np.ndarray | None = None,
+) -> tuple[Linearizer, str]:
+    """The lineariser for ``derivatives`` (``"auto"``, ``"numpy"`` or ``"casadi"``) and the one used.
+
+    ``"auto"`` takes the CasADi-evaluated derivatives when :func:`casadi_applies` and they equal
+    the NumPy ones (relative 1e-9) at the check points ``x_check`` (batch, n) / ``u_check``
+    (batch, m) (default: the origin and a small offset from it, inputs 1); otherwise NumPy.
+    """
+    if derivatives == "numpy":
+        return make_linearizer(discrete), "numpy"
+    if derivatives == "casadi":
+        return make_casadi_linearizer(discrete), "casadi"
+    if derivatives != "auto":
+        raise ValueError(f"`derivatives` must be 'auto', 'numpy' or 'casadi'; received {derivatives!r}")
+    numeric = make_linearizer(discrete)
+    model = discrete.model
+    if not casadi_applies(model):
+        return numeric, "numpy"
+    n, m = int(model.n_state_), int(model.n_input_)
+    if x_check is None:
+        x_check = np.stack([np.zeros(n), 1e-2 * np.arange(1, n + 1)])
+    if u_check is None:
+        u_check = np.ones((x_check.shape[0], m))
+    try:
+        compiled = make_casadi_linearizer(discrete)
+        pairs = list(zip(numeric(x_check, u_check), compiled(x_check, u_check), strict=True))
+    except Exception:  # noqa: BLE001 - any failure of the symbolic path means: use NumPy
+        return numeric, "numpy"
+    for ours, theirs in pairs:
+        scale = 1.0 + float(np.abs(ours).max()) if np.isfinite(ours).all() else np.inf
+        if not np.isfinite(scale) or not np.allclose(theirs, ours, rtol=1e-9, atol=1e-9 * scale):
+            return numeric, "numpy"
+    return compiled, "casadi"

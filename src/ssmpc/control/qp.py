@@ -102,7 +102,7 @@ def solve_box_qp(
         elif free.size:
             rhs = (H @ v + h)[free]
             np.negative(rhs, out=rhs)
-            sol = _chol_solve(H[np.ix_(free, free)], rhs)
+            sol = _chol_solve(H.take(free, axis=0).take(free, axis=1), rhs)  # faster than np.ix_
             if sol is None:
                 break
             v[free] = sol

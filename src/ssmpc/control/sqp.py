@@ -2,13 +2,16 @@
 
 One iteration at the linearisation point ``(xbar, ubar)`` (``xbar_0 = x0``):
 
-1. the discrete map and its Jacobians along the whole horizon in one batched call;
+1. the discrete map and its Jacobians along the whole horizon in one batched call (by default
+   CasADi's derivatives of the model's symbolic dynamics, evaluated in C, see ``derivatives``);
 2. **condensing**: with ``M`` the block lower-bidiagonal matrix ``I - subdiag(A_1..A_{N-1})``,
-   solving ``M [G | e] = [blockdiag(B) | c]`` (by recursive doubling: ceil(log2 N) batched
-   products) gives the prediction matrix ``G`` (state deviations per input deviation) and the
-   predicted tracking error ``e`` (it includes the shooting gaps); weighted by ``W^{1/2}`` (``Q``
-   per stage, ``Qf`` at the end), one symmetric product gives the Gauss-Newton Hessian ``G'WG``
-   and gradient ``G'We``;
+   solving ``M [G | e] = [blockdiag(B) | c]`` (by recursive doubling: ceil(log2 N) rounds of two
+   batched products, one on the band of ``G`` that round fills, one scanning the stages'
+   homogeneous affine maps for the transition products and ``e``) gives the prediction matrix
+   ``G`` (state deviations per input deviation) and the predicted tracking error ``e`` (it
+   includes the shooting gaps); weighted by ``W^{1/2}`` (``Q`` per stage, ``Qf`` at the end),
+   symmetric products over chunks of stages (``G`` is block lower triangular) give the
+   Gauss-Newton Hessian ``G'WG`` and gradient ``G'We``;
 3. the box-constrained QP in the ``N m`` input deviations (:func:`~ssmpc.control.qp.solve_box_qp`,
    warm-started with the previous active set; rate limits go to :func:`~ssmpc.control.qp.solve_qp`);
 4. the step: full in RTI mode; in converged mode backtracking on the l1 merit function
@@ -30,14 +33,14 @@ import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from scipy.linalg.blas import dtrsv
 
-from ssmpc.control.linearization import make_casadi_linearizer, make_linearizer
+from ssmpc.control.linearization import choose_linearizer
 from ssmpc.control.problem import MPCProblem
 from ssmpc.control.qp import QPStatus, solve_box_qp, solve_qp
 
 __all__ = ["SQPSolver", "SQPResult", "SolveStatus", "MODES", "DERIVATIVES"]
 
 MODES = ("rti", "converged")
-DERIVATIVES = ("numpy", "casadi")
+DERIVATIVES = ("auto", "numpy", "casadi")
 
 
 class SolveStatus(enum.StrEnum):
@@ -127,10 +130,13 @@ class SQPSolver:
     tol : converged mode stops when the input step (inf-norm, N) and the gaps are below ``tol``.
     rti_iterations : iterations per call in RTI mode (1 = the classic RTI).
     qp_max_iterations : PDAS iterations before the safe fallback.
-    derivatives : ``"numpy"`` (the model's batched ``rhs``/``rhs_jacobians``, the default) or
-        ``"casadi"`` (optional accelerator: the discrete map and its Jacobians compiled by CasADi
-        from ``rhs_symbolic``/``transition_symbolic``; pays off for models whose NumPy
-        evaluation is slow, e.g. ~3x on the fitted SSM; needs casadi).
+    derivatives : how the discrete map and its Jacobians are evaluated: ``"numpy"`` (the model's
+        batched ``rhs``/``rhs_jacobians``), ``"casadi"`` (CasADi's algorithmic differentiation of
+        ``rhs_symbolic``/``transition_symbolic``, evaluated in C; ~15x faster on the fitted SSM;
+        needs casadi) or ``"auto"`` (the default: CasADi when casadi is importable, the model
+        implements the symbolic method consistently with its numeric ones and both agree at the
+        rest point, else NumPy; see :func:`~ssmpc.control.linearization.choose_linearizer`).
+        The choice made is ``derivatives_``.
     """
 
     def __init__(
@@ -141,7 +147,7 @@ class SQPSolver:
         tol: float = 1e-10,
         rti_iterations: int = 1,
         qp_max_iterations: int = 30,
-        derivatives: Literal["numpy", "casadi"] = "numpy",
+        derivatives: Literal["auto", "numpy", "casadi"] = "auto",
     ) -> None:
         if not isinstance(problem, MPCProblem):
             raise TypeError(f"`problem` must be an MPCProblem; received {type(problem).__name__}")
@@ -173,36 +179,87 @@ class SQPSolver:
         N, n, m = p.horizon, p.n_state, p.n_input
         self._N, self._n, self._m = N, n, m
         Nn, Nm = N * n, N * m
-        self._lin = (
-            make_casadi_linearizer(p.discrete)
-            if self.derivatives == "casadi"
-            else make_linearizer(p.discrete)
-        )
+        x_check = np.stack([p.x_rest, p.x_rest + 1e-2 * np.arange(1, n + 1)])
+        u_check = np.stack([p.u_rest, 0.5 * (p.u_min + p.u_max)])
+        self._lin, self.derivatives_ = choose_linearizer(p.discrete, self.derivatives, x_check, u_check)
         # M' (C order; its transpose is M in Fortran order for BLAS), used for the multipliers of
         # the dynamics in converged mode: unit upper block-bidiagonal, block (i-1, i) = -A_i'
         self._MT = np.zeros((Nn, Nn))
         self._MT[np.diag_indices(Nn)] = 1.0
         self._MT_sub = _block_view(self._MT, n, (N - 1, n, n), (n * Nn + n, 1, Nn)) if N > 1 else None
-        # right-hand side / solution [blockdiag(B) | c] as block rows (N, n, Nm + 1)
-        self._Y = np.zeros((N, n, Nm + 1))
-        self._Y_B = _block_view(self._Y, 0, (N, n, m), (n * (Nm + 1) + m, Nm + 1, 1))
-        self._P = np.empty((N, n, n))
-        self._P2 = np.empty((N, n, n))
-        # doubling offsets 1, 2, 4, ... < N for the block recurrence Y_i += A_i Y_{i-1}
+        # G = M^{-1} blockdiag(B) as block rows (N, n, N m), row i nonzero in blocks 0..i only,
+        # behind `pad` zero blocks on the left that make every doubling round one uniform banded
+        # product; the stage maps e -> A_i e + c_i as homogeneous (n + 1)-matrices, scanned by the
+        # same doubling, give the transition products P and the predicted error e (see _condense)
         self._offsets = [1 << k for k in range(max(N - 1, 1).bit_length()) if (1 << k) < N]
+        pad = max(self._offsets[-1] - 1, 0) if self._offsets else 0
+        width = (pad + N) * m
+        self._Yb = np.zeros((N, n, width))
+        self._Yb_diag = _block_view(self._Yb, pad * m, (N, n, m), (n * width + m, width, 1))
+        self._G = self._Yb[:, :, pad * m :]  # (N, n, N m)
+        self._G_rows = self._Yb.reshape(N * n, width)[:, pad * m :]  # (N n, N m)
+        # doubling round s: rows i >= s, G_i[blocks i-2s+1..i-s] = P_i G_{i-s}[same blocks] (the
+        # blocks G_{i-s} holds so far); the source and target bands never overlap
+        self._bands = []
+        for s_ in self._offsets:
+            base = (pad + 1 - s_) * m  # column of block 1 - s in the padded row
+            strides = (n * width + m, width, 1)
+            source = _block_view(self._Yb, base, (N - s_, n, s_ * m), strides)
+            target = _block_view(self._Yb, s_ * n * width + base, (N - s_, n, s_ * m), strides)
+            self._bands.append((s_, source, target))
+        self._T = np.zeros((N, n + 1, n + 1))
+        self._T[:, n, n] = 1.0
+        self._T_A, self._T_c, self._T_last = self._T[:, :n, :n], self._T[:, :n, n], self._T[:, n, :]
+        self._unit_row = self._T[0, n, :].copy()
 
-        # weights: W_i = Wh_i' Wh_i (Q for i < N, Qf for i = N)
+        # weights: W_i = Wh_i' Wh_i (Q for i < N, Qf for i = N), Wh_i (r, n) without the null space
+        # of the weights (untracked states, e.g. input-lag states, add no rows to the Hessian product)
         def sqrt_psd(W: np.ndarray) -> np.ndarray:
             vals, vecs = np.linalg.eigh(W)
-            return np.sqrt(np.clip(vals, 0.0, None))[:, None] * vecs.T
+            keep = vals > 1e-14 * max(float(vals.max(initial=0.0)), 1e-300)
+            return np.sqrt(vals[keep])[:, None] * vecs.T[keep]
 
-        Wh = np.empty((N, n, n))
-        Wh[:] = sqrt_psd(p.Q)
-        Wh[-1] = sqrt_psd(p.Qf)
+        roots = sqrt_psd(p.Q), sqrt_psd(p.Qf)
+        r = max(1, max(root.shape[0] for root in roots))
+        Wh = np.zeros((N, r, n))
+        Wh[:-1, : roots[0].shape[0]] = roots[0]
+        Wh[-1, : roots[1].shape[0]] = roots[1]
         self._Wh = Wh
         self._WhT = np.ascontiguousarray(Wh.transpose(0, 2, 1))
-        self._Z = np.empty((N, n, Nm + 1))
+        self._W = self._WhT @ Wh
+        # diagonal weights (the usual case) select and scale rows instead of a batched product
+        diagonal = all(np.count_nonzero(W - np.diag(np.diag(W))) == 0 for W in (p.Q, p.Qf))
+        self._wdiag = None
+        self._zsel: slice | np.ndarray = slice(None)
+        if diagonal:
+            wd = np.empty((N, n))
+            wd[:] = np.sqrt(np.clip(np.diag(p.Q), 0.0, None))
+            wd[-1] = np.sqrt(np.clip(np.diag(p.Qf), 0.0, None))
+            weighted = np.flatnonzero(np.any(wd > 0.0, axis=0))
+            if weighted.size == 0:
+                weighted = np.arange(1)
+            if weighted.size < n:
+                contiguous = bool(np.all(np.diff(weighted) == 1))
+                self._zsel = slice(int(weighted[0]), int(weighted[-1]) + 1) if contiguous else weighted
+            wd = wd[:, weighted]
+            self._wdiag = wd
+            r = wd.shape[1]
+            unit = np.all(wd == 1.0, axis=1)
+            self._scaled_from = N if unit.all() else int(np.argmin(unit))  # leading unit stages
+        else:
+            self._Zg = np.zeros((N, n, Nm + 1))
+        # Z = W^{1/2} [e | G] as block rows (N, r, 1 + N m); the Gauss-Newton Hessian is Z'Z. G is
+        # block lower triangular: the rows of stages < b only reach the inputs of stages < b, so the
+        # stages are cut into chunks of about 10 and each chunk's product covers its leading block
+        # only (for many chunks about a third of the dense product's work)
+        self._Z = np.zeros((N, r, Nm + 1))
         self._Haug = np.empty((Nm + 1, Nm + 1))
+        bounds = np.linspace(0, N, max(1, round(N / 10)) + 1).round().astype(int)
+        self._chunks = [
+            (int(lo) * r, int(hi) * r, int(hi) * m + 1, np.empty((int(hi) * m + 1, int(hi) * m + 1)))
+            for lo, hi in zip(bounds[:-2], bounds[1:-1], strict=True)
+        ]
+        self._last_rows = int(bounds[-2]) * r
         # input weights: R around u_rest, R_rate on differences (with / without the previous input)
         D = np.eye(Nm) - np.eye(Nm, k=-m)  # rows: u_k - u_{k-1}, first row u_0 (- u_prev)
         S = np.kron(np.eye(N), p.R_rate)
@@ -222,44 +279,65 @@ class SQPSolver:
     # ----------------------------------------------------------------- pieces
     def _condense(
         self, xbar: np.ndarray, ubar: np.ndarray, x_ref: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Linearise at (xbar, ubar); returns (A, [G | e] as (N n, N m + 1), gaps).
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Linearise at (xbar, ubar) and condense into the buffers; returns (A, gaps).
 
-        Solves ``M Y = [blockdiag(B) | c]`` (``Y_i = X_i + A_i Y_{i-1}``) by recursive doubling:
-        ceil(log2 N) rounds of batched products instead of a triangular solve or a loop over N.
+        Solves ``M [G | e] = [blockdiag(B) | c]`` (``Y_i = X_i + A_i Y_{i-1}``) by recursive
+        doubling, ceil(log2 N) rounds of two batched products. Before the round with offset
+        ``s``, row ``i`` of ``G`` holds its blocks ``i-s+1..i`` and ``T_i`` the homogeneous map
+        of stages ``i-s+1..i`` (``[[P_i, t_i], [0, 1]]``, ``P_i = A_i ... A_{i-s+1}``); the round
+        writes blocks ``i-2s+1..i-s`` as ``P_i G_{i-s}`` (assignment, so nothing is zeroed between
+        calls) and scans ``T_i <- T_i T_{i-s}``. At the end ``t_i = e_i``.
         """
-        N, n = self._N, self._n
+        N = self._N
         F, A, B = self._lin(xbar[:-1], ubar)
-        Y = self._Y
-        Y[...] = 0.0
-        self._Y_B[...] = B
-        c = Y[:, :, -1]
+        self._Yb_diag[...] = B
+        T, c = self._T, self._T_c
+        self._T_A[...] = A
+        self._T_last[...] = self._unit_row  # 0 * nan = nan: a non-finite call must not persist
         np.subtract(F, x_ref[1:], out=c)
         if N > 1:
             delta = xbar[1:-1] - x_ref[1:-1]
             c[1:] -= (A[1:] @ delta[:, :, None])[:, :, 0]
-            # P_i holds the product of the last s transition matrices ending at stage i; only the
-            # entries i >= s are ever read, so two buffers take turns without copies
-            P, Pn = A, self._P
-            for s in self._offsets:
-                Y[s:] += P[s:] @ Y[:-s]
-                if 2 * s < N:
-                    np.matmul(P[2 * s :], P[s:-s], out=Pn[2 * s :])
-                    P, Pn = Pn, (self._P2 if Pn is self._P else self._P)
-        return A, Y.reshape(N * n, -1), F - xbar[1:]
+            n = self._n
+            for s, source, target in self._bands:
+                np.matmul(T[s:, :n, :n], source, out=target)
+                np.matmul(T[s:], T[:-s], out=T[s:])  # in place: numpy buffers the overlap
+        return A, F - xbar[1:]
 
-    def _qp_data(
-        self, sol: np.ndarray, ubar: np.ndarray, u_prev: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        N, n, m = self._N, self._n, self._m
+    def _predict(self, du: np.ndarray) -> np.ndarray:
+        """Predicted states minus the reference, G du + e, (N, n) for input steps du (N, m)."""
+        pred = (self._G_rows @ du.reshape(-1)).reshape(self._N, self._n)
+        pred += self._T_c
+        return pred
+
+    def _qp_data(self, ubar: np.ndarray, u_prev: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        N, m = self._N, self._m
         Nm = N * m
-        np.matmul(self._Wh, self._Y, out=self._Z)
-        Zr = self._Z.reshape(N * n, Nm + 1)
-        np.matmul(Zr.T, Zr, out=self._Haug)
+        Z = self._Z
+        if self._wdiag is not None:
+            sel = self._zsel
+            Z[:, :, 0] = self._T_c[:, sel]
+            Z[:, :, 1:] = self._G[:, sel]
+            first = self._scaled_from  # stages before it have unit weights (e.g. Q = I, Qf = 5 I)
+            if first < N:
+                Z[first:] *= self._wdiag[first:, :, None]
+        else:
+            Zg = self._Zg
+            Zg[:, :, 0] = self._T_c
+            Zg[:, :, 1:] = self._G
+            np.matmul(self._Wh, Zg, out=Z)
+        Zr = Z.reshape(-1, Nm + 1)
+        last = Zr[self._last_rows :]
+        np.matmul(last.T, last, out=self._Haug)  # symmetric products: BLAS syrk
+        for lo, hi, cols, buffer in self._chunks:
+            chunk = Zr[lo:hi, :cols]
+            np.matmul(chunk.T, chunk, out=buffer)
+            self._Haug[:cols, :cols] += buffer
         Rw = self._R_no_prev if u_prev is None else self._R_with_prev
-        H = np.add(self._Haug[:Nm, :Nm], Rw, out=self._H)
+        H = np.add(self._Haug[1:, 1:], Rw, out=self._H)
         ub_flat = ubar.reshape(-1)
-        h = self._Haug[:Nm, Nm] + Rw @ ub_flat - self._c_rest
+        h = self._Haug[1:, 0] + Rw @ ub_flat - self._c_rest
         if u_prev is not None:
             h[:m] -= self.problem.R_rate @ u_prev
         return H, h
@@ -363,8 +441,8 @@ class SQPSolver:
         mu = 0.0
         it = 0
         for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
-            A, sol, gaps = self._condense(xbar, ubar, x_ref)
-            H, h = self._qp_data(sol, ubar, u_prev)
+            A, gaps = self._condense(xbar, ubar, x_ref)
+            H, h = self._qp_data(ubar, u_prev)
             du, qp_status, qp_it, active, active_rows = self._solve_qp(
                 H, h, ubar, u_prev, active, active_rows
             )
@@ -372,21 +450,18 @@ class SQPSolver:
             if qp_status is not QPStatus.SOLVED and qp_status is not QPStatus.FALLBACK:
                 status = SolveStatus.QP_FAILED
                 break
-            pred = sol[:, :-1] @ du
-            pred += sol[:, -1]
-            x_new = pred.reshape(N, n)
-            x_new += x_ref[1:]
             du = du.reshape(N, m)
+            pred = self._predict(du)
             if not converged_mode:
-                xbar[1:] = x_new
+                np.add(pred, x_ref[1:], out=xbar[1:])
                 ubar += du
                 continue
+            x_new = pred + x_ref[1:]
             step_norm = float(np.abs(du).max())
             gap_norm = float(np.abs(gaps).max())
             dx = x_new - xbar[1:]
             # l1 merit: mu above the multipliers of the dynamics (M' lam = W (predicted error))
-            Zr = self._Z.reshape(N * n, N * m + 1)
-            werr = np.matmul(self._WhT, (Zr[:, :-1] @ du.reshape(-1) + Zr[:, -1]).reshape(N, n, 1))
+            werr = np.matmul(self._W, pred[:, :, None])
             if N > 1:
                 np.negative(A[1:], out=self._MT_sub)
             lam = dtrsv(self._MT.T, werr.reshape(-1), lower=1, trans=1, diag=1)
@@ -429,7 +504,7 @@ class SQPSolver:
         if not np.isfinite(u_out.sum()):
             u_out = np.tile(p.u_rest, (N, 1))
             status = SolveStatus.NONFINITE
-        elif not np.array_equal(u_out, ubar):
+        elif (u_out != ubar).any():
             clipped = bool(np.abs(u_out - ubar).max() > 1e-9 * self._span.max())
         if active is None:
             active = np.zeros(N * m, np.int8)
