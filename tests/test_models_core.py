@@ -168,3 +168,62 @@ def test_model_file_round_trip_and_tampering(duffing: Duffing, tmp_path: Path) -
 def test_unfitted_models_say_so() -> None:
     with pytest.raises(NotFittedError, match="Duffing is not fitted"):
         save_model("/tmp/never.npz", Duffing())
+
+
+class _DelayProbe:
+    """A stand-in model for select_input_delay: its prediction error is smallest at a dead time of
+    2 samples, unless its lag (a hyper-parameter that can imitate a dead time) is left at the value
+    chosen without delay. Records the configurations it is built with."""
+
+    built: list[dict[str, Any]] = []
+    delay_coupled_parameters: tuple[str, ...] = ("lag",)
+
+    def __init__(self, lag: Any = "cv", order: Any = "cv") -> None:
+        self.lag, self.order = lag, order
+        type(self).built.append({"lag": lag, "order": order})
+
+    def get_config(self) -> dict[str, Any]:
+        return {"lag": self.lag, "order": self.order}
+
+    def fit(self, decays: list, forced: list) -> _DelayProbe:
+        self.lag_ = 0.1 if self.lag == "cv" else self.lag
+        self.order_ = 3 if self.order == "cv" else self.order
+        return self
+
+    def fitted_config(self) -> dict[str, Any]:
+        return {"lag": self.lag_, "order": self.order_}
+
+    def predict(self, trajectory: Trajectory, horizon: float | None = None) -> Trajectory:
+        delay = getattr(self, "input_delay_", 0)
+        # the lag chosen at zero delay (0.1) makes delay 0 look best; re-chosen ("cv"), delay 2 wins
+        error = 0.1 * abs(delay - (0 if self.lag == 0.1 else 2)) + 0.01
+        return trajectory.replace(measurements=trajectory.measurements + error)
+
+
+def _probe_runs() -> list[Trajectory]:
+    t = np.arange(40) * 0.025
+    y = np.column_stack([np.sin(t), np.cos(t), t])
+    return [
+        Trajectory(
+            t, y, inputs=np.ones((40, 1)), measurement_names=("tip_x", "tip_y", "tip_z"), input_names=("u",)
+        )
+        for _ in range(2)
+    ]
+
+
+def test_input_delay_search_reopens_the_hyper_parameters_coupled_to_the_delay() -> None:
+    from ssmpc.models.delay import select_input_delay
+
+    _DelayProbe.built.clear()
+    model, report = select_input_delay(_DelayProbe, [], _probe_runs(), candidates=(0, 1, 2, 3))
+    assert report["input_delay"] == 2 and model.input_delay_ == 2
+    compared = _DelayProbe.built[1:-1]  # between the first search and the final refit
+    assert len(compared) == 8 and all(c == {"lag": "cv", "order": 3} for c in compared)
+
+    class Uncoupled(_DelayProbe):
+        delay_coupled_parameters = ()
+
+    Uncoupled.built = []
+    _, report = select_input_delay(Uncoupled, [], _probe_runs(), candidates=(0, 1, 2, 3))
+    assert report["input_delay"] == 0  # the lag fixed at 0.1 hides the dead time
+    assert all(c == {"lag": 0.1, "order": 3} for c in Uncoupled.built[1:-1])

@@ -60,6 +60,8 @@ def select_input_delay(
     The forced runs are split in two halves (every other run); each candidate is fitted on one
     half and scored on the other (open loop, restarted every ``horizon`` s), and the reverse.
     Returns the model refitted on everything with the best delay and a report of the scores.
+    Hyper-parameters the model class lists in ``delay_coupled_parameters`` are searched anew for
+    every candidate delay; the others are fixed at their values chosen on all data.
     """
     from ssmpc.models.prediction import prediction_errors
 
@@ -70,13 +72,18 @@ def select_input_delay(
     # Hyper-parameter searches are done once (on all data, no delay) and held fixed while the
     # delays are compared; the final model is searched again at the chosen delay.
     first = make_model().fit(list(decays), forced)
-    fixed = type(first)(**first.fitted_config())
+    config = first.fitted_config()
+    # ... except those that can stand in for a dead time (an SSM's input lag): chosen again per
+    # delay, or the lag chosen at zero delay absorbs the dead time and the delay is never picked
+    requested = first.get_config()
+    for name in getattr(type(first), "delay_coupled_parameters", ()):
+        config[name] = requested[name]
     scores: dict[int, float] = {}
     for steps in candidates:
         errors = []
         for train, test in folds:
             try:
-                model = fit_with_input_delay(type(fixed)(**fixed.get_config()), decays, train, int(steps))
+                model = fit_with_input_delay(type(first)(**config), decays, train, int(steps))
                 predicted = [model.predict(t, horizon=horizon) for t in test]
                 errors.append(prediction_errors(test, predicted)["mean_error_mm"])
             except (ValueError, np.linalg.LinAlgError, FloatingPointError):

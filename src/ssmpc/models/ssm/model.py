@@ -223,6 +223,9 @@ class SSMModel(SurrogateModel):
 
     kind: ClassVar[str] = "ssm"
     time_domain: ClassVar[str] = "continuous"
+    #: an input lag can imitate a dead time: chosen again for every dead time compared
+    #: (:func:`ssmpc.models.delay.select_input_delay`)
+    delay_coupled_parameters: ClassVar[tuple[str, ...]] = ("input_lag",)
 
     def __init__(
         self,
