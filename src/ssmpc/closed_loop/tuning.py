@@ -32,10 +32,10 @@ __all__ = [
 
 #: The grid every controller is tuned over. A key ``"a+b"`` varies fields ``a`` and ``b`` together
 #: (its values are pairs): the estimator is either the plain encoder or the EKF with the
-#: offset-free disturbance estimate. The input weight spans three decades: the best value differs
-#: between models (measured on diamond_70A: SSM 0.001-0.003, LK and CC 0.01-0.3; too small leaves
-#: the co-contraction of a cable pair free and amplifies noise). The horizon is fixed at 20 steps
-#: (0.5 s; horizons 10 and 20 scored within 1 % of each other for every model).
+#: offset-free disturbance estimate. The input weight spans three decades because the best value
+#: differs between models and designs (the shipped designs' tunings picked values from 0.001, CC on
+#: two designs, to 1.0; below 0.001 a cable pair's co-contraction is left free and noise amplified).
+#: The horizon is fixed at 20 steps (0.5 s; horizons 10 and 20 scored within 1 % of each other).
 DEFAULT_GRID: Mapping[str, Sequence[Any]] = {
     "horizon": (20,),
     "r_weight": (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0),
