@@ -109,19 +109,25 @@ def test_known_creep_is_recovered(synthetic: tuple[list[Trajectory], list[Trajec
     assert float((decode @ slow)[0]) == pytest.approx(CREEP_GAIN, rel=0.03)
 
 
-@pytest.mark.parametrize(("creep_gain", "chosen"), [(0.0, []), (CREEP_GAIN, [0.5, 3.0, 20.0, 100.0])])
+@pytest.mark.parametrize(("creep_gain", "chosen"), [(0.0, []), (CREEP_GAIN, [2.0, 10.0])])
 def test_parsimony_keeps_the_plain_model_without_creep(
     synthetic: tuple[list[Trajectory], list[Trajectory]], creep_gain: float, chosen: list[float]
 ) -> None:
-    """The same oscillator with and without creep, one forced run, the default candidates: the
-    bank of creep filters is added only when it lowers the run's cost by more than the parsimony
-    margin (a factor 1.6; without creep it lowers it by ~1.45, fitting noise and tiny errors)."""
+    """The same oscillator with and without creep, one forced run, candidates none or a bank that
+    holds the true 10 s: the bank is added only when it lowers the run's cost by more than the
+    parsimony margin (a factor 1.6; without creep it lowers it less, fitting noise and tiny errors)."""
     decays, forced = synthetic
     rng = np.random.default_rng(1)
     u = forced[0].inputs[:, 0]
     run = [_trajectory(_oscillator_with_creep(0.0, u, creep_gain=creep_gain), u, rng)]
     model = SSMModel(
-        n_state=2, order=1, alpha=1e-8, input_lag=0.0, input_features="linear", equilibrium="zero"
+        n_state=2,
+        order=1,
+        alpha=1e-8,
+        input_lag=0.0,
+        input_features="linear",
+        equilibrium="zero",
+        creep_grid=((), (2.0, 10.0)),
     ).fit(decays, run)
     np.testing.assert_array_equal(model.creep_time_constants_, chosen)
     assert model.n_state_ == 2 + len(chosen)
@@ -129,12 +135,12 @@ def test_parsimony_keeps_the_plain_model_without_creep(
     assert (bank > none / 1.6) if not chosen else (bank < 0.05 * none)
 
 
-@pytest.mark.parametrize(("creep_gain", "chosen"), [(0.0, []), (CREEP_GAIN, [0.5, 3.0, 20.0, 100.0])])
+@pytest.mark.parametrize(("creep_gain", "chosen"), [(0.0, []), (CREEP_GAIN, [2.0, 10.0])])
 def test_creep_is_chosen_on_held_out_runs_when_there_are_several(
     synthetic: tuple[list[Trajectory], list[Trajectory]], creep_gain: float, chosen: list[float]
 ) -> None:
     """With two or more forced runs the creep set is chosen by two-fold CV over the runs: the
-    default bank is kept only when it predicts the other runs better."""
+    bank is kept only when it predicts the other runs better."""
     decays, forced = synthetic
     rng = np.random.default_rng(2)
     u = forced[0].inputs[:, 0]
@@ -143,7 +149,13 @@ def test_creep_is_chosen_on_held_out_runs_when_there_are_several(
         for part in (u[: len(u) // 2], -u[len(u) // 2 :])
     ]
     model = SSMModel(
-        n_state=2, order=1, alpha=1e-8, input_lag=0.0, input_features="linear", equilibrium="zero"
+        n_state=2,
+        order=1,
+        alpha=1e-8,
+        input_lag=0.0,
+        input_features="linear",
+        equilibrium="zero",
+        creep_grid=((), (2.0, 10.0)),
     ).fit(decays, runs)
     np.testing.assert_array_equal(model.creep_time_constants_, chosen)
     none, bank = model.cv_["creep_costs"]

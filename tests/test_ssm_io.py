@@ -24,9 +24,10 @@ def data() -> tuple[list[Trajectory], list[Trajectory]]:
 @pytest.fixture(scope="module")
 def model(data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
     decays, forced = data
-    # with the defaults chosen by CV: 4 chart coordinates + 2 lag states + 16 creep states
-    # (4 time constants x [v, |v|] of the 2 inputs)
-    return SSMModel(n_state=4, order="cv", alpha=1e-6, order_grid=(1, 2)).fit(decays, forced[:1])
+    # 4 chart coordinates + 2 lag states + 8 creep states (2 time constants x [v, |v|] of 2 inputs)
+    return SSMModel(
+        n_state=4, order="cv", alpha=1e-6, order_grid=(1, 2), creep_time_constants=(0.5, 3.0)
+    ).fit(decays, forced[:1])
 
 
 def test_round_trip_is_exact(
@@ -36,11 +37,11 @@ def test_round_trip_is_exact(
     loaded = load_model(path)
     assert isinstance(loaded, SSMModel) and loaded.get_config() == model.get_config()
     assert loaded.summary() == json.loads(json.dumps(model.summary()))
-    assert model.n_state_ == 22 and model.input_lag_ > 0 and model.n_creep_ == 16
+    assert model.n_state_ == 14 and model.input_lag_ > 0 and model.n_creep_ == 8
     np.testing.assert_array_equal(loaded.creep_time_constants_, model.creep_time_constants_)
     assert loaded.input_features_ == model.input_features_ == "abs"
     rng = np.random.default_rng(0)
-    x = rng.normal(size=(6, 22)) * np.concatenate([model.state_scale_, np.full(18, 0.5)])
+    x = rng.normal(size=(6, 14)) * np.concatenate([model.state_scale_, np.full(10, 0.5)])
     u = rng.uniform(-500, 500, size=(6, 2))
     np.testing.assert_array_equal(loaded.rhs(x, u), model.rhs(x, u))
     for a, b in zip(loaded.rhs_jacobians(x, u), model.rhs_jacobians(x, u), strict=True):
@@ -64,8 +65,8 @@ def test_file_has_no_pickle_and_a_documented_manifest(model: SSMModel, tmp_path:
         assert all(archive[name].dtype != object for name in archive.files)
     assert manifest["kind"] == "ssm" and manifest["schema_version"] == 1
     assert set(manifest["arrays"]) == set(SSMModel._ARRAYS)
-    assert manifest["values"]["n_chart_"] == 4 and manifest["values"]["n_state_"] == 22
-    assert manifest["values"]["creep_time_constants_"] == [0.5, 3.0, 20.0, 100.0]
+    assert manifest["values"]["n_chart_"] == 4 and manifest["values"]["n_state_"] == 14
+    assert manifest["values"]["creep_time_constants_"] == [0.5, 3.0]
 
 
 def _rewrite(path: Path, out: Path, edit) -> Path:

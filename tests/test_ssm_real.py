@@ -3,19 +3,23 @@
 Fit on 8 of the 10 decays and one forced run; predict the other forced run open loop over its
 whole 120 s and the two held-out decays. Figures measured on the development machine (default
 hyper-parameters: n from the singular values = 4, input lag chosen 0.1 s, input features chosen
-``"abs"`` (the commands are signed), creep time constants chosen (0.5, 3, 20, 100) s: 22 states):
+``"abs"`` (the commands are signed), creep time constants chosen (0.5, 3) s: 14 states):
 
-* run1 held out: mean error 0.800 mm, NMTE 5.6 % (restarting every 1 s: 0.89 mm);
-  run0 held out (slow test): 0.578 mm, NMTE 5.2 %;
+* run1 held out: mean error 1.035 mm, NMTE 7.3 % (restarting every 1 s: 1.048 mm);
+  run0 held out (slow test): 0.790 mm, NMTE 7.1 %;
 * decays 08, 09 held out: mean error 0.76 mm, NMTE 10.3 % (the creep states stay at rest);
 * a plain linear ARX model with one delay (y[k+1] from y[k], y[k-1], u[k]) on the same split:
-  1.139 mm (run1) and 0.949 mm (run0): the default SSM model is 30 % and 39 % below it;
+  1.139 mm (run1) and 0.949 mm (run0): the default SSM model is 9 % and 17 % below it;
 * the same ARX model with the creep features as extra inputs (first-order low-pass filters of u
-  and |u| with the same time constants): 0.926 mm (run1) and 0.776 mm (run0), so the SSM model
-  is 14 % and 26 % below that too (slow test);
-* without creep states (before them): default 1.195 mm / 1.144 mm, ``input_features="abs"``
-  1.106 mm / 0.883 mm; creep with linear features: 1.161 mm / 0.837 mm; the paper's plain
-  structure (no lag, derivative fit of C_r): 2.03 mm (run1).
+  and |u| with the same time constants): 0.957 mm (run1) and 0.807 mm (run0): better than the
+  SSM model on run1, level on run0 (slow test). So on these data the SSM's gain over ARX comes
+  from the input features, not from the SSM structure;
+* slower creep filters (20 and 100 s) predicted the held-out runs better (0.80 / 0.58 mm) but are
+  not identifiable from 120 s zero-mean runs: a 300-unit step then moved the tip by hundreds of
+  mm after 2 minutes and an MPC on that model diverged; the default grid stops at 3 s and a test
+  below checks the step response;
+* without creep states: default 1.195 mm / 1.144 mm, ``input_features="abs"`` 1.106 mm / 0.883 mm;
+  the paper's plain structure (no lag, derivative fit of C_r): 2.03 mm (run1).
 
 The tolerances below are regression bounds ~10-15 % above the measured figures.
 """
@@ -89,12 +93,12 @@ def model(data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
 def test_model_structure_on_real_data(model: SSMModel) -> None:
     assert model.n_chart_ == 4  # two bending directions, position and velocity
     assert model.input_lag_ == pytest.approx(0.1)
-    # signed commands: [v, |v|] features; slow creep/relaxation: the bank of four filters
+    # signed commands: [v, |v|] features; slow creep/relaxation: the bank of two filters
     assert model.input_features_ == "abs"
-    np.testing.assert_array_equal(model.creep_time_constants_, [0.5, 3.0, 20.0, 100.0])
-    assert model.n_state_ == 4 + 2 + 16
+    np.testing.assert_array_equal(model.creep_time_constants_, [0.5, 3.0])
+    assert model.n_state_ == 4 + 2 + 8
     none, bank = model.cv_["creep_costs"]
-    assert bank < 0.6 * none  # measured 0.122 vs 0.248
+    assert bank < none / 1.6  # chosen by the single-run rule; measured 0.151 vs 0.248 (1.64 x)
     eigenvalues = model.linear_eigenvalues()
     frequencies = np.abs(eigenvalues.imag) / (2 * np.pi)
     damping = -eigenvalues.real / np.abs(eigenvalues)
@@ -109,20 +113,32 @@ def test_held_out_forced_run_open_loop(
     run1 = data[1][1]
     whole = prediction_errors([run1], [model.predict(run1)], skip=model.n_history_)
     assert whole["n_samples"] > 4700
-    assert whole["mean_error_mm"] < 0.90  # measured 0.800 mm
-    assert whole["nmte_percent"] < 6.3  # measured 5.63 %
+    assert whole["mean_error_mm"] < 1.15  # measured 1.035 mm
+    assert whole["nmte_percent"] < 8.2  # measured 7.28 %
     restarted = prediction_errors([run1], [model.predict(run1, horizon=1.0)], skip=model.n_history_)
-    assert restarted["mean_error_mm"] < 1.0  # measured 0.887 mm
+    assert restarted["mean_error_mm"] < 1.15  # measured 1.048 mm
 
 
-def test_default_model_clearly_beats_the_arx_baseline(
+def test_the_creep_states_keep_a_plausible_static_gain(model: SSMModel) -> None:
+    """A held input step: the tip settles near its fast response (creep adds a relaxation, not a
+    drift); the 20/100 s filters failed this by two orders of magnitude."""
+    dt = model.dt_
+    for j in range(2):
+        u = np.zeros((int(120.0 / dt), 2))
+        u[:, j] = 300.0
+        y = model.decode(model.simulate(np.zeros(model.n_state_), u, dt))[:, 1:]
+        fast, late = np.linalg.norm(y[int(3.0 / dt)]), np.linalg.norm(y[-1])
+        assert 1.0 < fast < 5.0 and 0.5 * fast < late < 2.0 * fast  # measured 2.3 -> 2.0 mm
+
+
+def test_default_model_beats_the_arx_baseline(
     model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
     forced = data[1]
     error = prediction_errors([forced[1]], [model.predict(forced[1])], skip=model.n_history_)["mean_error_mm"]
     arx = _arx_mean_error(forced[0], forced[1])
     assert arx == pytest.approx(1.139, abs=0.01)
-    assert error < 0.8 * arx  # measured 0.800 mm = 0.70 x ARX
+    assert error < 0.95 * arx  # measured 1.035 mm = 0.91 x ARX
 
 
 def test_held_out_decays(model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]) -> None:
@@ -161,10 +177,10 @@ def test_other_split_and_arx_baseline(data: tuple[list[Trajectory], list[Traject
     model = _fit(data, 1)
     run0 = forced[0]
     errors = prediction_errors([run0], [model.predict(run0)], skip=model.n_history_)
-    assert errors["mean_error_mm"] < 0.66 and errors["nmte_percent"] < 5.9  # measured 0.578 mm, 5.17 %
+    assert errors["mean_error_mm"] < 0.88 and errors["nmte_percent"] < 7.9  # measured 0.790 mm, 7.07 %
     arx = _arx_mean_error(forced[1], forced[0])
     assert arx == pytest.approx(0.949, abs=0.01)
-    assert errors["mean_error_mm"] < 0.7 * arx  # measured 0.61 x ARX
+    assert errors["mean_error_mm"] < 0.9 * arx  # measured 0.83 x ARX
     abs_model = SSMModel(input_features="abs", creep_time_constants=()).fit(decays[:8], forced[1:])
     error = prediction_errors([run0], [abs_model.predict(run0)], skip=abs_model.n_history_)["mean_error_mm"]
     assert error < 0.97  # measured 0.883 mm
@@ -172,17 +188,18 @@ def test_other_split_and_arx_baseline(data: tuple[list[Trajectory], list[Traject
 
 
 @pytest.mark.slow
-def test_default_model_beats_an_arx_model_with_the_same_creep_features(
+def test_an_arx_model_with_the_same_creep_features_is_as_good(
     model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
-    """The honest comparison: ARX with the creep filters of u and |u| as extra inputs."""
+    """The honest comparison: ARX with the creep filters of u and |u| as extra inputs does as well
+    as the SSM model on these slow (< 1.1 Hz) forced runs: better on run1, level on run0."""
     forced = data[1]
     taus = tuple(float(t) for t in model.creep_time_constants_)
     arx_run1 = _arx_mean_error(forced[0], forced[1], creep=taus)
     arx_run0 = _arx_mean_error(forced[1], forced[0], creep=taus)
-    assert arx_run1 == pytest.approx(0.926, abs=0.02) and arx_run0 == pytest.approx(0.776, abs=0.02)
+    assert arx_run1 == pytest.approx(0.957, abs=0.02) and arx_run0 == pytest.approx(0.807, abs=0.02)
     error = prediction_errors([forced[1]], [model.predict(forced[1])], skip=model.n_history_)["mean_error_mm"]
-    assert error < 0.95 * arx_run1
+    assert error > arx_run1  # measured 1.035 against 0.957 mm
     other = _fit(data, 1)
     error = prediction_errors([forced[0]], [other.predict(forced[0])], skip=other.n_history_)["mean_error_mm"]
-    assert error < 0.85 * arx_run0
+    assert abs(error - arx_run0) < 0.05  # measured 0.790 against 0.807 mm

@@ -308,3 +308,31 @@ def test_the_loop_carries_slow_creep_states_beyond_its_input_memory() -> None:
     assert np.max(creep_error[-200:]) < 1e-3 * max(scale, 1.0)
     remembered = creep_model.creep_states(np.asarray(result.log.inputs)[-40:])  # what 1 s would give
     assert np.max(np.abs(remembered - truth[-1, -k:])) > 10 * np.max(creep_error[-1])
+
+
+def test_the_real_data_default_model_is_trackable_on_itself() -> None:
+    """The real robot's default SSM (input lag, |v| features, creep states) drives its own plant
+    onto a reachable 4 s circle: a guard against fits that predict well but control badly (with
+    20/100 s creep filters this loop wandered off by 86 mm)."""
+    from ssmpc.datasets import read_real_npz
+
+    real = Path("/work/shared/data/sorolaser_real")
+    decays, forced = read_real_npz(real / "decays.npz"), read_real_npz(real / "forced.npz")
+    model = SSMModel().fit(decays[:8], forced[:1])
+    assert model.n_creep_ > 0 and model.input_features_ == "abs"
+    dt = model.dt_
+    t = np.arange(int(round(4.0 / dt))) * dt
+    u = 500.0 * np.column_stack([np.sin(2 * np.pi * t / 4.0), np.cos(2 * np.pi * t / 4.0)])
+    x = model.simulate(np.zeros(model.n_state_), u, dt)
+    reference = Trajectory(
+        time=t,
+        measurements=model.decode(x),
+        inputs=u,
+        measurement_names=model.measurement_names_,
+        metadata={"name": "circle_4s", "period_s": 4.0},
+    )
+    plant = ModelPlant(model, dt, np.full(2, -1100.0), np.full(2, 1100.0))
+    settings = TrackingSettings(r_weight=1e-3, horizon=20, cost="tip")
+    result = track(plant, model, reference, settings, duration=16.0)
+    assert result.metrics["mean_error_mm"] < 0.3  # measured 0.171 mm on a circle of ~10 mm
+    assert result.metrics["fallbacks"] == 0 and result.metrics["bound_violations"] == 0

@@ -204,7 +204,11 @@ class SSMModel(SurrogateModel):
         run, by its own cost (the smallest set within 60 % of the best). State layout
         ``[x, a, c_1, ..., c_k]``, each ``c_i`` with one entry per input feature (the lag states
         ``a`` only with an input lag). With ``control_fit="derivative"`` ``"cv"`` means none.
-    creep_grid : candidate sets of time constants for ``creep_time_constants="cv"``.
+    creep_grid : candidate sets of time constants for ``creep_time_constants="cv"``. The default
+        stops at 3 s: forced runs with zero-mean inputs (the real ones last 120 s) do not pin down
+        the steady-state gain of slower filters, and with 20 and 100 s filters the fit on the real
+        data predicted the held-out run better (0.80 against 1.04 mm) while a 300-unit step moved the
+        tip by 800-2600 mm after 120 s, so an MPC on that model diverged (86 mm on its own plant).
     reference_encoder : ``"vz"`` or ``"embedding"``; what :meth:`encode_sequence` uses.
     cv_metric : ``"prediction"`` (held-out open-loop simulation) or ``"derivative"``.
     energy : fraction of squared singular values for ``n_state="svd"``.
@@ -246,7 +250,7 @@ class SSMModel(SurrogateModel):
         decay_trim: float = 0.0,
         input_features: str = "auto",
         creep_time_constants: Sequence[float] | str = "cv",
-        creep_grid: Sequence[Sequence[float]] = ((), (0.5, 3.0, 20.0, 100.0)),
+        creep_grid: Sequence[Sequence[float]] = ((), (0.5, 3.0)),
         reference_encoder: str = "vz",
         cv_metric: str = "prediction",
         energy: float = 0.99,
