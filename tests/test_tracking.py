@@ -268,14 +268,36 @@ def test_grid_keys_joined_by_plus_vary_fields_together() -> None:
         settings_grid({"estimator+disturbance": ("ekf",)})
 
 
-def test_the_loop_carries_slow_creep_states_beyond_its_input_memory() -> None:
-    """A creep model (real data: filters up to 100 s) on its own plant: after 30 s the loop's state
-    estimate holds the plant's creep states, which the remembered 1 s of inputs cannot give."""
+@pytest.fixture(scope="module")
+def real_ssm() -> SSMModel:
+    """The real robot's default SSM (input lag, |v| features, creep states)."""
     from ssmpc.datasets import read_real_npz
 
     real = Path("/work/shared/data/sorolaser_real")
     decays, forced = read_real_npz(real / "decays.npz"), read_real_npz(real / "forced.npz")
-    creep_model = SSMModel().fit(decays[:8], forced[:1])
+    return SSMModel().fit(decays[:8], forced[:1])
+
+
+def model_circle(model: SSMModel, period: float, amplitude: float) -> Trajectory:
+    """A reachable reference: the model's own response to a circle of motor commands."""
+    dt = model.dt_
+    t = np.arange(int(round(period / dt))) * dt
+    phase = 2 * np.pi * t / period
+    u = amplitude * np.column_stack([np.sin(phase), np.cos(phase)])
+    x = model.simulate(np.zeros(model.n_state_), u, dt)
+    return Trajectory(
+        time=t,
+        measurements=model.decode(x),
+        inputs=u,
+        measurement_names=model.measurement_names_,
+        metadata={"name": f"circle_{period:g}s", "period_s": period},
+    )
+
+
+def test_the_loop_carries_slow_creep_states_beyond_its_input_memory(real_ssm: SSMModel) -> None:
+    """A creep model (real data: filters of 0.5 and 3 s) on its own plant: after 30 s the loop's
+    state estimate holds the plant's creep states, which the remembered 1 s of inputs cannot give."""
+    creep_model = real_ssm
     k = creep_model.n_creep_
     assert k > 0
     states: list[np.ndarray] = []
@@ -288,16 +310,7 @@ def test_the_loop_carries_slow_creep_states_beyond_its_input_memory() -> None:
 
     lower, upper = np.full(2, -1100.0), np.full(2, 1100.0)
     dt = creep_model.dt_
-    t = np.arange(int(round(8.0 / dt))) * dt
-    u = 600.0 * np.column_stack([np.sin(2 * np.pi * t / 8.0), np.cos(2 * np.pi * t / 8.0)])
-    x = creep_model.simulate(np.zeros(creep_model.n_state_), u, dt)
-    reference = Trajectory(
-        time=t,
-        measurements=creep_model.decode(x),
-        inputs=u,
-        measurement_names=creep_model.measurement_names_,
-        metadata={"name": "slow_circle", "period_s": 8.0},
-    )
+    reference = model_circle(creep_model, 8.0, 600.0)
     plant = RecordingPlant(creep_model, dt, lower, upper)
     result = track(plant, creep_model, reference, TrackingSettings(r_weight=1e-3, horizon=10), duration=30.0)
     estimate = result.log.channels([f"x{i}" for i in range(creep_model.n_state_)])
@@ -310,28 +323,14 @@ def test_the_loop_carries_slow_creep_states_beyond_its_input_memory() -> None:
     assert np.max(np.abs(remembered - truth[-1, -k:])) > 10 * np.max(creep_error[-1])
 
 
-def test_the_real_data_default_model_is_trackable_on_itself() -> None:
-    """The real robot's default SSM (input lag, |v| features, creep states) drives its own plant
-    onto a reachable 4 s circle: a guard against fits that predict well but control badly (with
-    20/100 s creep filters this loop wandered off by 86 mm)."""
-    from ssmpc.datasets import read_real_npz
-
-    real = Path("/work/shared/data/sorolaser_real")
-    decays, forced = read_real_npz(real / "decays.npz"), read_real_npz(real / "forced.npz")
-    model = SSMModel().fit(decays[:8], forced[:1])
+def test_the_real_data_default_model_is_trackable_on_itself(real_ssm: SSMModel) -> None:
+    """The real robot's default SSM drives its own plant onto a reachable 4 s circle: a guard
+    against fits that predict well but control badly (with 20/100 s creep filters this loop
+    wandered off by 86 mm)."""
+    model = real_ssm
     assert model.n_creep_ > 0 and model.input_features_ == "abs"
-    dt = model.dt_
-    t = np.arange(int(round(4.0 / dt))) * dt
-    u = 500.0 * np.column_stack([np.sin(2 * np.pi * t / 4.0), np.cos(2 * np.pi * t / 4.0)])
-    x = model.simulate(np.zeros(model.n_state_), u, dt)
-    reference = Trajectory(
-        time=t,
-        measurements=model.decode(x),
-        inputs=u,
-        measurement_names=model.measurement_names_,
-        metadata={"name": "circle_4s", "period_s": 4.0},
-    )
-    plant = ModelPlant(model, dt, np.full(2, -1100.0), np.full(2, 1100.0))
+    reference = model_circle(model, 4.0, 500.0)
+    plant = ModelPlant(model, model.dt_, np.full(2, -1100.0), np.full(2, 1100.0))
     settings = TrackingSettings(r_weight=1e-3, horizon=20, cost="tip")
     result = track(plant, model, reference, settings, duration=16.0)
     assert result.metrics["mean_error_mm"] < 0.3  # measured 0.171 mm on a circle of ~10 mm
