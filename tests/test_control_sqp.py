@@ -276,23 +276,21 @@ def test_fitted_ssm_of_the_real_robot_plugs_in() -> None:
     from ssmpc.datasets import read_real_npz
     from ssmpc.models import model_class
 
-    # Linear input features: with the real data's default [v, |v|] features (smoothed |v|) the
-    # converged Gauss-Newton SQP stalls on this problem (cost 10.4 against IPOPT's 3.43 from a cold
-    # start; it stays at IPOPT's optimum when started there): a known gap, see the issue notes.
-    model = model_class("ssm")(input_features="linear").fit(
-        read_real_npz(real / "decays.npz"), read_real_npz(real / "forced.npz")
-    )
-    assert model.n_creep_ > 0  # the creep states are in the problem
+    # the default real-data model: [v, |v|] input features (smoothed |v|) and creep states. Without
+    # the single-shooting safeguard of the line search the converged SQP stalled here (cost 10.4
+    # against IPOPT's 3.43: the l1 merit cut every step short); with it, 47 iterations to tol 1e-6
+    model = model_class("ssm")().fit(read_real_npz(real / "decays.npz"), read_real_npz(real / "forced.npz"))
+    assert model.n_creep_ > 0 and model.input_features_ == "abs"
     with pytest.warns(UserWarning, match="makes the stable ssm model unstable"):
         MPCProblem(model, DT, horizon=10, u_min=-1100, u_max=1100, u_rest=0.0, method="euler")
     problem = MPCProblem(model, DT, horizon=10, u_min=-1100, u_max=1100, u_rest=0.0, R=1e-9, R_rate=1e-8)
     assert problem.stability().discrete_stable
     x_ref = np.tile(model.encode_sequence(np.zeros((1, len(model.measurement_names_))) + 0.5)[0], (11, 1))
     x0 = np.zeros(model.n_state_)
-    ours = SQPSolver(problem, "converged", tol=1e-12).solve(x0, x_ref)
+    ours = SQPSolver(problem, "converged", tol=1e-6).solve(x0, x_ref)
     ref = CasadiReference(problem, "ipopt").solve(x0, x_ref)
-    assert ours.status is SolveStatus.SOLVED
-    assert ours.cost == pytest.approx(ref["cost"], rel=1e-6)
+    assert ours.status is SolveStatus.SOLVED  # Gauss-Newton on a large residual: linear convergence
+    assert ours.cost == pytest.approx(ref["cost"], rel=1e-6)  # measured 1e-14
     assert np.all(np.abs(ours.u) <= 1100)
 
 

@@ -16,7 +16,10 @@ One iteration at the linearisation point ``(xbar, ubar)`` (``xbar_0 = x0``):
    warm-started with the previous active set; rate limits go to :func:`~ssmpc.control.qp.solve_qp`);
 4. the step: full in RTI mode; in converged mode backtracking on the l1 merit function
    ``cost + mu * ||gaps||_1`` (``mu`` above the dynamics multipliers), until the step and the gaps
-   are below ``tol``.
+   are below ``tol``. When the merit cuts a step below full length (the Maratos effect of strongly
+   curved dynamics, e.g. an SSM's smoothed ``|v|`` input features), the same inputs are also tried
+   with their simulated states (single shooting, no gaps) on the plain cost, and the longer
+   decreasing step is taken.
 
 The returned inputs always satisfy the box: the QP's answer is clipped as a last resort (and
 ``clipped`` says so when that changed anything beyond rounding).
@@ -479,6 +482,31 @@ class SQPSolver:
                 x_try[1:] += dx
                 u_try = ubar + du
                 accepted = True
+            while not accepted and alpha >= 1e-10:
+                x_try = xbar.copy()
+                x_try[1:] += alpha * dx
+                u_try = ubar + alpha * du
+                phi, _ = self._merit(x_try, u_try, x_ref, u_prev, mu)
+                if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * max(1.0, abs(phi0)):
+                    accepted = True
+                    break
+                alpha *= 0.5
+                if alpha < 0.5**3:
+                    break
+            if not accepted or alpha < 1.0:
+                # single-shooting safeguard against the l1 merit's short steps (Maratos effect):
+                # the step's inputs with the simulated states (no gaps), on the plain cost
+                base_x = p.rollout(x0, ubar)
+                base = p.cost(base_x, ubar, x_ref, u_prev)
+                beta = 1.0
+                while beta >= 1e-6:
+                    u_ss = np.minimum(np.maximum(ubar + beta * du, p.u_min), p.u_max)
+                    x_ss = p.rollout(x0, u_ss)
+                    c_ss = p.cost(x_ss, u_ss, x_ref, u_prev)
+                    if c_ss < base - 1e-12 * max(1.0, abs(base)) and (not accepted or beta > alpha):
+                        x_try, u_try, accepted, alpha = x_ss, u_ss, True, beta
+                        break
+                    beta *= 0.5
             while not accepted and alpha >= 1e-10:
                 x_try = xbar.copy()
                 x_try[1:] += alpha * dx
