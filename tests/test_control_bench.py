@@ -11,6 +11,7 @@ import pytest
 
 from ssmpc.cli.main import main
 from ssmpc.control.benchmark import BENCH_SOLVERS, run_mpc_benchmark
+from ssmpc.control.linearization import c_compiler
 from ssmpc.control.testing import LinearTestModel
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,7 +28,8 @@ def test_bench_mpc_json_rows(capsys: pytest.CaptureFixture[str]) -> None:
         assert KEYS <= set(row) and (row["model"], row["n_state"], row["n_input"]) == ("synthetic", 3, 4)
         assert 0 < row["median_ms"] <= row["p99_ms"]
         # the synthetic model has symbolic dynamics: the default derivatives are CasADi's
-        assert row["derivatives"] == "casadi"
+        ours = "casadi-jit" if c_compiler() else "casadi"
+        assert row["derivatives"] == (ours if row["solver"].startswith("ssmpc-") else "casadi")
     by = {(r["solver"], r["horizon"]): r["cost"] for r in rows}
     for n in (4, 6):
         # all four solve the same problem on the same states: the plans' costs agree closely
@@ -44,7 +46,7 @@ def test_default_bench_model_is_an_ssm_of_the_testbed(capsys: pytest.CaptureFixt
     assert [r["solver"] for r in rows] == list(BENCH_SOLVERS)
     assert {r["model"] for r in rows} == {"ssm:diamond_70A"}
     assert rows[0]["n_state"] >= 4 and rows[0]["n_input"] == 4
-    assert rows[0]["derivatives"] == "casadi"
+    assert rows[0]["derivatives"] == ("casadi-jit" if c_compiler() else "casadi")
     by = {r["solver"]: r["cost"] for r in rows}
     assert by["ssmpc-converged"] == pytest.approx(by["ipopt"], rel=1e-6)
     assert by["ssmpc-rti"] == pytest.approx(by["ssmpc-converged"], rel=1e-3)

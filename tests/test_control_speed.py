@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from ssmpc.control import MPCController, MPCProblem, SQPSolver
 from ssmpc.control.linearization import (
+    c_compiler,
     casadi_applies,
     choose_linearizer,
     make_casadi_linearizer,
@@ -60,6 +61,10 @@ class WrongSymbols(PolynomialTestModel):
         return 2.0 * super().rhs_symbolic(x, u)
 
 
+#: what ``derivatives="auto"`` picks for a consistent symbolic model on this machine
+AUTO = "casadi-jit" if c_compiler() else "casadi"
+
+
 def problem_of(model, horizon: int = 6, **kwargs) -> MPCProblem:
     n = model.n_state_
     return MPCProblem(model, DT, horizon=horizon, **{"Q": np.eye(n), "Qf": 5 * np.eye(n), **kwargs})
@@ -68,8 +73,8 @@ def problem_of(model, horizon: int = 6, **kwargs) -> MPCProblem:
 # ------------------------------------------------------------------ derivatives
 def test_auto_takes_casadi_for_consistent_symbolic_models(poly: PolynomialTestModel) -> None:
     assert casadi_applies(poly) and casadi_applies(LinearTestModel().fit())
-    assert SQPSolver(problem_of(poly)).derivatives_ == "casadi"
-    assert SQPSolver(problem_of(LinearTestModel().fit())).derivatives_ == "casadi"
+    assert SQPSolver(problem_of(poly)).derivatives_ == AUTO
+    assert SQPSolver(problem_of(LinearTestModel().fit())).derivatives_ == AUTO
     assert SQPSolver(problem_of(poly), derivatives="numpy").derivatives_ == "numpy"
 
 
@@ -93,8 +98,27 @@ def test_an_instance_attribute_override_keeps_numpy(poly: PolynomialTestModel) -
 
 
 def test_unknown_derivatives_are_rejected(poly: PolynomialTestModel) -> None:
-    with pytest.raises(ValueError, match="`derivatives` must be 'auto', 'numpy' or 'casadi'; received 'jit'"):
+    with pytest.raises(
+        ValueError, match="`derivatives` must be 'auto', 'numpy', 'casadi' or 'casadi-jit'; received 'jit'"
+    ):
         choose_linearizer(problem_of(poly).discrete, "jit")
+
+
+@pytest.mark.skipif(c_compiler() is None, reason="CasADi's JIT needs a C compiler (cc or gcc) on the PATH")
+def test_jit_compiled_derivatives_are_the_same_numbers_and_compiled_once(poly: PolynomialTestModel) -> None:
+    from ssmpc.control import linearization
+
+    discrete = problem_of(poly).discrete
+    rng = np.random.default_rng(3)
+    x, u = rng.normal(size=(9, 3)), rng.uniform(0.3, 1.5, size=(9, 4))
+    plain = make_casadi_linearizer(discrete)(x, u)
+    compiled = make_casadi_linearizer(discrete, jit=True)(x, u)
+    for a, b in zip(plain, compiled, strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+    cached = len(linearization._JIT_CACHE)
+    make_casadi_linearizer(discrete, jit=True)  # the same model again: no new compilation
+    assert len(linearization._JIT_CACHE) == cached
+    assert SQPSolver(problem_of(poly), derivatives="casadi-jit").derivatives_ == "casadi-jit"
 
 
 @pytest.mark.parametrize("batch", [(), (1,), (7,), (2, 3)])
@@ -221,7 +245,7 @@ def test_nonfinite_linearisation_does_not_poison_the_next_solve(poly: Polynomial
 def test_rti_plans_are_the_same_with_either_derivatives(poly: PolynomialTestModel) -> None:
     problem = problem_of(poly, horizon=20, R_rate=1e-3)
     fast, plain = MPCController(problem), MPCController(problem, derivatives="numpy")
-    assert fast.solver.derivatives_ == "casadi" and plain.solver.derivatives_ == "numpy"
+    assert fast.solver.derivatives_ == AUTO and plain.solver.derivatives_ == "numpy"
     t = np.arange(80) * DT
     ref = np.stack([2 * np.sin(1.5 * t), 1.5 * np.cos(1.5 * t), 1 + 0.5 * np.sin(3 * t)], axis=1)
     ref = np.vstack([ref, np.repeat(ref[-1:], 21, axis=0)])

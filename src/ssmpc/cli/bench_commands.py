@@ -95,7 +95,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mpc.add_argument("--rate-weight", type=float, help="weight on input steps (default 1e-3)")
     mpc.add_argument(
         "--derivatives",
-        choices=["auto", "numpy", "casadi"],
+        choices=["auto", "numpy", "casadi", "casadi-jit"],
         default="auto",
         help="how our solver evaluates the model's derivatives (default auto: CasADi's when the model "
         "has symbolic dynamics, else NumPy)",

@@ -115,7 +115,36 @@ def make_linearizer(discrete: DiscreteModel) -> Linearizer:
     return rk4
 
 
-def make_casadi_linearizer(discrete: DiscreteModel) -> Linearizer:
+#: compiled (JIT) stage functions of this process, by the serialised symbolic function: every
+#: controller of one model (a tuning grid builds dozens) shares one compilation
+_JIT_CACHE: dict[str, Any] = {}
+
+
+def c_compiler() -> str | None:
+    """The C compiler CasADi's JIT would call (``cc`` or ``gcc`` on the PATH), or None."""
+    import shutil
+
+    return shutil.which("cc") or shutil.which("gcc")
+
+
+def _compiled(stage: Any) -> Any:
+    """``stage`` compiled to machine code by CasADi's JIT (``-O2``, sources in the temp folder)."""
+    import tempfile
+
+    import casadi as ca
+
+    key = stage.serialize()
+    if key not in _JIT_CACHE:
+        options = {
+            "jit": True,
+            "compiler": "shell",
+            "jit_options": {"flags": ["-O2"], "directory": tempfile.gettempdir()},
+        }
+        _JIT_CACHE[key] = ca.Function(stage.name(), stage.sx_in(), stage.call(stage.sx_in()), options)
+    return _JIT_CACHE[key]
+
+
+def make_casadi_linearizer(discrete: DiscreteModel, jit: bool = False) -> Linearizer:
     """The same ``(x, u) -> (F, A, B)`` evaluated by CasADi from the model's symbolic dynamics.
 
     Accelerator (``SQPSolver(..., derivatives="casadi")``, chosen by ``"auto"`` when it applies):
@@ -125,7 +154,9 @@ def make_casadi_linearizer(discrete: DiscreteModel) -> Linearizer:
     call evaluates every stage in C. The call goes through CasADi's ``Function.buffer`` on
     preallocated NumPy arrays (no argument conversion: ~1.5 us per stage of the 8-state SSM
     plus ~5 us per call, against ~60 us for a plain call and ~70 us to convert its result).
-    Needs casadi (imported here) and a model with the symbolic method.
+    Needs casadi (imported here) and a model with the symbolic method. ``jit=True`` compiles the
+    stage function with the system's C compiler first (once per model and process, ~0.2 s;
+    evaluation ~3 us for 20 stages of the 8-state SSM instead of ~24 us).
     """
     import casadi as ca
 
@@ -141,6 +172,8 @@ def make_casadi_linearizer(discrete: DiscreteModel) -> Linearizer:
     # are the row-major (n, 1 + n + m) block, so a batch of stages is a C-order (batch, n, width) array
     block = ca.densify(ca.horzcat(xn, ca.jacobian(xn, xs), ca.jacobian(xn, us)).T)
     stage = ca.Function("stage", [xs, us], [block])
+    if jit:
+        stage = _compiled(stage)
     # per batch shape: (buffer object, evaluate, x in, u in, out); the buffers must stay alive
     entries: dict[tuple[int, ...], tuple[Any, Any, np.ndarray, np.ndarray, np.ndarray]] = {}
 
@@ -230,18 +263,22 @@ def choose_linearizer(
     x_check: np.ndarray | None = None,
     u_check: np.ndarray | None = None,
 ) -> tuple[Linearizer, str]:
-    """The lineariser for ``derivatives`` (``"auto"``, ``"numpy"`` or ``"casadi"``) and the one used.
+    """The lineariser for ``derivatives`` (``"auto"``, ``"numpy"``, ``"casadi"`` or ``"casadi-jit"``)
+    and the one used.
 
     ``"auto"`` takes the CasADi-evaluated derivatives when :func:`casadi_applies` and they equal
     the NumPy ones (relative 1e-9) at the check points ``x_check`` (batch, n) / ``u_check``
-    (batch, m) (default: the origin and a small offset from it, inputs 1); otherwise NumPy.
+    (batch, m) (default: the origin and a small offset from it, inputs 1), compiled by the JIT when
+    a C compiler is found and the compilation works; otherwise NumPy.
     """
     if derivatives == "numpy":
         return make_linearizer(discrete), "numpy"
-    if derivatives == "casadi":
-        return make_casadi_linearizer(discrete), "casadi"
+    if derivatives in ("casadi", "casadi-jit"):
+        return make_casadi_linearizer(discrete, jit=derivatives == "casadi-jit"), derivatives
     if derivatives != "auto":
-        raise ValueError(f"`derivatives` must be 'auto', 'numpy' or 'casadi'; received {derivatives!r}")
+        raise ValueError(
+            f"`derivatives` must be 'auto', 'numpy', 'casadi' or 'casadi-jit'; received {derivatives!r}"
+        )
     numeric = make_linearizer(discrete)
     model = discrete.model
     if not casadi_applies(model):
@@ -251,13 +288,17 @@ def choose_linearizer(
         x_check = np.stack([np.zeros(n), 1e-2 * np.arange(1, n + 1)])
     if u_check is None:
         u_check = np.ones((x_check.shape[0], m))
-    try:
-        compiled = make_casadi_linearizer(discrete)
-        pairs = list(zip(numeric(x_check, u_check), compiled(x_check, u_check), strict=True))
-    except Exception:  # noqa: BLE001 - any failure of the symbolic path means: use NumPy
-        return numeric, "numpy"
-    for ours, theirs in pairs:
-        scale = 1.0 + float(np.abs(ours).max()) if np.isfinite(ours).all() else np.inf
-        if not np.isfinite(scale) or not np.allclose(theirs, ours, rtol=1e-9, atol=1e-9 * scale):
-            return numeric, "numpy"
-    return compiled, "casadi"
+    expected = numeric(x_check, u_check)
+    for jit in (True, False) if c_compiler() else (False,):
+        try:
+            compiled = make_casadi_linearizer(discrete, jit=jit)
+            pairs = list(zip(expected, compiled(x_check, u_check), strict=True))
+        except Exception:  # noqa: BLE001 - a failed compilation or symbolic path: try the next
+            continue
+        agree = True
+        for ours, theirs in pairs:
+            scale = 1.0 + float(np.abs(ours).max()) if np.isfinite(ours).all() else np.inf
+            agree = agree and np.isfinite(scale) and np.allclose(theirs, ours, rtol=1e-9, atol=1e-9 * scale)
+        if agree:
+            return compiled, "casadi-jit" if jit else "casadi"
+    return numeric, "numpy"

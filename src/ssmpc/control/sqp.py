@@ -43,7 +43,7 @@ from ssmpc.control.qp import QPStatus, solve_box_qp, solve_qp
 __all__ = ["SQPSolver", "SQPResult", "SolveStatus", "MODES", "DERIVATIVES"]
 
 MODES = ("rti", "converged")
-DERIVATIVES = ("auto", "numpy", "casadi")
+DERIVATIVES = ("auto", "numpy", "casadi", "casadi-jit")
 
 
 class SolveStatus(enum.StrEnum):
@@ -136,7 +136,9 @@ class SQPSolver:
     derivatives : how the discrete map and its Jacobians are evaluated: ``"numpy"`` (the model's
         batched ``rhs``/``rhs_jacobians``), ``"casadi"`` (CasADi's algorithmic differentiation of
         ``rhs_symbolic``/``transition_symbolic``, evaluated in C; ~15x faster on the fitted SSM;
-        needs casadi) or ``"auto"`` (the default: CasADi when casadi is importable, the model
+        needs casadi), ``"casadi-jit"`` (the same compiled by CasADi's JIT with the system's C
+        compiler, once per model and process; another ~8x on the derivatives) or ``"auto"`` (the
+        default: CasADi, compiled when a C compiler works, when casadi is importable, the model
         implements the symbolic method consistently with its numeric ones and both agree at the
         rest point, else NumPy; see :func:`~ssmpc.control.linearization.choose_linearizer`).
         The choice made is ``derivatives_``.
@@ -150,7 +152,7 @@ class SQPSolver:
         tol: float = 1e-10,
         rti_iterations: int = 1,
         qp_max_iterations: int = 30,
-        derivatives: Literal["auto", "numpy", "casadi"] = "auto",
+        derivatives: Literal["auto", "numpy", "casadi", "casadi-jit"] = "auto",
     ) -> None:
         if not isinstance(problem, MPCProblem):
             raise TypeError(f"`problem` must be an MPCProblem; received {type(problem).__name__}")
