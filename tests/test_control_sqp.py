@@ -382,7 +382,6 @@ def test_binding_rate_limit_holds_along_a_closed_loop(poly: PolynomialTestModel)
 
 @pytest.mark.parametrize("which", ["poly", "linear", "duffing"])
 def test_casadi_derivatives_equal_the_numpy_ones(which: str) -> None:
-    pytest.importorskip("casadi", reason="casadi is the optional accelerator under test")
     from ssmpc.control.linearization import make_casadi_linearizer
 
     model = {"poly": PolynomialTestModel, "linear": LinearTestModel, "duffing": Duffing}[which]().fit()

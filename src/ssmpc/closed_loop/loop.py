@@ -189,6 +189,10 @@ def run_closed_loop(
     # forward one effective input at a time: the remembered second of commands is too short
     carries_creep = getattr(model, "n_creep_", 0) > 0
     creep = model.creep_states(input_history[:INPUT_HISTORY]) if carries_creep else None
+
+    def creep_kwargs(states: np.ndarray | None) -> dict[str, np.ndarray]:
+        return {} if states is None else {"creep": states}
+
     discrete = controller.problem.discrete
     controller.reset()
     if estimator is not None:
@@ -254,10 +258,7 @@ def run_closed_loop(
             elif dropped_run > 0 and x_estimate is not None:
                 x = x_estimate  # too long without frames: hold the last estimate
             else:
-                if creep is None:
-                    x = model.encode(window, inputs=input_history[:INPUT_HISTORY])
-                else:
-                    x = model.encode(window, inputs=input_history[:INPUT_HISTORY], creep=creep)
+                x = model.encode(window, inputs=input_history[:INPUT_HISTORY], **creep_kwargs(creep))
             x_estimate = x
         elif k == 0:
             x = estimator.state_

@@ -225,18 +225,8 @@ def solve_qp_dual(
                 else:
                     Qm, Rm = scipy.linalg.qr_delete(Qm, Rm, k, which="col", check_finite=False)
     v = np.clip(v, lb, ub)
-    state = np.zeros(n, np.int8)
-    row_state = np.zeros(C.shape[0], np.int8)
-    p = C.shape[0]
-    for i in np.flatnonzero(finite)[active] if active else ():
-        if i < n:
-            state[i] = -1
-        elif i < 2 * n:
-            state[i - n] = 1
-        elif i < 2 * n + p:
-            row_state[i - 2 * n] = -1
-        else:
-            row_state[i - 2 * n - p] = 1
+    working = np.flatnonzero(finite)[active].tolist() if active else []
+    state, row_state = _states_from_rows(working, n, C.shape[0])
     return QPResult(v, status, iteration, state, row_state)
 
 

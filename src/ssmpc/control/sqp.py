@@ -390,6 +390,32 @@ class SQPSolver:
         gap1 = float(np.abs(gaps).sum())
         return self.problem.cost(x, u, x_ref, u_prev) + mu * gap1, gap1
 
+    def _merit_search(
+        self,
+        xbar: np.ndarray,
+        ubar: np.ndarray,
+        dx: np.ndarray,
+        du: np.ndarray,
+        x_ref: np.ndarray,
+        u_prev: np.ndarray | None,
+        mu: float,
+        phi0: float,
+        slope: float,
+        alpha: float,
+        smallest: float,
+    ) -> tuple[float, bool, np.ndarray | None, np.ndarray | None]:
+        """Backtracking (Armijo) on the l1 merit from ``alpha`` down to ``smallest``:
+        (alpha, accepted, x, u); on failure the first step length not tried."""
+        while alpha >= smallest:
+            x_step = xbar.copy()
+            x_step[1:] += alpha * dx
+            u_step = ubar + alpha * du
+            phi, _ = self._merit(x_step, u_step, x_ref, u_prev, mu)
+            if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * max(1.0, abs(phi0)):
+                return alpha, True, x_step, u_step
+            alpha *= 0.5
+        return alpha, False, None, None
+
     # ------------------------------------------------------------------ solve
     def solve(
         self,
@@ -484,40 +510,29 @@ class SQPSolver:
                 x_try[1:] += dx
                 u_try = ubar + du
                 accepted = True
-            while not accepted and alpha >= 1e-10:
-                x_try = xbar.copy()
-                x_try[1:] += alpha * dx
-                u_try = ubar + alpha * du
-                phi, _ = self._merit(x_try, u_try, x_ref, u_prev, mu)
-                if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * max(1.0, abs(phi0)):
-                    accepted = True
-                    break
-                alpha *= 0.5
-                if alpha < 0.5**3:
-                    break
+
+            if not accepted:
+                alpha, accepted, x_try, u_try = self._merit_search(
+                    xbar, ubar, dx, du, x_ref, u_prev, mu, phi0, slope, 1.0, 0.5**3
+                )
             if not accepted or alpha < 1.0:
                 # single-shooting safeguard against the l1 merit's short steps (Maratos effect):
                 # the step's inputs with the simulated states (no gaps), on the plain cost
                 base_x = p.rollout(x0, ubar)
                 base = p.cost(base_x, ubar, x_ref, u_prev)
                 beta = 1.0
-                while beta >= 1e-6:
+                while beta >= 1e-6 and (not accepted or beta > alpha):  # only a longer step helps
                     u_ss = np.minimum(np.maximum(ubar + beta * du, p.u_min), p.u_max)
                     x_ss = p.rollout(x0, u_ss)
                     c_ss = p.cost(x_ss, u_ss, x_ref, u_prev)
-                    if c_ss < base - 1e-12 * max(1.0, abs(base)) and (not accepted or beta > alpha):
+                    if c_ss < base - 1e-12 * max(1.0, abs(base)):
                         x_try, u_try, accepted, alpha = x_ss, u_ss, True, beta
                         break
                     beta *= 0.5
-            while not accepted and alpha >= 1e-10:
-                x_try = xbar.copy()
-                x_try[1:] += alpha * dx
-                u_try = ubar + alpha * du
-                phi, _ = self._merit(x_try, u_try, x_ref, u_prev, mu)
-                if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + 1e-14 * max(1.0, abs(phi0)):
-                    accepted = True
-                    break
-                alpha *= 0.5
+            if not accepted:
+                alpha, accepted, x_try, u_try = self._merit_search(
+                    xbar, ubar, dx, du, x_ref, u_prev, mu, phi0, slope, alpha, 1e-10
+                )
             if not accepted:
                 status = SolveStatus.LINE_SEARCH_FAILED
                 break
