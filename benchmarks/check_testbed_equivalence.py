@@ -16,7 +16,7 @@ gravity, one decay of ``diamond_90A`` (different tension range), a decay and a f
 ``rectangular_70A`` (stiffening exponent 5), and a forced run of ``diamond_70A`` without cable
 friction and notch stiffening. Reported per scenario: the largest distance (mm) between the
 reference and the new tip points (both feature points); passes if every one is well within
-the sensor noise (``--tolerance``, 0.02 mm; the tracker noise is 0.1 mm).
+the sensor noise (``--tolerance``, 0.01 mm; the tracker noise is 0.02 mm).
 """
 
 from __future__ import annotations
@@ -132,7 +132,7 @@ def main() -> None:
     group.add_argument("--save", metavar="PATH", help="record the scenarios into an NPZ file")
     group.add_argument("--compare", metavar="PATH", help="compare with a recorded NPZ file")
     group.add_argument("--one-model", action="store_true", help="compare with OneModelPlant")
-    parser.add_argument("--tolerance", type=float, default=0.02, help="mm; the sensor noise is 0.1 mm")
+    parser.add_argument("--tolerance", type=float, default=0.01, help="mm; the sensor noise is 0.02 mm")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     start = time.process_time()

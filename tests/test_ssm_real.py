@@ -18,6 +18,14 @@ hyper-parameters: n from the singular values = 4, input lag chosen 0.1 s, input 
   not identifiable from 120 s zero-mean runs: a 300-unit step then moved the tip by hundreds of
   mm after 2 minutes and an MPC on that model diverged; the default grid stops at 3 s and a test
   below checks the step response;
+* **a per-run offset**: the held-out run sits 0.4-0.8 mm (mostly z) off what the training run
+  predicts, for every model, with opposite signs when the runs swap roles (the rest pose drifts
+  during each run: both end about 1.5 mm from where they started, with the commands back at
+  zero). No model fitted on one run can know it. With each model's constant removed the SSM's
+  error is 0.73 / 0.57 mm against 1.02 / 0.78 mm for the ARX model (29 % / 27 % lower), and
+  fitting on one run plus half of the other and predicting the other half gives 0.73-0.86 mm
+  against 0.83-1.12 mm
+  (``benchmarks/bench_real_holdout.py``);
 * without creep states: default 1.195 mm / 1.144 mm, ``input_features="abs"`` 1.106 mm / 0.883 mm;
   the paper's plain structure (no lag, derivative fit of C_r): 2.03 mm (run1).
 
@@ -33,6 +41,7 @@ import pytest
 
 from ssmpc.datasets import Trajectory, read_real_npz
 from ssmpc.models import prediction_errors
+from ssmpc.models.arx import ARXBaseline
 from ssmpc.models.ssm import SSMModel
 
 REAL = Path("/work/shared/data/sorolaser_real")
@@ -49,40 +58,10 @@ def _fit(data: tuple[list[Trajectory], list[Trajectory]], train_run: int) -> SSM
 
 
 def _arx_mean_error(train: Trajectory, test: Trajectory, creep: tuple[float, ...] = ()) -> float:
-    """Open-loop mean tip error of a linear ARX model with one delay; with ``creep`` time constants
-    the inputs also hold first-order low-pass filters of u and |u| (from zero), and |u| itself."""
-
-    def inputs(t: Trajectory) -> np.ndarray:
-        u = t.inputs / 1000.0
-        if not creep:
-            return u
-        columns = [u]
-        for signal in (u, np.abs(u)):
-            if signal is not u:
-                columns.append(signal)
-            for tau in creep:
-                state, out = np.zeros(u.shape[1]), np.empty_like(u)
-                for k in range(len(u)):
-                    state = state + t.sample_period / tau * (signal[k] - state)
-                    out[k] = state
-                columns.append(out)
-        return np.hstack(columns)
-
-    def rows(t: Trajectory) -> tuple[np.ndarray, np.ndarray]:
-        y, u = t.measurements, inputs(t)
-        return np.hstack([y[1:-1], y[:-2], u[1:-1], np.ones((len(y) - 2, 1))]), y[2:]
-
-    features, targets = rows(train)
-    if creep:  # the ridge of the lead's analysis (the filters are nearly collinear)
-        gram = features.T @ features + 1e-6 * len(features) * np.eye(features.shape[1])
-        weights = np.linalg.solve(gram, features.T @ targets)
-    else:
-        weights = np.linalg.lstsq(features, targets, rcond=None)[0]
-    y, u = test.measurements, inputs(test)
-    predicted = np.array(y)
-    for k in range(1, len(y) - 1):
-        predicted[k + 1] = np.hstack([predicted[k], predicted[k - 1], u[k], 1.0]) @ weights
-    return float(np.mean(np.linalg.norm(y - predicted, axis=1)))
+    """Open-loop mean tip error of the linear ARX baseline with one delay; with ``creep`` time
+    constants its inputs also hold |u| and low-pass filters of u and |u| (the SSM's features)."""
+    arx = ARXBaseline(creep_time_constants=creep, ridge=1e-6 if creep else 0.0).fit([train])
+    return prediction_errors([test], [arx.predict(test)], skip=2)["mean_error_mm"]
 
 
 @pytest.fixture(scope="module")
@@ -139,6 +118,22 @@ def test_default_model_beats_the_arx_baseline(
     arx = _arx_mean_error(forced[0], forced[1])
     assert arx == pytest.approx(1.139, abs=0.01)
     assert error < 0.95 * arx  # measured 1.035 mm = 0.91 x ARX
+
+
+def test_the_held_out_run_offset_and_the_dynamic_part(
+    model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
+) -> None:
+    """Run1 held out sits off what run0 predicts by a constant, mostly in z (SSM -0.73 mm, ARX
+    -0.37 mm; the signs flip when the runs swap roles, ``benchmarks/bench_real_holdout.py``). With
+    each model's constant removed, the SSM's error is 0.71 x the ARX model's (0.729 vs 1.023 mm)."""
+    run0, run1 = data[1]
+    arx = ARXBaseline().fit([run0])
+    errors = {}
+    for name, predicted in (("ssm", model.predict(run1)), ("arx", arx.predict(run1))):
+        e = (run1.measurements - predicted.measurements)[2:]
+        errors[name] = (e.mean(axis=0), np.mean(np.linalg.norm(e - e.mean(axis=0), axis=1)))
+    assert errors["ssm"][0][2] < -0.5 and errors["arx"][0][2] < -0.25  # measured -0.73, -0.37 mm
+    assert errors["ssm"][1] < 0.8 * errors["arx"][1]  # measured 0.729 vs 1.023 mm
 
 
 def test_held_out_decays(model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]) -> None:

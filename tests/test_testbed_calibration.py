@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssmpc.analysis import analyse_decay, summarize_decays
+from ssmpc.analysis import analyse_decay, frame_noise_bound_mm, frame_noise_mm, summarize_decays
+from ssmpc.datasets import read_real_npz
 from ssmpc.testbed import TestbedPlant
 from ssmpc.testbed.characterize import characterize_design, characterize_real
 from ssmpc.testbed.protocols import ProtocolConfig, collect_decays
@@ -69,3 +70,30 @@ def test_characterize_keys_and_real_side_by_side():
         assert "gravity_sag_mm" not in real and real["n_decays"] == 10
         assert abs(result["first_mode_hz"] - real["first_mode_hz"]) < 0.35
         assert abs(result["damping_ratio"] - real["damping_ratio"]) < 0.03
+        assert len(result["frame_noise_mm"]) == len(real["frame_noise_mm"]) == 3
+
+
+def test_tracker_noise_like_the_real_records(simulated):
+    """The designs' frame noise (0.02 mm) stays above the real Aurora records' bound per axis
+    (measured 0.003 / 0.010 / 0.009 mm), by the same estimator, and not by orders of magnitude."""
+    decays, _, _ = simulated
+    simulated_bound = frame_noise_bound_mm(decays)
+    np.testing.assert_allclose(simulated_bound, 0.02, rtol=0.35)  # 4 short records: +-30 %
+    if REAL_DECAYS.exists():
+        real_bound = frame_noise_bound_mm(read_real_npz(REAL_DECAYS))
+        assert np.all(real_bound < 0.015)
+        assert np.all(simulated_bound > real_bound)
+        assert np.all(simulated_bound < 10 * real_bound)
+
+
+def test_noise_estimator_recovers_white_noise_and_bounds_motion():
+    rng = np.random.default_rng(1)
+    noise = rng.normal(0.0, 0.05, (4000, 3))
+    np.testing.assert_allclose(frame_noise_mm(noise), 0.05, rtol=0.05)
+    t = np.arange(400) / 40.0
+    moving = np.column_stack([np.zeros_like(t), 5 * np.sin(2 * np.pi * 3.3 * t), np.zeros_like(t)])
+    estimate = frame_noise_mm(moving + rng.normal(0.0, 0.01, moving.shape))
+    assert estimate[0] == pytest.approx(0.01, rel=0.2)
+    assert estimate[1] > 0.05  # motion inflates the bound, never lowers it
+    with pytest.raises(ValueError, match="samples >= 4"):
+        frame_noise_mm(np.zeros((3, 3)))

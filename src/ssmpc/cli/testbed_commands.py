@@ -41,6 +41,8 @@ def _print_table(result: dict[str, Any]) -> None:
     for key, value in result.items():
         if isinstance(value, float):
             print(f"{key:<24} {value:.4g}")
+        elif isinstance(value, list) and 0 < len(value) <= 6 and all(isinstance(v, float) for v in value):
+            print(f"{key:<24} " + " ".join(f"{v:.4g}" for v in value))
         elif not isinstance(value, list | dict):
             print(f"{key:<24} {value}")
 

@@ -252,7 +252,7 @@ class Sensor(_Section):
     _table = "sensor"
     rate_hz: float = _spec(40.0, 1.0, 1000.0)
     latency_s: float = _spec(0.03, 0.0, 1.0)
-    noise_mm: float = _spec(0.1, 0.0, 100.0)
+    noise_mm: float = _spec(0.02, 0.0, 100.0)
     dropout_probability: float = _spec(0.01, 0.0, 0.5)
 
 

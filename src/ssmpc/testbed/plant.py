@@ -24,7 +24,7 @@ stiffening are updated per interval exactly as before. :attr:`TestbedPlant.model
 ``actuator_force``), brought to the physics state after every ``reset`` and ``step``. Tip poses
 are read from the physics data after each interval as before (the kinematics of its last
 substep's start). Tip trajectories agree with the one-model plant to ~1-3e-3 mm (tracker noise:
-0.1 mm; ``benchmarks/check_testbed_equivalence.py``, ``tests/test_testbed_speed.py``).
+0.02 mm; ``benchmarks/check_testbed_equivalence.py``, ``tests/test_testbed_speed.py``).
 """
 
 from __future__ import annotations

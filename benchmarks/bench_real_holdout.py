@@ -1,0 +1,115 @@
+"""Open-loop prediction of the real robot's held-out runs: the SSM against linear ARX baselines.
+
+Splits (shared/data/sorolaser_real; decays 0-7 always in the SSM's training set):
+
+* ``run_held_out``: fit on one 120 s forced run, predict the other over its whole length from
+  its first samples, and the other way round. Besides the mean error and NMTE, each model's mean
+  error vector over the run (``bias_mm``) and the mean error with that constant removed
+  (``debiased_mean_error_mm``) are reported: on these data the held-out run sits 0.4-0.8 mm off
+  (mostly in z) from what the training run predicts, for every model, and with opposite signs
+  when the runs swap roles: a per-run offset that no model fitted on one run can know.
+* ``half_held_out``: fit on one run and one half of the other, predict the other half.
+* ``decays_held_out``: decays 8 and 9 (SSM fitted on run 0).
+
+Models: the default ``SSMModel``; ``ARXBaseline()`` (linear, one delay: the issue's yardstick);
+``ARXBaseline(creep_time_constants=(0.5, 3.0))`` (the same input features as the SSM's creep).
+
+    /work/venv/bin/python benchmarks/bench_real_holdout.py [--data DIR] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ssmpc.datasets import Trajectory, read_real_npz
+from ssmpc.models import prediction_errors
+from ssmpc.models.arx import ARXBaseline
+from ssmpc.models.ssm import SSMModel
+
+REAL = Path("/work/shared/data/sorolaser_real")
+SKIP = 2  # the first samples are measured (SSM: delay embedding, ARX: one delay)
+
+
+def _scores(test: Trajectory, predicted: Trajectory) -> dict[str, Any]:
+    figures = prediction_errors([test], [predicted], skip=SKIP)
+    error = (test.measurements - predicted.measurements)[SKIP:]
+    error = error[np.all(np.isfinite(error), axis=1)]
+    bias = error.mean(axis=0)
+    return {
+        "mean_error_mm": figures["mean_error_mm"],
+        "nmte_percent": figures["nmte_percent"],
+        "bias_mm": bias.tolist(),
+        "debiased_mean_error_mm": float(np.mean(np.linalg.norm(error - bias, axis=1))),
+    }
+
+
+def _models(decays: list[Trajectory], forced: list[Trajectory]) -> dict[str, Any]:
+    return {
+        "ssm": SSMModel().fit(decays, forced),
+        "arx": ARXBaseline().fit(forced),
+        "arx_same_features": ARXBaseline(creep_time_constants=(0.5, 3.0), ridge=1e-6).fit(forced),
+    }
+
+
+def run(data: Path) -> dict[str, Any]:
+    decays, forced = read_real_npz(data / "decays.npz"), read_real_npz(data / "forced.npz")
+    if len(decays) < 10 or len(forced) < 2:
+        raise ValueError(
+            f"{data}: expected 10 decays and 2 forced runs; received {len(decays)}, {len(forced)}"
+        )
+    out: dict[str, Any] = {"run_held_out": {}, "half_held_out": {}}
+    start = time.perf_counter()
+    for held in (1, 0):
+        test = forced[held]
+        models = _models(decays[:8], [forced[1 - held]])
+        scores = {name: _scores(test, m.predict(test)) for name, m in models.items()}
+        out["run_held_out"][f"run{held}"] = scores
+        if held == 0:
+            ssm = models["ssm"]
+        n = test.n_samples // 2
+        for half, (train_part, test_part) in {
+            "second": (test.slice(0, n), test.slice(n)),
+            "first": (test.slice(n), test.slice(0, n)),
+        }.items():
+            models = _models(decays[:8], [forced[1 - held], train_part])
+            out["half_held_out"][f"run{held}_{half}_half"] = {
+                name: _scores(test_part, m.predict(test_part)) for name, m in models.items()
+            }
+    held_decays = decays[8:]
+    out["decays_held_out"] = prediction_errors(held_decays, [ssm.predict(d) for d in held_decays], skip=SKIP)
+    out["seconds"] = time.perf_counter() - start
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=REAL, help="folder with decays.npz and forced.npz")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    result = run(args.data)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    for split in ("run_held_out", "half_held_out"):
+        print(f"{split}: mean error mm (NMTE %) | with the run's constant offset removed | offset x, y, z mm")
+        for case, models in result[split].items():
+            for name, s in models.items():
+                bias = ", ".join(f"{v:+.2f}" for v in s["bias_mm"])
+                print(
+                    f"  {case:<18} {name:<18} {s['mean_error_mm']:.3f} ({s['nmte_percent']:.1f} %)"
+                    f" | {s['debiased_mean_error_mm']:.3f} | {bias}"
+                )
+    d = result["decays_held_out"]
+    print(f"decays 8, 9 held out (SSM): {d['mean_error_mm']:.3f} mm, NMTE {d['nmte_percent']:.1f} %")
+    print(f"({result['seconds']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
