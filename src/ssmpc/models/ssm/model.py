@@ -641,7 +641,7 @@ class SSMModel(SurrogateModel):
                 stage = np.concatenate([stage, self._creep_stages(us, taus)], axis=-1)
             runs.append((xs, stage, y))
         segment = None if self.control_horizon is None else max(1, round(self.control_horizon / self.dt_))
-        _, _, cost = refine_control_by_simulation(
+        _, cost = refine_control_by_simulation(
             self.dynamics_coefficients_,
             self._dynamics_lib,
             control,
@@ -787,7 +787,7 @@ class SSMModel(SurrogateModel):
         if not refine:
             return control
         runs = [(xs, st, y) for st, (xs, _, _, _, y) in zip(stages, forced_data, strict=True)]
-        _, control, cost = refine_control_by_simulation(
+        control, cost = refine_control_by_simulation(
             coefficients, library, control, runs, self.dt_, self._decode_scaled, segment, iterations
         )
         return control, cost

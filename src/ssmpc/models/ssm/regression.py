@@ -187,8 +187,7 @@ def refine_control_by_simulation(
     output: Callable[[np.ndarray], np.ndarray],
     segment_steps: int | None = None,
     iterations: int = 6,
-    refine_linear: bool = False,
-) -> tuple[np.ndarray, np.ndarray, float]:
+) -> tuple[np.ndarray, float]:
     """Output-error refit of the control matrix B (n, m) of dxs/dt = A phi(xs) + B us.
 
     Gauss-Newton on the open-loop simulation error of the runs. ``runs`` holds (scaled states,
@@ -196,10 +195,9 @@ def refine_control_by_simulation(
     measurements). Inputs are (T, m), held over each step, or (T, 3, m): their values at the start,
     middle and end of each step (for lagged inputs). With ``segment_steps`` the runs are cut into
     segments of that many steps, each simulated from its measured state (multiple shooting, as the
-    MPC restarts every sample); otherwise each run is one segment. ``refine_linear`` also refits
-    the linear block of A (the caller re-imposes stability). The Jacobian is by finite
+    MPC restarts every sample); otherwise each run is one segment. The Jacobian is by finite
     differences of one batched simulation (all segments and perturbed copies at once); a step that
-    does not lower the error ends the iteration. Returns (A, B, mean squared output error).
+    does not lower the error ends the iteration. Returns (B, mean squared output error).
     """
     n, m = control.shape
     step = 1e-3
@@ -218,20 +216,12 @@ def refine_control_by_simulation(
         us.append(inputs[rows])
         targets.append(target[rows])
     if not x0s or sum(len(x) for x in x0s) == 0:
-        return coefficients, control, float("nan")
+        return control, float("nan")
     groups = list(zip(x0s, us, targets, strict=True))
-    nonlinear = coefficients[:, n:]
-
-    def pack(linear: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return np.concatenate([linear.ravel(), b.ravel()]) if refine_linear else b.ravel()
-
-    def unpack(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # batched (P, ...) parameters
-        if refine_linear:
-            return theta[:, : n * n].reshape(-1, n, n), theta[:, n * n :].reshape(-1, n, m)
-        return np.broadcast_to(coefficients[:, :n], (theta.shape[0], n, n)), theta.reshape(-1, n, m)
+    linear, nonlinear = coefficients[:, :n], coefficients[:, n:]
 
     def simulate(theta: np.ndarray) -> list[np.ndarray]:
-        linear, b = unpack(theta)
+        b = theta.reshape(-1, n, m)  # batched (P, n, m) control matrices
         out = []
         for x0, inputs, _ in groups:
             batch = theta.shape[0]
@@ -240,9 +230,7 @@ def refine_control_by_simulation(
             traj[0] = x
 
             def f(x: np.ndarray, k: int, stage: int, inputs: np.ndarray = inputs) -> np.ndarray:
-                out = np.matmul(x, np.swapaxes(linear, 1, 2)) + np.matmul(
-                    inputs[:, k, stage], np.swapaxes(b, 1, 2)
-                )
+                out = x @ linear.T + np.matmul(inputs[:, k, stage], np.swapaxes(b, 1, 2))
                 if nonlinear.shape[1]:
                     out = out + library.transform(x)[..., n:] @ nonlinear.T
                 return out
@@ -266,7 +254,7 @@ def refine_control_by_simulation(
             parts.append(np.where(np.isfinite(diff), diff, 1e6).ravel())
         return np.concatenate(parts)
 
-    theta = pack(coefficients[:, :n], control)
+    theta = control.ravel()
     p = theta.size
     r0 = residuals(simulate(theta[None]), 0)
     cost = float(r0 @ r0)
@@ -285,10 +273,7 @@ def refine_control_by_simulation(
         theta, cost = theta + delta, cost1
         if improvement < 1e-6 * cost:
             break
-    linear, b = unpack(theta[None])
-    refined = coefficients.copy()
-    refined[:, :n] = linear[0]
-    return refined, b[0].copy(), cost / max(r0.size, 1)
+    return theta.reshape(n, m).copy(), cost / max(r0.size, 1)
 
 
 def _least_squares_step(jac: np.ndarray, r0: np.ndarray) -> np.ndarray:
