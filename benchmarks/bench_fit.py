@@ -9,7 +9,8 @@ those written by ``ssmpc collect``). Prints a table, or JSON with ``--json``.
         [--trim SECONDS]
 
 ``--holdout`` also fits on every decay but every third and on every other forced run and
-reports the open-loop errors of the held-out ones (whole trajectories and restarted every 0.5 s);
+reports the open-loop errors of the held-out ones (whole trajectories and restarted every 0.5 s),
+and those of linear ARX baselines with one and two delays on the same forced split;
 ``--truth-*`` (the same runs recorded by a noise-free tracker) scores the predictions against the
 truth; ``--trim`` drops the first seconds of every decay (release transient) before all of it.
 """
@@ -27,6 +28,7 @@ import numpy as np
 from ssmpc.cli.model_commands import parse_settings
 from ssmpc.datasets import Trajectory, read_real_npz, read_trajectories
 from ssmpc.models import model_class, prediction_errors
+from ssmpc.models.arx import ARXBaseline
 
 REAL = Path("/work/shared/data/sorolaser_real")
 
@@ -141,7 +143,26 @@ def holdout(
             out[tag] = prediction_errors(held, predicted, skip=skip)
             if truth is not None:
                 out[tag + "_vs_truth"] = prediction_errors([truth[i] for i in index], predicted, skip=skip)
+    held_f, train_f_runs = [forced[i] for i in test_f], [forced[i] for i in train_f]
+    if held_f and train_f_runs and all(t.inputs is not None for t in forced):
+        # the linear ARX baselines on the same forced split (dropped frames interpolated)
+        for delays in (1, 2):
+            arx = ARXBaseline(delays=delays).fit([_filled(t) for t in train_f_runs])
+            predicted = [arx.predict(_filled(t)) for t in held_f]
+            out[f"held_out_forced_arx_{delays}_delay"] = prediction_errors(held_f, predicted, skip=skip)
     return out
+
+
+def _filled(trajectory: Trajectory) -> Trajectory:
+    """Dropped frames (NaN rows) interpolated linearly per channel."""
+    y = np.array(trajectory.measurements, dtype=float)
+    good = np.all(np.isfinite(y), axis=1)
+    if good.all() or good.sum() < 2:
+        return trajectory
+    t = trajectory.time
+    for c in range(y.shape[1]):
+        y[~good, c] = np.interp(t[~good], t[good], y[good, c])
+    return trajectory.replace(measurements=y)
 
 
 if __name__ == "__main__":

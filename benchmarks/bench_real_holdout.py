@@ -5,9 +5,9 @@ Splits (shared/data/sorolaser_real; decays 0-7 always in the SSM's training set)
 * ``run_held_out``: fit on one 120 s forced run, predict the other over its whole length from
   its first samples, and the other way round. Besides the mean error and NMTE, each model's mean
   error vector over the run (``bias_mm``) and the mean error with that constant removed
-  (``debiased_mean_error_mm``) are reported: on these data the held-out run sits 0.4-0.8 mm off
-  (mostly in z) from what the training run predicts, for every model, and with opposite signs
-  when the runs swap roles: a per-run offset that no model fitted on one run can know.
+  (``debiased_mean_error_mm``) are reported: on these data every model's prediction of the
+  held-out run is off by a constant of 0.4-0.8 mm (z and y), with opposite signs when the runs
+  swap roles (the rest pose drifts during each run, differently in each).
 * ``half_held_out``: fit on one run and one half of the other, predict the other half.
 * ``decays_held_out``: decays 8 and 9 (SSM fitted on run 0).
 
@@ -70,8 +70,8 @@ def run(data: Path) -> dict[str, Any]:
         models = _models(decays[:8], [forced[1 - held]])
         scores = {name: _scores(test, m.predict(test)) for name, m in models.items()}
         out["run_held_out"][f"run{held}"] = scores
-        if held == 0:
-            ssm = models["ssm"]
+        if held == 1:
+            ssm = models["ssm"]  # fitted on run0, as in tests/test_ssm_real.py
         n = test.n_samples // 2
         for half, (train_part, test_part) in {
             "second": (test.slice(0, n), test.slice(n)),

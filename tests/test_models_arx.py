@@ -52,5 +52,22 @@ def test_bad_input_is_named() -> None:
         ARXBaseline().fit([decay])
     with pytest.raises(RuntimeError, match="not fitted"):
         ARXBaseline().predict(_known_system(20, 0))
+    fitted = ARXBaseline().fit([_known_system(50, 0)])
     with pytest.raises(ValueError, match="no inputs"):
-        ARXBaseline().fit([_known_system(50, 0)]).predict(decay)
+        fitted.predict(decay)
+    short = _known_system(50, 0).slice(0, 2)
+    with pytest.raises(ValueError, match="at least 3 samples"):
+        fitted.predict(short)
+    other = _known_system(50, 0)
+    with pytest.raises(ValueError, match="2 channels and 1 inputs; received 1 and 1"):
+        fitted.predict(other.replace(measurements=other.measurements[:, :1], measurement_names=("y0",)))
+    with pytest.raises(ValueError, match="of the model.s 0.025 s"):
+        fitted.predict(other.replace(time=other.time * 2))
+    gap = other.measurements.copy()
+    gap[0] = np.nan
+    with pytest.raises(ValueError, match="initial condition"):
+        fitted.predict(other.replace(measurements=gap))
+    with pytest.raises(ValueError, match="complete rows"):
+        ARXBaseline().fit([other.replace(measurements=np.full_like(other.measurements, np.nan))])
+    with pytest.raises(ValueError, match=r"`forced\[1\]` must be uniformly sampled"):
+        ARXBaseline().fit([other, other.replace(time=other.time * 2)])

@@ -18,13 +18,12 @@ hyper-parameters: n from the singular values = 4, input lag chosen 0.1 s, input 
   not identifiable from 120 s zero-mean runs: a 300-unit step then moved the tip by hundreds of
   mm after 2 minutes and an MPC on that model diverged; the default grid stops at 3 s and a test
   below checks the step response;
-* **a per-run offset**: the held-out run sits 0.4-0.8 mm (mostly z) off what the training run
-  predicts, for every model, with opposite signs when the runs swap roles (the rest pose drifts
-  during each run: both end about 1.5 mm from where they started, with the commands back at
-  zero). No model fitted on one run can know it. With each model's constant removed the SSM's
-  error is 0.73 / 0.57 mm against 1.02 / 0.78 mm for the ARX model (29 % / 27 % lower), and
-  fitting on one run plus half of the other and predicting the other half gives 0.73-0.86 mm
-  against 0.83-1.12 mm
+* **a per-run offset**: every model's prediction of the held-out run is off by a constant of
+  0.4-0.8 mm (mostly z for the SSM, y and z for ARX), with opposite signs when the runs swap roles
+  (the rest pose drifts during each run: both end 1.5-2 mm from where they started, with the
+  commands back at zero; 0.3-0.6 mm remain when half of the held-out run is trained on). With each
+  model's constant removed the SSM's error is 0.73 / 0.57 mm against 1.02 / 0.78 mm for the plain
+  ARX model (29 % / 27 % lower) and 0.72 / 0.57 mm for the ARX model with the same features
   (``benchmarks/bench_real_holdout.py``);
 * without creep states: default 1.195 mm / 1.144 mm, ``input_features="abs"`` 1.106 mm / 0.883 mm;
   the paper's plain structure (no lag, derivative fit of C_r): 2.03 mm (run1).
@@ -123,9 +122,9 @@ def test_default_model_beats_the_arx_baseline(
 def test_the_held_out_run_offset_and_the_dynamic_part(
     model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
-    """Run1 held out sits off what run0 predicts by a constant, mostly in z (SSM -0.73 mm, ARX
-    -0.37 mm; the signs flip when the runs swap roles, ``benchmarks/bench_real_holdout.py``). With
-    each model's constant removed, the SSM's error is 0.71 x the ARX model's (0.729 vs 1.023 mm)."""
+    """Run1 held out sits off what run0 predicts by a constant (z: SSM -0.73 mm, ARX -0.37 mm; the
+    signs flip when the runs swap roles, ``benchmarks/bench_real_holdout.py``). With each model's
+    constant removed, the SSM's error is 0.71 x the plain ARX model's (0.729 vs 1.023 mm)."""
     run0, run1 = data[1]
     arx = ARXBaseline().fit([run0])
     errors = {}

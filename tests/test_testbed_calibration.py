@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssmpc.analysis import analyse_decay, frame_noise_bound_mm, frame_noise_mm, summarize_decays
+from ssmpc.analysis import analyse_decay, frame_noise_estimate_mm, frame_noise_mm, summarize_decays
 from ssmpc.datasets import read_real_npz
 from ssmpc.testbed import TestbedPlant
 from ssmpc.testbed.characterize import characterize_design, characterize_real
@@ -74,26 +74,30 @@ def test_characterize_keys_and_real_side_by_side():
 
 
 def test_tracker_noise_like_the_real_records(simulated):
-    """The designs' frame noise (0.02 mm) stays above the real Aurora records' bound per axis
-    (measured 0.003 / 0.010 / 0.009 mm), by the same estimator, and not by orders of magnitude."""
+    """The designs' frame noise (0.02 mm) is on the noisy side of the real Aurora records'
+    (measured on their raw frames: 0.005 / 0.010 / 0.012 mm in x / y / z), by the same estimator."""
     decays, _, _ = simulated
-    simulated_bound = frame_noise_bound_mm(decays)
-    np.testing.assert_allclose(simulated_bound, 0.02, rtol=0.35)  # 4 short records: +-30 %
+    simulated_noise = frame_noise_estimate_mm(decays)
+    np.testing.assert_allclose(simulated_noise, 0.02, rtol=0.3)  # measured 0.018-0.021 mm
     if REAL_DECAYS.exists():
-        real_bound = frame_noise_bound_mm(read_real_npz(REAL_DECAYS))
-        assert np.all(real_bound < 0.015)
-        assert np.all(simulated_bound > real_bound)
-        assert np.all(simulated_bound < 10 * real_bound)
+        real = frame_noise_estimate_mm(read_real_npz(REAL_DECAYS, resample=False))
+        np.testing.assert_allclose(real, [0.0045, 0.0100, 0.0122], rtol=0.05)
+        assert np.all(simulated_noise > 1.4 * real)
 
 
-def test_noise_estimator_recovers_white_noise_and_bounds_motion():
+def test_noise_estimator_is_unbiased_on_short_records_and_hardly_sees_the_motion():
     rng = np.random.default_rng(1)
-    noise = rng.normal(0.0, 0.05, (4000, 3))
-    np.testing.assert_allclose(frame_noise_mm(noise), 0.05, rtol=0.05)
-    t = np.arange(400) / 40.0
-    moving = np.column_stack([np.zeros_like(t), 5 * np.sin(2 * np.pi * 3.3 * t), np.zeros_like(t)])
-    estimate = frame_noise_mm(moving + rng.normal(0.0, 0.01, moving.shape))
-    assert estimate[0] == pytest.approx(0.01, rel=0.2)
-    assert estimate[1] > 0.05  # motion inflates the bound, never lowers it
-    with pytest.raises(ValueError, match="samples >= 4"):
-        frame_noise_mm(np.zeros((3, 3)))
+    per_record = [frame_noise_mm(rng.normal(0.0, 0.02, (54, 3))) for _ in range(200)]
+    assert np.mean(per_record) == pytest.approx(0.02, rel=0.05)  # 50-frame records, like the real
+    t = np.arange(100) / 40.0
+    decay = 5.0 * np.exp(-1.9 * t) * np.sin(2 * np.pi * 3.3 * t)  # the first mode at 40 Hz frames
+    moving = np.column_stack([np.zeros_like(t), decay, decay])
+    estimates = [frame_noise_mm(moving + rng.normal(0.0, 0.01, moving.shape)) for _ in range(50)]
+    assert np.median(estimates) == pytest.approx(0.01, rel=0.25)
+    # held samples (a 1 kHz log of 40 Hz frames) are dropped before differencing
+    held = np.repeat(rng.normal(0.0, 0.02, (400, 3)), 25, axis=0)
+    assert frame_noise_mm(held) == pytest.approx(0.02, rel=0.15)
+    with pytest.raises(ValueError, match="at least 7 distinct frames"):
+        frame_noise_mm(np.zeros((30, 3)))
+    with pytest.raises(ValueError, match="`order`"):
+        frame_noise_mm(np.zeros((30, 3)), order=0)

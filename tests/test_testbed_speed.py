@@ -140,7 +140,7 @@ def test_plant_matches_the_one_model_physics_within_a_micrometre_or_two():
         tips.append(plant.true_measurement()[:3])
     tips = np.array(tips)
     assert np.ptp(reference, axis=0).max() > 15.0  # it really moved
-    assert np.abs(tips - reference).max() < 5e-3  # mm; the tracker noise is 0.1 mm
+    assert np.abs(tips - reference).max() < 5e-3  # mm; the tracker noise is 0.02 mm
 
 
 def test_full_model_view_follows_the_physics():

@@ -1,50 +1,72 @@
 """Tracker noise from recorded frames, shared by simulated and real records.
 
-White frame noise of standard deviation ``sigma`` gives third differences
-``y[k+3] - 3 y[k+2] + 3 y[k+1] - y[k]`` of variance ``20 sigma^2``; smooth motion adds
-``A (omega dt)^3`` to them (about 14 % of the amplitude for the 3.3 Hz mode at 40 Hz frames).
-The estimate ``median(|third difference|) / 0.6745 / sqrt(20)`` is therefore an upper bound of
-``sigma``: exact for a channel at rest, larger when the channel moves. Over several records, the
-smallest value per channel (the record in which that channel moved least) is the tightest bound.
+White frame noise of standard deviation ``sigma`` gives k-th differences of variance
+``C(2k, k) sigma^2`` (924 sigma^2 for k = 6). A smooth motion at angular frequency ``omega`` adds
+``(2 sin(omega dt / 2))^k`` of its amplitude to them: for the 3.3 Hz mode at 40 Hz frames, 1.8 %
+with k = 6 (13 % with k = 3), against a noise gain of sqrt(924) = 30. So the estimate
+``median(|k-th difference|) / 0.6745 / sqrt(C(2k, k))`` is unbiased for a channel at rest and
+only slightly raised by the bending motion. Per record it scatters by about 25 % for 50-frame
+records, so several records are summarised by their median (a minimum would be biased low).
+Held samples (a log faster than the tracker, as in the real 1 kHz records) are dropped first, so
+the differences are taken between tracker frames.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from math import comb
 
 import numpy as np
 
+from ssmpc.datasets.resample import frame_starts
 from ssmpc.datasets.trajectory import Trajectory
 
-__all__ = ["frame_noise_mm", "frame_noise_bound_mm"]
+__all__ = ["frame_noise_mm", "frame_noise_estimate_mm", "NOISE_DIFFERENCE_ORDER"]
 
+#: order of the differences: high enough that the bending motion hardly leaks in
+NOISE_DIFFERENCE_ORDER = 6
 #: median(|N(0, 1)|): turns a median absolute value into a standard deviation
 _MAD_TO_STD = 0.6745
-#: variance of a third difference of unit white noise (1 + 9 + 9 + 1)
-_THIRD_DIFFERENCE_VARIANCE = 20.0
 
 
-def frame_noise_mm(measurements: np.ndarray) -> np.ndarray:
-    """Per-channel upper bound (mm) of the white noise in uniformly sampled frames (samples,
-    channels); NaN rows (dropped frames) are skipped with their neighbours."""
+def frame_noise_mm(measurements: np.ndarray, order: int = NOISE_DIFFERENCE_ORDER) -> np.ndarray:
+    """Per-channel white-noise estimate (mm) from frames (samples, channels); repeated (held)
+    samples are dropped first, and differences that touch a dropped frame (NaN row) are skipped."""
     y = np.asarray(measurements, dtype=float)
-    if y.ndim != 2 or y.shape[0] < 4:
+    if isinstance(order, bool) or not isinstance(order, int | np.integer) or order < 1:
+        raise ValueError(f"`order` must be an integer >= 1; received {order!r}")
+    if y.ndim != 2:
+        raise ValueError(f"`measurements` must be (samples, channels); received shape {y.shape}")
+    finite = np.all(np.isfinite(y), axis=1)
+    if np.any(finite):  # drop held repeats of complete frames (dropped frames stay as gaps)
+        keep = np.ones(y.shape[0], dtype=bool)
+        complete = np.flatnonzero(finite)
+        keep[complete] = False
+        keep[complete[frame_starts(y[complete])]] = True
+        y = y[keep]
+    if y.shape[0] < order + 1:
         raise ValueError(
-            f"`measurements` must be (samples >= 4, channels) frames; received shape {y.shape}"
+            f"`measurements` must hold at least {order + 1} distinct frames; received {y.shape[0]}"
         )
-    d = np.diff(y, 3, axis=0)
+    d = np.diff(y, order, axis=0)
+    gain = np.sqrt(comb(2 * order, order))
     estimate = np.full(y.shape[1], np.nan)
     for c in range(y.shape[1]):
         values = d[np.isfinite(d[:, c]), c]
         if values.size:
-            estimate[c] = np.median(np.abs(values)) / _MAD_TO_STD / np.sqrt(_THIRD_DIFFERENCE_VARIANCE)
+            estimate[c] = np.median(np.abs(values)) / _MAD_TO_STD / gain
     return estimate
 
 
-def frame_noise_bound_mm(records: Sequence[Trajectory], channels: int = 3) -> np.ndarray:
-    """Tightest per-channel noise bound (mm) over ``records``: the smallest :func:`frame_noise_mm`
-    of each of the first ``channels`` channels (the tip position)."""
+def frame_noise_estimate_mm(records: Sequence[Trajectory], channels: int = 3) -> np.ndarray:
+    """Median over ``records`` of :func:`frame_noise_mm` of the first ``channels`` channels (the
+    tip position), per channel (mm)."""
     if not records:
         raise ValueError("`records` must hold at least one trajectory; received none")
-    estimates = np.array([frame_noise_mm(r.measurements[:, :channels]) for r in records])
-    return np.nanmin(estimates, axis=0)
+    estimates = []
+    for i, record in enumerate(records):
+        try:
+            estimates.append(frame_noise_mm(record.measurements[:, :channels]))
+        except ValueError as error:
+            raise ValueError(f"record {i} ({record!r}): {error}") from error
+    return np.nanmedian(np.array(estimates), axis=0)

@@ -34,7 +34,7 @@ class ARXBaseline:
     def __init__(
         self, delays: int = 1, creep_time_constants: Sequence[float] = (), ridge: float = 0.0
     ) -> None:
-        if isinstance(delays, bool) or not isinstance(delays, int) or delays < 0:
+        if isinstance(delays, bool) or not isinstance(delays, int | np.integer) or delays < 0:
             raise ValueError(f"`delays` must be an integer >= 0; received {delays!r}")
         numbers = (int, float, np.integer, np.floating)
         values = () if isinstance(creep_time_constants, str) else tuple(creep_time_constants)
@@ -47,7 +47,7 @@ class ARXBaseline:
         if isinstance(ridge, bool) or not isinstance(ridge, numbers) or not np.isfinite(ridge) or ridge < 0:
             raise ValueError(f"`ridge` must be a finite number >= 0; received {ridge!r}")
         taus = tuple(float(v) for v in values)
-        self.delays = delays
+        self.delays = int(delays)
         self.creep_time_constants = taus
         self.ridge = float(ridge)
 
@@ -58,9 +58,10 @@ class ARXBaseline:
         columns = [u, np.abs(u)]
         for signal in (u, np.abs(u)):
             for tau in self.creep_time_constants:
+                gain = 1.0 - np.exp(-trajectory.sample_period / tau)  # exact for held inputs
                 state, out = np.zeros(u.shape[1]), np.empty_like(u)
                 for k in range(len(u)):
-                    state = state + trajectory.sample_period / tau * (signal[k] - state)
+                    state = state + gain * (signal[k] - state)
                     out[k] = state
                 columns.append(out)
         return np.hstack(columns)
@@ -70,14 +71,29 @@ class ARXBaseline:
         return np.concatenate(past + [g[k], np.ones(1)])
 
     def fit(self, forced: Sequence[Trajectory]) -> ARXBaseline:
-        """Least-squares fit on the forced runs (each needs inputs and finite measurements)."""
+        """Least-squares fit on the forced runs (rows with a dropped frame are left out)."""
         forced = list(forced)
         if not forced or any(t.inputs is None for t in forced):
             raise ValueError("`forced` must hold at least one trajectory, each with inputs")
+        first = forced[0]
+        for i, t in enumerate(forced):
+            if (t.n_channels, t.n_inputs) != (first.n_channels, first.n_inputs):
+                raise ValueError(
+                    f"`forced[{i}]` must have {first.n_channels} channels and {first.n_inputs} inputs "
+                    f"like `forced[0]`; received {t.n_channels} and {t.n_inputs}"
+                )
+            if not t.is_uniform() or abs(t.sample_period - first.sample_period) > 0.01 * first.sample_period:
+                raise ValueError(
+                    f"`forced[{i}]` must be uniformly sampled within 1 % of `forced[0]`'s "
+                    f"{first.sample_period:.6g} s (the coefficients are per step); resample it first"
+                )
+        self.n_channels_, self.n_input_, self.dt_ = first.n_channels, first.n_inputs, first.sample_period
         scale = np.max(np.abs(np.vstack([t.inputs for t in forced])), axis=0)
         self.input_scale_ = np.where(scale > 0, scale, 1.0)
         rows, targets = [], []
         for t in forced:
+            if t.n_samples < self.delays + 2:
+                continue
             y, g = t.measurements, self._features(t)
             for k in range(self.delays, t.n_samples - 1):
                 rows.append(self._rows(y, g, k))
@@ -85,6 +101,11 @@ class ARXBaseline:
         x, target = np.array(rows), np.array(targets)
         keep = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(target), axis=1)
         x, target = x[keep], target[keep]
+        if len(x) <= x.shape[1]:
+            raise ValueError(
+                f"`forced` gives {len(x)} complete rows for {x.shape[1]} coefficients per channel; "
+                "need more samples (or fewer delays and features)"
+            )
         if self.ridge > 0:
             gram = x.T @ x + self.ridge * len(x) * np.eye(x.shape[1])
             self.coefficients_ = np.linalg.solve(gram, x.T @ target)
@@ -98,6 +119,25 @@ class ARXBaseline:
             raise RuntimeError("ARXBaseline is not fitted; call fit() first")
         if trajectory.inputs is None:
             raise ValueError(f"{trajectory!r} has no inputs to predict from")
+        if (trajectory.n_channels, trajectory.n_inputs) != (self.n_channels_, self.n_input_):
+            raise ValueError(
+                f"`trajectory` must have the model's {self.n_channels_} channels and {self.n_input_} "
+                f"inputs; received {trajectory.n_channels} and {trajectory.n_inputs}"
+            )
+        if not trajectory.is_uniform() or abs(trajectory.sample_period - self.dt_) > 0.01 * self.dt_:
+            raise ValueError(
+                f"`trajectory` must be uniformly sampled within 1 % of the model's {self.dt_:.6g} s; "
+                "resample it first"
+            )
+        if trajectory.n_samples < self.delays + 2:
+            raise ValueError(
+                f"`trajectory` needs at least {self.delays + 2} samples to predict; "
+                f"received {trajectory.n_samples}"
+            )
+        if not np.all(np.isfinite(trajectory.measurements[: self.delays + 1])):
+            raise ValueError(
+                f"`trajectory`'s first {self.delays + 1} samples (the initial condition) must be complete"
+            )
         y, g = np.array(trajectory.measurements, dtype=float), self._features(trajectory)
         for k in range(self.delays, trajectory.n_samples - 1):
             y[k + 1] = self._rows(y, g, k) @ self.coefficients_

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.analysis import analyse_decay, frame_noise_bound_mm, summarize_decays
+from ssmpc.analysis import analyse_decay, frame_noise_estimate_mm, summarize_decays
 from ssmpc.datasets import read_real_npz, read_trajectories
 from ssmpc.testbed.design import Design, resolve_design
 from ssmpc.testbed.plant import TestbedPlant
@@ -74,7 +74,7 @@ def characterize_design(
     design: Design | str, seed: int = 0, n_decays: int = 6, progress: bool = False
 ) -> dict[str, Any]:
     """Measured figures of a design: first mode, damping, settling, axial range, sag, range, RTF,
-    and the tracker noise bound per tip axis (``frame_noise_mm``, see :mod:`ssmpc.analysis.noise`)."""
+    and the tracker noise per tip axis (``frame_noise_mm``, see :mod:`ssmpc.analysis.noise`)."""
     design = resolve_design(design)
     rest_plant = TestbedPlant(design, sensor_noise_mm=0.0)
     rest, axis = rest_plant.true_measurement()[:3], rest_plant.tip_rotation()[:, 0]
@@ -98,7 +98,7 @@ def characterize_design(
     out["held_deflection_mm_range"] = [min(held), max(held)]
     for key in SUMMARY_KEYS:
         out[f"{key}_range"] = summary[f"{key}_range"]
-    out["frame_noise_mm"] = frame_noise_bound_mm(decays).tolist()
+    out["frame_noise_mm"] = frame_noise_estimate_mm(decays).tolist()
     return out
 
 
@@ -116,5 +116,8 @@ def characterize_real(path: str | os.PathLike[str]) -> dict[str, Any]:
     out["initial_deflection_mm_range"] = summary["initial_deflection_mm_range"]
     for key in SUMMARY_KEYS:
         out[f"{key}_range"] = summary[f"{key}_range"]
-    out["frame_noise_mm"] = frame_noise_bound_mm(decays).tolist()
+    # the noise from the tracker's own frames: the NPZ logs hold each frame ~25 times at 1 kHz, and
+    # resampling them interpolates between frames, which smooths the noise
+    frames = read_real_npz(text, resample=False) if text.lower().endswith(".npz") else decays
+    out["frame_noise_mm"] = frame_noise_estimate_mm(frames).tolist()
     return out
