@@ -37,10 +37,13 @@ TRACKING_KEYS = (
 #: Controller name -> model kind.
 CONTROLLERS = {"SSM-MPC": "ssm", "LK-MPC": "koopman", "CC-MPC": "cc"}
 #: Model hyper-parameters used for every design. SSM: the delay-embedding encoder also maps the
-#: reference (the paper's non-delayed v_z cannot see velocities); LK: one delay so the lifted state
-#: sees velocity (the paper's 10-dimensional lifting has no room for it with six channels).
+#: reference (the paper's non-delayed v_z cannot see velocities), and R1 is refitted on the forced
+#: runs when held-out forced runs say so (``linear_refit="cv"``: the testbed's dynamics under cable
+#: tension are more damped than its free decays; Koopman and CC fit their dynamics on the decays
+#: and the forced runs together anyway); LK: one delay so the lifted state sees velocity (the
+#: paper's 10-dimensional lifting has no room for it with six channels).
 MODEL_CONFIGS: dict[str, dict[str, Any]] = {
-    "ssm": {"reference_encoder": "embedding"},
+    "ssm": {"reference_encoder": "embedding", "linear_refit": "cv"},
     "koopman": {"delays": 1, "dimension": 16},
     "cc": {},
 }

@@ -64,9 +64,11 @@ from ssmpc.models.ssm.regression import (
     loto_cross_validate,
     max_real_eigenvalue,
     refine_control_by_simulation,
+    refine_linear_and_control_by_simulation,
     ridge,
     simulate_scaled,
     simulation_error,
+    stabilize_linear_part,
 )
 
 __all__ = ["SSMModel"]
@@ -76,6 +78,9 @@ _CV_METRICS = ("prediction", "derivative")
 _CONTROL_FITS = ("simulation", "derivative")
 _EQUILIBRIA = ("decay_ends", "zero")
 _INPUT_FEATURES = ("linear", "abs", "auto")
+_LINEAR_REFITS = ("none", "forced", "cv")
+#: linear_refit="cv": the refit must lower the held-out forced cost by more than this fraction
+_LINEAR_REFIT_MARGIN = 0.05
 #: input_features="auto": "abs" when every input swings both ways about its rest value by at least
 #: this fraction of its largest deviation (signed commands of antagonistic cable pairs)
 _SIGNED_FRACTION = 0.25
@@ -209,6 +214,18 @@ class SSMModel(SurrogateModel):
         the steady-state gain of slower filters, and with 20 and 100 s filters the fit on the real
         data predicted the held-out run better (0.80 against 1.04 mm) while a 300-unit step moved the
         tip by 800-2600 mm after 120 s, so an MPC on that model diverged (86 mm on its own plant).
+    linear_refit : ``"none"`` (the paper: R1 from the decays alone), ``"forced"`` or ``"cv"``.
+        ``"forced"``: after C_r, the input lag and the creep states are chosen, R1 and C_r are
+        refitted together on the forced runs' simulation error (``control_horizon`` segments; the
+        nonlinear terms stay from the decays) and R1 is stabilised again; kept if it lowers the
+        forced cost. ``"cv"``: the same, only when it lowers the held-out forced cost (two folds
+        over the forced runs) by more than 5 %; with one forced run, none. For a manipulator whose
+        dynamics under cable tension differ from its free decays (cable friction, tension
+        stiffening). Only with ``control_fit="simulation"``. On the testbed (diamond_70A, seed 0,
+        fitted on 12 decays and 4 forced runs) ``"forced"`` cut the held-out whole-run forced
+        error from 1.46 to 0.94 mm while the held-out decays' NMTE rose from 1.4 % to 11 %: the
+        refitted R1 is damped like the forced runs (damping ratios 0.14 against 0.07-0.11 from
+        the decays). ``fit_info_["linear_refit"]`` records the choice and the costs.
     reference_encoder : ``"vz"`` or ``"embedding"``; what :meth:`encode_sequence` uses.
     cv_metric : ``"prediction"`` (held-out open-loop simulation) or ``"derivative"``.
     energy : fraction of squared singular values for ``n_state="svd"``.
@@ -251,6 +268,7 @@ class SSMModel(SurrogateModel):
         input_features: str = "auto",
         creep_time_constants: Sequence[float] | str = "cv",
         creep_grid: Sequence[Sequence[float]] = ((), (0.5, 3.0)),
+        linear_refit: str = "none",
         reference_encoder: str = "vz",
         cv_metric: str = "prediction",
         energy: float = 0.99,
@@ -278,6 +296,7 @@ class SSMModel(SurrogateModel):
         self.input_features = input_features
         self.creep_time_constants = creep_time_constants
         self.creep_grid = creep_grid
+        self.linear_refit = linear_refit
         self.reference_encoder = reference_encoder
         self.cv_metric = cv_metric
         self.energy = energy
@@ -312,6 +331,7 @@ class SSMModel(SurrogateModel):
                 else [float(v) for v in self.creep_time_constants]
             ),
             "creep_grid": [[float(v) for v in taus] for taus in self.creep_grid],
+            "linear_refit": self.linear_refit,
             "reference_encoder": self.reference_encoder,
             "cv_metric": self.cv_metric,
             "energy": self.energy,
@@ -356,6 +376,10 @@ class SSMModel(SurrogateModel):
         if self.input_features not in _INPUT_FEATURES:
             raise ValueError(
                 f"`input_features` must be one of {_INPUT_FEATURES}; received {self.input_features!r}"
+            )
+        if self.linear_refit not in _LINEAR_REFITS:
+            raise ValueError(
+                f"`linear_refit` must be one of {_LINEAR_REFITS}; received {self.linear_refit!r}"
             )
         if isinstance(self.creep_time_constants, str):
             if self.creep_time_constants != "cv":
@@ -564,6 +588,8 @@ class SSMModel(SurrogateModel):
                 self.cv_.update({"input_lags": lags, "input_lag_costs": costs})
             if creep_wanted:
                 self._choose_creep(forced_data, costs[best_lag])
+        if forced_data and self.linear_refit != "none" and self.control_fit == "simulation":
+            self._choose_linear_refit(forced_data)
         self.n_state_ = self.n_chart_ + self._n_lag + self._n_creep
         self._build_libraries()
         return self
@@ -629,20 +655,89 @@ class SSMModel(SurrogateModel):
         self.control_coefficients_ = results[chosen][0]
         self.creep_time_constants_ = np.array(grid[chosen], dtype=float)
 
-    def _control_cost(
-        self, control: np.ndarray, forced_data: list[Any], lag: float, creep: Sequence[float]
-    ) -> float:
-        """Mean squared output error of the forced runs' segments with a given (scaled) C_r, C_i."""
+    def _stages(self, us: np.ndarray, lag: float, creep: Sequence[float]) -> np.ndarray:
+        """(T, 3, features): the input features (lagged) and creep states of scaled inputs ``us``."""
         taus = np.asarray(creep, dtype=float)
-        runs = []
-        for xs, us, _, _, y in forced_data:
-            stage = self._features(self._lagged(us, lag))
-            if taus.size:
-                stage = np.concatenate([stage, self._creep_stages(us, taus)], axis=-1)
-            runs.append((xs, stage, y))
+        stage = self._features(self._lagged(us, lag))
+        if taus.size:
+            stage = np.concatenate([stage, self._creep_stages(us, taus)], axis=-1)
+        return stage
+
+    def _choose_linear_refit(self, forced_data: list[Any]) -> None:
+        """``linear_refit``: ``"forced"`` refits R1 with C_r on all forced runs; ``"cv"`` does so only
+        when it lowers the held-out forced cost (two folds over the runs, each side's C_r fitted on
+        the training fold) by more than ``_LINEAR_REFIT_MARGIN``; with one forced run there is
+        nothing to hold out and R1 stays from the decays."""
+        lag, taus = float(self.input_lag_), self.creep_time_constants_
+        library, decay_fit = self._dynamics_lib, self.dynamics_coefficients_
+        info: dict[str, Any] = {"mode": self.linear_refit}
+        refit = self.linear_refit == "forced"
+        if self.linear_refit == "cv":
+            if len(forced_data) < 2:
+                info["chosen"] = False
+                info["reason"] = "one forced run: nothing to hold out"
+                self.fit_info_["linear_refit"] = info
+                return
+            folds = (forced_data[0::2], forced_data[1::2])
+            held = {"none": [], "forced": []}
+            for train, test in (folds, folds[::-1]):
+                control, _ = self._fit_control(library, decay_fit, train, lag=lag, creep=taus)
+                held["none"].append(self._control_cost(control, test, lag, taus))
+                coefficients, control = self._refit_linear(train, decay_fit, control)
+                held["forced"].append(self._control_cost(control, test, lag, taus, coefficients))
+            costs = {key: float(np.mean(values)) for key, values in held.items()}
+            info["held_out_costs"] = costs
+            refit = (
+                bool(np.isfinite(costs["forced"]))
+                and costs["forced"] < (1.0 - _LINEAR_REFIT_MARGIN) * costs["none"]
+            )
+        info["chosen"] = refit
+        if refit:
+            before = self._control_cost(self.control_coefficients_, forced_data, lag, taus)
+            coefficients, control = self._refit_linear(forced_data, decay_fit, self.control_coefficients_)
+            after = self._control_cost(control, forced_data, lag, taus, coefficients)
+            if np.isfinite(after) and after < before:
+                self.dynamics_coefficients_, self.control_coefficients_ = coefficients, control
+            else:  # the refit did not lower the forced cost: keep the decay fit
+                info["chosen"] = False
+            info["forced_cost_before"], info["forced_cost_after"] = float(before), float(after)
+        info["max_real_eigenvalue"] = max_real_eigenvalue(self.dynamics_coefficients_[:, : self.n_chart_])
+        self.fit_info_["linear_refit"] = info
+
+    def _refit_linear(
+        self, forced_data: list[Any], coefficients: np.ndarray, control: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """R1 and C_r (with C_i) refitted on the forced runs' simulation error from (coefficients,
+        control); R1 stabilised again and, if that moved it, C_r refitted on the stabilised R1."""
+        lag, taus = float(self.input_lag_), self.creep_time_constants_
+        runs = [(xs, self._stages(us, lag, taus), y) for xs, us, _, _, y in forced_data]
+        segment = None if self.control_horizon is None else max(1, round(self.control_horizon / self.dt_))
+        library, n = self._dynamics_lib, self.n_chart_
+        refined, control, _ = refine_linear_and_control_by_simulation(
+            coefficients, library, control, runs, self.dt_, self._decode_scaled, segment, 6
+        )
+        linear, stabilised = stabilize_linear_part(refined[:, :n], float(self.min_damping))
+        refined[:, :n] = linear
+        if stabilised:
+            control, _ = refine_control_by_simulation(
+                refined, library, control, runs, self.dt_, self._decode_scaled, segment, 6
+            )
+        return refined, control
+
+    def _control_cost(
+        self,
+        control: np.ndarray,
+        forced_data: list[Any],
+        lag: float,
+        creep: Sequence[float],
+        coefficients: np.ndarray | None = None,
+    ) -> float:
+        """Mean squared output error of the forced runs' segments with a given (scaled) C_r, C_i
+        (and reduced dynamics ``coefficients``, default the fitted ones)."""
+        runs = [(xs, self._stages(us, lag, creep), y) for xs, us, _, _, y in forced_data]
         segment = None if self.control_horizon is None else max(1, round(self.control_horizon / self.dt_))
         _, cost = refine_control_by_simulation(
-            self.dynamics_coefficients_,
+            self.dynamics_coefficients_ if coefficients is None else coefficients,
             self._dynamics_lib,
             control,
             runs,

@@ -23,6 +23,7 @@ __all__ = [
     "simulate_scaled",
     "simulation_error",
     "refine_control_by_simulation",
+    "refine_linear_and_control_by_simulation",
     "max_real_eigenvalue",
 ]
 
@@ -199,6 +200,41 @@ def refine_control_by_simulation(
     differences of one batched simulation (all segments and perturbed copies at once); a step that
     does not lower the error ends the iteration. Returns (B, mean squared output error).
     """
+    _, control, cost = _output_error_fit(
+        coefficients, library, control, runs, dt, output, segment_steps, iterations, False
+    )
+    return control, cost
+
+
+def refine_linear_and_control_by_simulation(
+    coefficients: np.ndarray,
+    library: PolynomialFeatures,
+    control: np.ndarray,
+    runs: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    dt: float,
+    output: Callable[[np.ndarray], np.ndarray],
+    segment_steps: int | None = None,
+    iterations: int = 6,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """As :func:`refine_control_by_simulation`, refitting the linear block of A (the first ``n``
+    columns) with B; the nonlinear terms stay. The caller re-imposes stability. Returns (A, B,
+    mean squared output error)."""
+    return _output_error_fit(
+        coefficients, library, control, runs, dt, output, segment_steps, iterations, True
+    )
+
+
+def _output_error_fit(
+    coefficients: np.ndarray,
+    library: PolynomialFeatures,
+    control: np.ndarray,
+    runs: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    dt: float,
+    output: Callable[[np.ndarray], np.ndarray],
+    segment_steps: int | None,
+    iterations: int,
+    refine_linear: bool,
+) -> tuple[np.ndarray, np.ndarray, float]:
     n, m = control.shape
     step = 1e-3
     x0s, us, targets = [], [], []
@@ -216,12 +252,19 @@ def refine_control_by_simulation(
         us.append(inputs[rows])
         targets.append(target[rows])
     if not x0s or sum(len(x) for x in x0s) == 0:
-        return control, float("nan")
+        return coefficients, control, float("nan")
     groups = list(zip(x0s, us, targets, strict=True))
-    linear, nonlinear = coefficients[:, :n], coefficients[:, n:]
+    nonlinear = coefficients[:, n:]
+    p_linear = n * n if refine_linear else 0
 
     def simulate(theta: np.ndarray) -> list[np.ndarray]:
-        b = theta.reshape(-1, n, m)  # batched (P, n, m) control matrices
+        # batched (P, ...) parameters: the linear block (refitted or fixed) and B
+        b = theta[:, p_linear:].reshape(-1, n, m)
+        linear = (
+            theta[:, :p_linear].reshape(-1, n, n)
+            if refine_linear
+            else np.broadcast_to(coefficients[:, :n], (theta.shape[0], n, n))
+        )
         out = []
         for x0, inputs, _ in groups:
             batch = theta.shape[0]
@@ -230,7 +273,9 @@ def refine_control_by_simulation(
             traj[0] = x
 
             def f(x: np.ndarray, k: int, stage: int, inputs: np.ndarray = inputs) -> np.ndarray:
-                out = x @ linear.T + np.matmul(inputs[:, k, stage], np.swapaxes(b, 1, 2))
+                out = np.matmul(x, np.swapaxes(linear, 1, 2)) + np.matmul(
+                    inputs[:, k, stage], np.swapaxes(b, 1, 2)
+                )
                 if nonlinear.shape[1]:
                     out = out + library.transform(x)[..., n:] @ nonlinear.T
                 return out
@@ -255,6 +300,8 @@ def refine_control_by_simulation(
         return np.concatenate(parts)
 
     theta = control.ravel()
+    if refine_linear:
+        theta = np.concatenate([coefficients[:, :n].ravel(), theta])
     p = theta.size
     r0 = residuals(simulate(theta[None]), 0)
     cost = float(r0 @ r0)
@@ -273,7 +320,10 @@ def refine_control_by_simulation(
         theta, cost = theta + delta, cost1
         if improvement < 1e-6 * cost:
             break
-    return theta.reshape(n, m).copy(), cost / max(r0.size, 1)
+    refined = coefficients.copy()
+    if refine_linear:
+        refined[:, :n] = theta[:p_linear].reshape(n, n)
+    return refined, theta[p_linear:].reshape(n, m).copy(), cost / max(r0.size, 1)
 
 
 def _least_squares_step(jac: np.ndarray, r0: np.ndarray) -> np.ndarray:
