@@ -46,6 +46,9 @@ def test_to_dict_from_dict_round_trip_is_json() -> None:
         ({"spot_duration_s": 1.5}, r"`spot_duration_s` must be > 2 s; received 1.5"),
         ({"grid": {"horizn": (10,)}}, r"unknown tuning parameter\(s\) \['horizn'\]"),
         ({"heldout_runs": 0}, r"`heldout_runs` must be an integer >= 1; received 0"),
+        ({"model_settings": {"nn": {}}}, r"`model_settings` kinds must be some of .*; received 'nn'"),
+        ({"model_settings": {"ssm": {"linear_refit": "x"}}}, r"`model_settings\['ssm'\]`: `linear_refit`"),
+        ({"model_settings": {"ssm": {"nope": 1}}}, r"`model_settings\['ssm'\]`: .*nope"),
     ],
 )
 def test_bad_settings_name_the_field(changes, message) -> None:
@@ -90,6 +93,13 @@ def test_tasks_have_stable_keys_that_follow_the_configuration() -> None:
     assert all(cables[t.name] != t.key for t in tasks)
     with pytest.raises(ValueError, match="decay_release"):
         ReproduceConfig(decay_release="feet")
+    # model settings change the control tasks of that kind only, and add to the shared configs
+    refit = ReproduceConfig(model_settings={"ssm": {"linear_refit": "cv"}})
+    assert refit.model_config("ssm") == {"reference_encoder": "embedding", "linear_refit": "cv"}
+    changed = {t.name: t.key for t in plan_tasks(refit)}
+    for task in tasks:
+        assert (changed[task.name] != task.key) == (task.controller == "SSM-MPC")
+    assert ReproduceConfig.from_dict(json.loads(json.dumps(refit.to_dict()))) == refit
 
 
 def test_cache_keys_follow_the_code(monkeypatch) -> None:
@@ -186,6 +196,9 @@ def test_spot_metrics_on_misses() -> None:
         (["--seed", "-2"], "--seed must be an integer >= 0; received -2"),
         (["--designs", "octagon_50A"], "unknown design 'octagon_50A'"),
         (["--references", "circle_3s"], "`references` must be some of"),
+        (["--model-set", "ssm"], "`--model-set` expects KIND.KEY=VALUE"),
+        (["--model-set", "ssm.nope=1"], "`--model-set ssm.nope=1`: unknown hyper-parameter of 'ssm'"),
+        (["--model-set", "ssm.linear_refit=bad"], "`linear_refit` must be one of"),
     ],
 )
 def test_bad_arguments_give_one_clear_line(tmp_path, capsys, argv, message) -> None:

@@ -1,8 +1,8 @@
 """``linear_refit``: R1 refitted on forced runs whose dynamics differ from the free decays.
 
 A linear oscillator decays freely with damping ratio 0.05 but is damped at 0.15 while it is forced
-(like cable friction under tension). The decays alone give the free damping; the refit gives the
-forced one, and ``"cv"`` picks it from held-out forced runs.
+(e.g. friction that acts only under cable tension). The decays alone give the free damping; the
+refit gives the forced one, and ``"cv"`` picks it from held-out forced runs.
 """
 
 from __future__ import annotations
@@ -114,3 +114,12 @@ def test_cv_keeps_the_decay_fit_without_held_out_runs_and_the_option_is_checked(
     assert _model("forced").fit(decays, forced[:1]).fit_info_["linear_refit"]["chosen"]
     with pytest.raises(ValueError, match="`linear_refit` must be one of"):
         _model("always").fit(decays, forced)
+    derivative = SSMModel(**{**_model("cv").get_config(), "control_fit": "derivative"})
+    with pytest.raises(ValueError, match="`linear_refit`='cv' needs `control_fit`='simulation'"):
+        derivative.fit(decays, forced)
+
+
+def test_the_fitted_config_fixes_the_choice(data) -> None:
+    decays, forced = data
+    assert _model("cv").fit(decays, forced[:2]).fitted_config()["linear_refit"] == "forced"
+    assert _model("cv").fit(decays, forced[:1]).fitted_config()["linear_refit"] == "none"

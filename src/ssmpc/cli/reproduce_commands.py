@@ -58,6 +58,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument(
+        "--model-set",
+        action="append",
+        default=[],
+        metavar="KIND.KEY=VALUE",
+        dest="model_set",
+        help="change one model hyper-parameter for this run, e.g. ssm.linear_refit=cv (repeatable)",
+    )
+    parser.add_argument(
         "--decay-release",
         choices=("hand", "cables"),
         default=None,
@@ -99,6 +107,27 @@ def summary_table(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _model_settings(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``["ssm.linear_refit=cv", ...]`` -> ``{"ssm": {"linear_refit": "cv"}}`` (JSON values or text)."""
+    from ssmpc.cli.common import CommandError
+    from ssmpc.cli.model_commands import parse_settings
+    from ssmpc.results.comparison import CONTROLLERS
+
+    kinds = sorted(set(CONTROLLERS.values()))
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        kind, dot, setting = item.partition(".")
+        if not dot or kind not in kinds:
+            raise ValueError(
+                f"`--model-set` expects KIND.KEY=VALUE with KIND one of {kinds}; received {item!r}"
+            )
+        try:
+            out.setdefault(kind, {}).update(parse_settings([setting], kind))
+        except CommandError as error:  # parse_settings speaks of --set
+            raise CommandError(f"`--model-set {item}`: {str(error).partition(': ')[2] or error}") from error
+    return out
+
+
 def run_reproduce_command(args: argparse.Namespace) -> int:
     import os
     from pathlib import Path
@@ -117,6 +146,8 @@ def run_reproduce_command(args: argparse.Namespace) -> int:
         changes["decay_release"] = args.decay_release
     if args.references is not None:
         changes["references"] = tuple(args.references)
+    if args.model_set:
+        changes["model_settings"] = _model_settings(args.model_set)
     config = ReproduceConfig.quick(**changes) if args.quick else ReproduceConfig(**changes)
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -203,7 +203,8 @@ def assemble_results(
     timing = {c: _pooled_timing(r, deadline_ms) for c, r in by_controller.items() if r}
     return {
         "schema_version": SCHEMA_VERSION,
-        "config": config.to_dict() | {"model_configs": MODEL_CONFIGS, "paper": PAPER},
+        "config": config.to_dict()
+        | {"model_configs": {kind: config.model_config(kind) for kind in MODEL_CONFIGS}, "paper": PAPER},
         "software": software_versions(),
         "tracking": tracking,
         "overall": overall,

@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,13 +37,11 @@ TRACKING_KEYS = (
 #: Controller name -> model kind.
 CONTROLLERS = {"SSM-MPC": "ssm", "LK-MPC": "koopman", "CC-MPC": "cc"}
 #: Model hyper-parameters used for every design. SSM: the delay-embedding encoder also maps the
-#: reference (the paper's non-delayed v_z cannot see velocities), and R1 is refitted on the forced
-#: runs when held-out forced runs say so (``linear_refit="cv"``: the testbed's dynamics under cable
-#: tension are more damped than its free decays; Koopman and CC fit their dynamics on the decays
-#: and the forced runs together anyway); LK: one delay so the lifted state sees velocity (the
-#: paper's 10-dimensional lifting has no room for it with six channels).
+#: reference (the paper's non-delayed v_z cannot see velocities); LK: one delay so the lifted state
+#: sees velocity (the paper's 10-dimensional lifting has no room for it with six channels).
+#: ``ssmpc reproduce --model-set KIND.KEY=VALUE`` changes them for one run.
 MODEL_CONFIGS: dict[str, dict[str, Any]] = {
-    "ssm": {"reference_encoder": "embedding", "linear_refit": "cv"},
+    "ssm": {"reference_encoder": "embedding"},
     "koopman": {"delays": 1, "dimension": 16},
     "cc": {},
 }
@@ -60,8 +58,12 @@ def compare_controllers(
     controllers: Sequence[str] = tuple(CONTROLLERS),
     progress: bool = True,
     artifacts_dir: str | Path | None = None,
+    model_configs: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Fit, tune and evaluate each controller; returns a JSON-serialisable result.
+
+    ``model_configs`` (kind -> hyper-parameters) replaces :data:`MODEL_CONFIGS` for the kinds it
+    names.
 
     ``references`` are names (generated for ``design`` and ``seed``) or reference trajectories
     (keyed by ``metadata['name']``). ``artifacts_dir`` (optional) keeps what the figures need:
@@ -87,7 +89,8 @@ def compare_controllers(
     for controller in controllers:
         kind = CONTROLLERS[controller]
         started = time.perf_counter()
-        model, delay_report = fit_model(kind, decays, forced, MODEL_CONFIGS[kind])
+        model_config = dict((model_configs or {}).get(kind, MODEL_CONFIGS[kind]))
+        model, delay_report = fit_model(kind, decays, forced, model_config)
         fit_s = time.perf_counter() - started
         started = time.perf_counter()
         tuned = tune_controller(plant, model, tuning, grid, TUNING_BASE, tuning_duration, seed, latency)
@@ -104,7 +107,7 @@ def compare_controllers(
                 )
         out["controllers"][controller] = {
             "model": model.summary(),
-            "model_config": MODEL_CONFIGS[kind],
+            "model_config": model_config,
             "input_delay": delay_report,
             "tuning": tuned.to_dict(),
             "settings": tuned.best.to_dict(),

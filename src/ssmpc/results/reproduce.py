@@ -85,6 +85,31 @@ def _seconds(name: str, value: Any, allow_none: bool = False) -> float | None:
     return float(value)
 
 
+def _model_settings(value: Any) -> dict[str, dict[str, Any]]:
+    """Validated ``model_settings``: model kinds to hyper-parameters their class accepts."""
+    from ssmpc.models.io import model_class
+
+    if not isinstance(value, Mapping):
+        raise ValueError(f"`model_settings` must map model kinds to settings; received {value!r}")
+    out = {}
+    kinds = sorted(set(CONTROLLERS.values()))
+    for kind, settings in value.items():
+        if kind not in kinds:
+            raise ValueError(f"`model_settings` kinds must be some of {kinds}; received {kind!r}")
+        if not isinstance(settings, Mapping):
+            raise ValueError(f"`model_settings[{kind!r}]` must map names to values; received {settings!r}")
+        config = dict(MODEL_CONFIGS[kind]) | dict(settings)
+        try:
+            model = model_class(kind)(**config)
+            validate = getattr(model, "_validate_config", None)
+            if validate is not None:
+                validate()
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"`model_settings[{kind!r}]`: {error}") from error
+        out[str(kind)] = dict(settings)
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class ReproduceConfig:
     """What ``ssmpc reproduce`` runs (validated; ``to_dict``/``from_dict``; ``quick()`` for CI).
@@ -99,6 +124,8 @@ class ReproduceConfig:
     tuning_duration_s, grid : the shared tuning procedure's run length and grid.
     spot_duration_s : length of the laser-spot run.
     heldout_runs : forced runs (another seed) held out for the open-loop prediction comparison.
+    model_settings : per model kind, hyper-parameters that replace or add to those of
+        :data:`ssmpc.results.comparison.MODEL_CONFIGS` (e.g. ``{"ssm": {"linear_refit": "cv"}}``).
     """
 
     designs: tuple[str, ...] = DEFAULT_DESIGNS
@@ -121,6 +148,7 @@ class ReproduceConfig:
     )
     spot_duration_s: float = 12.0
     heldout_runs: int = 2
+    model_settings: Mapping[str, Mapping[str, Any]] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from ssmpc.testbed import REFERENCE_NAMES
@@ -147,7 +175,11 @@ class ReproduceConfig:
             raise ValueError(f"`grid` must map setting names to lists of values; received {self.grid!r}")
         from ssmpc.closed_loop.tuning import settings_grid
 
-        grid = {str(k): tuple(v) if isinstance(v, list | tuple) else (v,) for k, v in self.grid.items()}
+        def values(v: Any) -> tuple[Any, ...]:  # JSON gives lists: tuples all the way down
+            items = v if isinstance(v, list | tuple) else (v,)
+            return tuple(tuple(x) if isinstance(x, list | tuple) else x for x in items)
+
+        grid = {str(k): values(v) for k, v in self.grid.items()}
         settings_grid(grid)  # validates the names and values
         object.__setattr__(self, "grid", grid)
         if (
@@ -156,6 +188,7 @@ class ReproduceConfig:
             or self.heldout_runs < 1
         ):
             raise ValueError(f"`heldout_runs` must be an integer >= 1; received {self.heldout_runs!r}")
+        object.__setattr__(self, "model_settings", _model_settings(self.model_settings))
 
     @classmethod
     def quick(cls, **changes: Any) -> ReproduceConfig:
@@ -171,6 +204,10 @@ class ReproduceConfig:
             "heldout_runs": 1,
         }
         return cls(**(values | changes))
+
+    def model_config(self, kind: str) -> dict[str, Any]:
+        """The hyper-parameters of model ``kind`` in this run (the shared ones and the changes)."""
+        return dict(MODEL_CONFIGS[kind]) | dict(self.model_settings.get(kind, {}))
 
     def to_dict(self) -> dict[str, Any]:
         values = dataclasses.asdict(self)
@@ -251,7 +288,7 @@ def plan_tasks(config: ReproduceConfig) -> list[Task]:
             control = {
                 "design": design,
                 "controller": controller,
-                "model_config": MODEL_CONFIGS[CONTROLLERS[controller]],
+                "model_config": config.model_config(CONTROLLERS[controller]),
                 "references": list(config.references),
                 "seed": config.seed,
                 "duration_s": config.duration_s,
@@ -330,6 +367,7 @@ def _run_control(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
         controllers=(controller,),
         progress=False,
         artifacts_dir=Path(out_dir) / "artifacts" / label,
+        model_configs={CONTROLLERS[controller]: params["model_config"]},
     )
     entry = out["controllers"][controller]
     model = load_model(entry["files"]["model"])

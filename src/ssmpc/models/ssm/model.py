@@ -220,12 +220,14 @@ class SSMModel(SurrogateModel):
         nonlinear terms stay from the decays) and R1 is stabilised again; kept if it lowers the
         forced cost. ``"cv"``: the same, only when it lowers the held-out forced cost (two folds
         over the forced runs) by more than 5 %; with one forced run, none. For a manipulator whose
-        dynamics under cable tension differ from its free decays (cable friction, tension
-        stiffening). Only with ``control_fit="simulation"``. On the testbed (diamond_70A, seed 0,
-        fitted on 12 decays and 4 forced runs) ``"forced"`` cut the held-out whole-run forced
-        error from 1.46 to 0.94 mm while the held-out decays' NMTE rose from 1.4 % to 11 %: the
-        refitted R1 is damped like the forced runs (damping ratios 0.14 against 0.07-0.11 from
-        the decays). ``fit_info_["linear_refit"]`` records the choice and the costs.
+        forced response the decay-learned R1 does not explain (e.g. damping that changes under
+        cable tension; on the testbed the cause is not known, and the refit may also absorb
+        input-path errors). Only with ``control_fit="simulation"``. Not the default: the refitted
+        model predicts free decays worse, and it is no longer the decays' SSM. On the testbed
+        (diamond_70A, seed 0, fitted on 12 decays and 4 forced runs) ``"forced"`` cut the held-out
+        whole-run forced error from 1.46 to 0.94 mm while the held-out decays' NMTE rose from
+        1.4 % to 11 % (damping ratios of R1 0.14 / 0.14 against 0.11 / 0.07 from the decays).
+        ``fit_info_["linear_refit"]`` records the choice and the costs.
     reference_encoder : ``"vz"`` or ``"embedding"``; what :meth:`encode_sequence` uses.
     cv_metric : ``"prediction"`` (held-out open-loop simulation) or ``"derivative"``.
     energy : fraction of squared singular values for ``n_state="svd"``.
@@ -380,6 +382,11 @@ class SSMModel(SurrogateModel):
         if self.linear_refit not in _LINEAR_REFITS:
             raise ValueError(
                 f"`linear_refit` must be one of {_LINEAR_REFITS}; received {self.linear_refit!r}"
+            )
+        if self.linear_refit != "none" and self.control_fit != "simulation":
+            raise ValueError(
+                f"`linear_refit`={self.linear_refit!r} needs `control_fit`='simulation'; "
+                f"received control_fit={self.control_fit!r}"
             )
         if isinstance(self.creep_time_constants, str):
             if self.creep_time_constants != "cv":
@@ -588,7 +595,7 @@ class SSMModel(SurrogateModel):
                 self.cv_.update({"input_lags": lags, "input_lag_costs": costs})
             if creep_wanted:
                 self._choose_creep(forced_data, costs[best_lag])
-        if forced_data and self.linear_refit != "none" and self.control_fit == "simulation":
+        if forced_data and self.linear_refit != "none":
             self._choose_linear_refit(forced_data)
         self.n_state_ = self.n_chart_ + self._n_lag + self._n_creep
         self._build_libraries()
@@ -683,7 +690,7 @@ class SSMModel(SurrogateModel):
             for train, test in (folds, folds[::-1]):
                 control, _ = self._fit_control(library, decay_fit, train, lag=lag, creep=taus)
                 held["none"].append(self._control_cost(control, test, lag, taus))
-                coefficients, control = self._refit_linear(train, decay_fit, control)
+                coefficients, control, _ = self._refit_linear(train, decay_fit, control)
                 held["forced"].append(self._control_cost(control, test, lag, taus, coefficients))
             costs = {key: float(np.mean(values)) for key, values in held.items()}
             info["held_out_costs"] = costs
@@ -694,8 +701,11 @@ class SSMModel(SurrogateModel):
         info["chosen"] = refit
         if refit:
             before = self._control_cost(self.control_coefficients_, forced_data, lag, taus)
-            coefficients, control = self._refit_linear(forced_data, decay_fit, self.control_coefficients_)
+            coefficients, control, stabilised = self._refit_linear(
+                forced_data, decay_fit, self.control_coefficients_
+            )
             after = self._control_cost(control, forced_data, lag, taus, coefficients)
+            info["stabilized"] = stabilised
             if np.isfinite(after) and after < before:
                 self.dynamics_coefficients_, self.control_coefficients_ = coefficients, control
             else:  # the refit did not lower the forced cost: keep the decay fit
@@ -706,9 +716,10 @@ class SSMModel(SurrogateModel):
 
     def _refit_linear(
         self, forced_data: list[Any], coefficients: np.ndarray, control: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
         """R1 and C_r (with C_i) refitted on the forced runs' simulation error from (coefficients,
-        control); R1 stabilised again and, if that moved it, C_r refitted on the stabilised R1."""
+        control); R1 stabilised again and, if that moved it, C_r refitted on the stabilised R1.
+        Returns (coefficients, control, whether the stabilisation moved R1)."""
         lag, taus = float(self.input_lag_), self.creep_time_constants_
         runs = [(xs, self._stages(us, lag, taus), y) for xs, us, _, _, y in forced_data]
         segment = None if self.control_horizon is None else max(1, round(self.control_horizon / self.dt_))
@@ -722,7 +733,7 @@ class SSMModel(SurrogateModel):
             control, _ = refine_control_by_simulation(
                 refined, library, control, runs, self.dt_, self._decode_scaled, segment, 6
             )
-        return refined, control
+        return refined, control, bool(stabilised)
 
     def _control_cost(
         self,
@@ -1212,7 +1223,8 @@ class SSMModel(SurrogateModel):
         return np.concatenate(parts, axis=-1)
 
     def fitted_config(self) -> dict[str, Any]:
-        """The configuration with the cross-validated choices (n, order, alpha, lag, creep) fixed."""
+        """The configuration with the cross-validated choices (n, order, alpha, lag, creep, whether R1
+        was refitted) fixed."""
         self._check_fitted()
         return self.get_config() | {
             "n_state": int(self.n_chart_),
@@ -1221,6 +1233,9 @@ class SSMModel(SurrogateModel):
             "input_lag": float(self.input_lag_),
             "creep_time_constants": [float(v) for v in self.creep_time_constants_],
             "input_features": self._feature_kind,
+            "linear_refit": (
+                "forced" if self.fit_info_.get("linear_refit", {}).get("chosen", False) else "none"
+            ),
         }
 
     def tracking_mask(self) -> np.ndarray:
@@ -1455,6 +1470,7 @@ class SSMModel(SurrogateModel):
                 "linear_eigenvalues": [[float(v.real), float(v.imag)] for v in self.linear_eigenvalues()],
                 "max_real_eigenvalue": max_real_eigenvalue(self.linear_part_),
                 "stabilized": bool(self.fit_info_.get("stabilized", False)),
+                "linear_refit": bool(self.fit_info_.get("linear_refit", {}).get("chosen", False)),
                 "n_chart": int(self.n_chart_),
                 "input_lag_s": float(self.input_lag_),
                 "creep_time_constants_s": [float(v) for v in self.creep_time_constants_],
