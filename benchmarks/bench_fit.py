@@ -11,6 +11,8 @@ those written by ``ssmpc collect``). Prints a table, or JSON with ``--json``.
 ``--holdout`` also fits on every decay but every third and on every other forced run and
 reports the open-loop errors of the held-out ones (whole trajectories and restarted every 0.5 s),
 and those of linear ARX baselines with one and two delays on the same forced split;
+``--input-delay auto`` fits the model as every controller's is (input dead time searched) and
+gives the ARX baselines the same dead time (the default, 0, fits the model class directly);
 ``--truth-*`` (the same runs recorded by a noise-free tracker) scores the predictions against the
 truth; ``--trim`` drops the first seconds of every decay (release transient) before all of it.
 """
@@ -29,6 +31,7 @@ from ssmpc.cli.model_commands import parse_settings
 from ssmpc.datasets import Trajectory, read_real_npz, read_trajectories
 from ssmpc.models import model_class, prediction_errors
 from ssmpc.models.arx import ARXBaseline
+from ssmpc.models.delay import delay_inputs, fit_model
 
 REAL = Path("/work/shared/data/sorolaser_real")
 
@@ -55,6 +58,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--truth-decays", default=None)
     parser.add_argument("--truth-forced", default=None)
     parser.add_argument("--trim", type=float, default=0.0)
+    parser.add_argument(
+        "--input-delay",
+        default="0",
+        help="holdout: 'auto' fits the model the way every controller's is (ssmpc.models.delay.fit_model, "
+        "input dead time searched) and gives the ARX baselines the same dead time; N fixes it",
+    )
     args = parser.parse_args(argv)
     if args.decays:
         decays = [t for p in args.decays for t in read_trajectories(p)]
@@ -94,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         "machine": platform.processor() or platform.machine(),
     }
     if args.holdout:
-        result["holdout"] = holdout(args.kind, config, decays, forced, truth_decays, truth_forced)
+        delay = args.input_delay if args.input_delay == "auto" else int(args.input_delay)
+        result["holdout"] = holdout(args.kind, config, decays, forced, truth_decays, truth_forced, delay)
     if args.json:
         print(json.dumps(result, indent=2, default=str))
     else:
@@ -119,16 +129,30 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def holdout(
-    kind: str, config: dict, decays: list, forced: list, truth_decays: list | None, truth_forced: list | None
+    kind: str,
+    config: dict,
+    decays: list,
+    forced: list,
+    truth_decays: list | None,
+    truth_forced: list | None,
+    input_delay: int | str = 0,
 ) -> dict:
-    """Fit on all but every third decay and every other forced run; errors of the held-out ones."""
+    """Fit on all but every third decay and every other forced run; errors of the held-out ones.
+    ``input_delay``: 0 fits the model class directly; ``"auto"`` or N fits it by
+    :func:`ssmpc.models.delay.fit_model` (the controllers' procedure), and the ARX baselines get
+    the same input dead time."""
     test_d = list(range(0, len(decays), 3))
     train_d = [i for i in range(len(decays)) if i % 3]
     test_f = list(range(0, len(forced), 2))
     train_f = [i for i in range(len(forced)) if i % 2]
     start = time.perf_counter()
-    model = model_class(kind)(**config).fit([decays[i] for i in train_d], [forced[i] for i in train_f])
-    out = {"fit_seconds": time.perf_counter() - start, "summary": model.summary()}
+    train = [decays[i] for i in train_d], [forced[i] for i in train_f]
+    if input_delay == 0:
+        model = model_class(kind)(**config).fit(*train)
+    else:
+        model, _ = fit_model(kind, *train, config, input_delay=input_delay)
+    dead_time = int(getattr(model, "input_delay_", 0))
+    out = {"fit_seconds": time.perf_counter() - start, "summary": model.summary(), "input_delay": dead_time}
     skip = model.n_history_
     for name, data, truth, index in (
         ("decays", decays, truth_decays, test_d),
@@ -146,9 +170,10 @@ def holdout(
     held_f, train_f_runs = [forced[i] for i in test_f], [forced[i] for i in train_f]
     if held_f and train_f_runs and all(t.inputs is not None for t in forced):
         # the linear ARX baselines on the same forced split (dropped frames interpolated)
+        # (with the model's input dead time, if it has one)
         for delays in (1, 2):
-            arx = ARXBaseline(delays=delays).fit([_filled(t) for t in train_f_runs])
-            predicted = [arx.predict(_filled(t)) for t in held_f]
+            arx = ARXBaseline(delays=delays).fit([delay_inputs(_filled(t), dead_time) for t in train_f_runs])
+            predicted = [arx.predict(delay_inputs(_filled(t), dead_time)) for t in held_f]
             out[f"held_out_forced_arx_{delays}_delay"] = prediction_errors(held_f, predicted, skip=skip)
     return out
 

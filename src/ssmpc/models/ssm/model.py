@@ -221,12 +221,12 @@ class SSMModel(SurrogateModel):
         forced cost. ``"cv"``: the same, only when it lowers the held-out forced cost (two folds
         over the forced runs) by more than 5 %; with one forced run, none. For a manipulator whose
         forced response the decay-learned R1 does not explain (e.g. damping that changes under
-        cable tension; on the testbed the cause is not known, and the refit may also absorb
-        input-path errors). Only with ``control_fit="simulation"``. Not the default: the refitted
+        cable tension, or an input path the lag does not capture: on the testbed it is the 30 ms
+        lead-screw lag). Only with ``control_fit="simulation"``. Not the default: the refitted
         model predicts free decays worse, and it is no longer the decays' SSM. On the testbed
-        (diamond_70A, seed 0, fitted on 12 decays and 4 forced runs) ``"forced"`` cut the held-out
-        whole-run forced error from 1.46 to 0.94 mm while the held-out decays' NMTE rose from
-        1.4 % to 11 % (damping ratios of R1 0.14 / 0.14 against 0.11 / 0.07 from the decays).
+        (diamond_70A, seed 0, 12 decays and 4 forced runs, no dead-time search) ``"forced"`` cut
+        the held-out whole-run forced error from 1.46 to 0.94 mm while the held-out decays' NMTE
+        rose from 1.4 % to 11 %; without the lead-screw lag it gains nothing.
         ``fit_info_["linear_refit"]`` records the choice and the costs.
     reference_encoder : ``"vz"`` or ``"embedding"``; what :meth:`encode_sequence` uses.
     cv_metric : ``"prediction"`` (held-out open-loop simulation) or ``"derivative"``.
