@@ -20,6 +20,23 @@ from ssmpc.datasets.trajectory import Trajectory
 __all__ = ["ARXBaseline"]
 
 
+def _check_like(
+    trajectory: Trajectory, name: str, like: str, n_channels: int, n_inputs: int, dt: float
+) -> None:
+    """``trajectory`` has ``n_channels`` channels and ``n_inputs`` inputs and is sampled uniformly
+    within 1 % of ``dt`` (the coefficients are per step)."""
+    if (trajectory.n_channels, trajectory.n_inputs) != (n_channels, n_inputs):
+        raise ValueError(
+            f"{name} must have {like} {n_channels} channels and {n_inputs} inputs; "
+            f"received {trajectory.n_channels} and {trajectory.n_inputs}"
+        )
+    if not trajectory.is_uniform() or abs(trajectory.sample_period - dt) > 0.01 * dt:
+        raise ValueError(
+            f"{name} must be uniformly sampled within 1 % of {like} {dt:.6g} s (the coefficients "
+            "are per step); resample it first"
+        )
+
+
 class ARXBaseline:
     """Linear ARX model with ``delays`` past outputs, fitted on forced runs.
 
@@ -77,16 +94,9 @@ class ARXBaseline:
             raise ValueError("`forced` must hold at least one trajectory, each with inputs")
         first = forced[0]
         for i, t in enumerate(forced):
-            if (t.n_channels, t.n_inputs) != (first.n_channels, first.n_inputs):
-                raise ValueError(
-                    f"`forced[{i}]` must have {first.n_channels} channels and {first.n_inputs} inputs "
-                    f"like `forced[0]`; received {t.n_channels} and {t.n_inputs}"
-                )
-            if not t.is_uniform() or abs(t.sample_period - first.sample_period) > 0.01 * first.sample_period:
-                raise ValueError(
-                    f"`forced[{i}]` must be uniformly sampled within 1 % of `forced[0]`'s "
-                    f"{first.sample_period:.6g} s (the coefficients are per step); resample it first"
-                )
+            _check_like(
+                t, f"`forced[{i}]`", "`forced[0]`'s", first.n_channels, first.n_inputs, first.sample_period
+            )
         self.n_channels_, self.n_input_, self.dt_ = first.n_channels, first.n_inputs, first.sample_period
         scale = np.max(np.abs(np.vstack([t.inputs for t in forced])), axis=0)
         self.input_scale_ = np.where(scale > 0, scale, 1.0)
@@ -119,16 +129,7 @@ class ARXBaseline:
             raise RuntimeError("ARXBaseline is not fitted; call fit() first")
         if trajectory.inputs is None:
             raise ValueError(f"{trajectory!r} has no inputs to predict from")
-        if (trajectory.n_channels, trajectory.n_inputs) != (self.n_channels_, self.n_input_):
-            raise ValueError(
-                f"`trajectory` must have the model's {self.n_channels_} channels and {self.n_input_} "
-                f"inputs; received {trajectory.n_channels} and {trajectory.n_inputs}"
-            )
-        if not trajectory.is_uniform() or abs(trajectory.sample_period - self.dt_) > 0.01 * self.dt_:
-            raise ValueError(
-                f"`trajectory` must be uniformly sampled within 1 % of the model's {self.dt_:.6g} s; "
-                "resample it first"
-            )
+        _check_like(trajectory, "`trajectory`", "the model's", self.n_channels_, self.n_input_, self.dt_)
         if trajectory.n_samples < self.delays + 2:
             raise ValueError(
                 f"`trajectory` needs at least {self.delays + 2} samples to predict; "
