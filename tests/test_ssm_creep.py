@@ -109,6 +109,19 @@ def test_known_creep_is_recovered(synthetic: tuple[list[Trajectory], list[Trajec
     assert float((decode @ slow)[0]) == pytest.approx(CREEP_GAIN, rel=0.03)
 
 
+def _bank_model() -> SSMModel:
+    """A plain linear SSM that chooses between no creep and the (2 s, 10 s) bank."""
+    return SSMModel(
+        n_state=2,
+        order=1,
+        alpha=1e-8,
+        input_lag=0.0,
+        input_features="linear",
+        equilibrium="zero",
+        creep_grid=((), (2.0, 10.0)),
+    )
+
+
 @pytest.mark.parametrize(("creep_gain", "chosen"), [(0.0, []), (CREEP_GAIN, [2.0, 10.0])])
 def test_parsimony_keeps_the_plain_model_without_creep(
     synthetic: tuple[list[Trajectory], list[Trajectory]], creep_gain: float, chosen: list[float]
@@ -120,15 +133,7 @@ def test_parsimony_keeps_the_plain_model_without_creep(
     rng = np.random.default_rng(1)
     u = forced[0].inputs[:, 0]
     run = [_trajectory(_oscillator_with_creep(0.0, u, creep_gain=creep_gain), u, rng)]
-    model = SSMModel(
-        n_state=2,
-        order=1,
-        alpha=1e-8,
-        input_lag=0.0,
-        input_features="linear",
-        equilibrium="zero",
-        creep_grid=((), (2.0, 10.0)),
-    ).fit(decays, run)
+    model = _bank_model().fit(decays, run)
     np.testing.assert_array_equal(model.creep_time_constants_, chosen)
     assert model.n_state_ == 2 + len(chosen)
     none, bank = model.cv_["creep_costs"]
@@ -148,15 +153,7 @@ def test_creep_is_chosen_on_held_out_runs_when_there_are_several(
         _trajectory(_oscillator_with_creep(0.0, part, creep_gain=creep_gain), part, rng)
         for part in (u[: len(u) // 2], -u[len(u) // 2 :])
     ]
-    model = SSMModel(
-        n_state=2,
-        order=1,
-        alpha=1e-8,
-        input_lag=0.0,
-        input_features="linear",
-        equilibrium="zero",
-        creep_grid=((), (2.0, 10.0)),
-    ).fit(decays, runs)
+    model = _bank_model().fit(decays, runs)
     np.testing.assert_array_equal(model.creep_time_constants_, chosen)
     none, bank = model.cv_["creep_costs"]
     assert (bank > none / 1.05) if not chosen else (bank < 0.2 * none)

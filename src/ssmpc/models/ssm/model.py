@@ -109,6 +109,20 @@ def _input_feature_jacobian(v: np.ndarray, kind: str) -> np.ndarray:
     return np.concatenate([eye, eye * (v / np.sqrt(v * v + _ABS_SMOOTHING**2))[..., None, :]], axis=-2)
 
 
+def _held_first_order(signal: np.ndarray, rates: np.ndarray, dt: float, start: np.ndarray) -> np.ndarray:
+    """(T, 3, c): first-order filters ``s' = rate (signal - s)`` of a signal (T, c) held over each
+    step of ``dt``, at the start, middle and end of every step (exact), from ``start``."""
+    full, half = np.exp(-dt * rates), np.exp(-0.5 * dt * rates)
+    out = np.empty((signal.shape[0], 3, signal.shape[1]))
+    s = np.array(start, dtype=float)
+    for k in range(signal.shape[0]):
+        out[k, 0] = s
+        out[k, 1] = signal[k] + (s - signal[k]) * half
+        s = signal[k] + (s - signal[k]) * full
+        out[k, 2] = s
+    return out
+
+
 def _on_rate(trajectory: Trajectory, rate: float) -> Trajectory:
     """The trajectory on the common sample rate, dropped frames (NaN rows) interpolated linearly."""
     y = trajectory.measurements
@@ -874,12 +888,7 @@ class SSMModel(SurrogateModel):
         if not forced_data:
             empty = np.zeros((self.n_chart_, self._n_features * (1 + taus.size)))
             return empty if not refine else (empty, float("nan"))
-        stages = [self._features(self._lagged(us, lag)) for _, us, _, _, _ in forced_data]
-        if taus.size:
-            stages = [
-                np.concatenate([st, self._creep_stages(us, taus)], axis=-1)
-                for st, (_, us, _, _, _) in zip(stages, forced_data, strict=True)
-            ]
+        stages = [self._stages(us, lag, taus) for _, us, _, _, _ in forced_data]
         segment = None if self.control_horizon is None else max(1, round(self.control_horizon / self.dt_))
         iterations = 6 if self.control_fit == "simulation" else 0
 
@@ -903,15 +912,7 @@ class SSMModel(SurrogateModel):
         lag of ``lag`` s from a start at rest on the first input (exact for inputs held per step)."""
         if lag <= 0:
             return np.repeat(us[:, None, :], 3, axis=1)
-        out = np.empty((us.shape[0], 3, us.shape[1]))
-        a = us[0].copy()
-        half, full = np.exp(-0.5 * self.dt_ / lag), np.exp(-self.dt_ / lag)
-        for k in range(us.shape[0]):
-            out[k, 0] = a
-            out[k, 1] = us[k] + (a - us[k]) * half
-            a = us[k] + (a - us[k]) * full
-            out[k, 2] = a
-        return out
+        return _held_first_order(us, np.full(us.shape[1], 1.0 / lag), self.dt_, us[0])
 
     def _creep_stages(
         self, us: np.ndarray, taus: np.ndarray, initial: np.ndarray | None = None
@@ -921,15 +922,7 @@ class SSMModel(SurrogateModel):
         step) or at rest on the first input's features. Layout: time constant major."""
         g = np.tile(self._features(us), taus.size)  # (T, k * F), time constant major
         rates = np.repeat(1.0 / taus, g.shape[1] // max(taus.size, 1))
-        full, half = np.exp(-self.dt_ * rates), np.exp(-0.5 * self.dt_ * rates)
-        out = np.empty((g.shape[0], 3, g.shape[1]))
-        c = g[0].copy() if initial is None else np.asarray(initial, dtype=float).copy()
-        for k in range(g.shape[0]):
-            out[k, 0] = c
-            out[k, 1] = g[k] + (c - g[k]) * half
-            c = g[k] + (c - g[k]) * full
-            out[k, 2] = c
-        return out
+        return _held_first_order(g, rates, self.dt_, g[0] if initial is None else initial)
 
     def creep_states(self, inputs: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         """The creep states (``n_creep_``,) after the input history ``inputs`` (samples, n_input_),
