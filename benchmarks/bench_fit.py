@@ -4,7 +4,7 @@ Default data: the real robot's 10 decays, extended to 18 by reusing 8 of them wi
 noise, plus both 120 s forced runs. ``--decays/--forced`` take any dataset files instead (e.g.
 those written by ``ssmpc collect``). Prints a table, or JSON with ``--json``.
 
-    /work/venv/bin/python benchmarks/bench_fit.py [--kind ssm] [--repeat 3] [--set key=value] [--json]
+    python benchmarks/bench_fit.py [--kind ssm] [--repeat 3] [--set key=value] [--json]
         [--decays PATH ... --forced PATH ...] [--holdout] [--truth-decays PATH --truth-forced PATH]
         [--trim SECONDS]
 
@@ -23,17 +23,16 @@ import argparse
 import json
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
 
 from ssmpc.cli.model_commands import parse_settings
-from ssmpc.datasets import Trajectory, read_real_npz, read_trajectories
+from ssmpc.datasets import Trajectory, read_real_npz, read_trajectories, real_data_path
 from ssmpc.models import model_class, prediction_errors
 from ssmpc.models.arx import ARXBaseline
 from ssmpc.models.delay import delay_inputs, fit_model
 
-REAL = Path("/work/shared/data/sorolaser_real")
+REAL = real_data_path()
 
 
 def default_data(n_decays: int = 18) -> tuple[list, list]:

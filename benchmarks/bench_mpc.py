@@ -3,7 +3,7 @@
 Thin wrapper around :func:`ssmpc.control.benchmark.run_mpc_benchmark` (the same code as
 ``ssmpc bench mpc``); prints a table, or JSON rows with ``--json``.
 
-    /work/venv/bin/python benchmarks/bench_mpc.py [--model ssm|synthetic|MODEL.npz] [--horizons 10 20 50]
+    python benchmarks/bench_mpc.py [--model ssm|synthetic|MODEL.npz] [--horizons 10 20 50]
         [--steps 200] [--derivatives auto|numpy|casadi] [--json]
 
 The default model is an SSM fitted in memory on a quick seeded testbed collection of

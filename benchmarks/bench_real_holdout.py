@@ -1,6 +1,6 @@
 """Open-loop prediction of the real robot's held-out runs: the SSM against linear ARX baselines.
 
-Splits (shared/data/sorolaser_real; decays 0-7 always in the SSM's training set):
+Splits (the bundled real data, ssmpc/data/sorolaser_real; decays 0-7 always in the SSM's training set):
 
 * ``run_held_out``: fit on one 120 s forced run, predict the other over its whole length from
   its first samples, and the other way round. Besides the mean error and NMTE, each model's mean
@@ -14,7 +14,7 @@ Splits (shared/data/sorolaser_real; decays 0-7 always in the SSM's training set)
 Models: the default ``SSMModel``; ``ARXBaseline()`` (linear, one delay: the issue's yardstick);
 ``ARXBaseline(creep_time_constants=(0.5, 3.0))`` (the same input features as the SSM's creep).
 
-    /work/venv/bin/python benchmarks/bench_real_holdout.py [--data DIR] [--json]
+    python benchmarks/bench_real_holdout.py [--data DIR] [--json]
 """
 
 from __future__ import annotations
@@ -27,12 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.datasets import Trajectory, read_real_npz
+from ssmpc.datasets import Trajectory, read_real_npz, real_data_path
 from ssmpc.models import prediction_errors
 from ssmpc.models.arx import ARXBaseline
 from ssmpc.models.ssm import SSMModel
 
-REAL = Path("/work/shared/data/sorolaser_real")
+REAL = real_data_path()
 SKIP = 2  # the first samples are measured (SSM: delay embedding, ARX: one delay)
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -11,8 +9,9 @@ from hypothesis import strategies as st
 
 from ssmpc.analysis import analyse_decay, plot_decay, summarize_decays
 from ssmpc.datasets import Trajectory, read_real_npz
+from ssmpc.datasets.real import real_data_path
 
-REAL_DECAYS = Path("/work/shared/data/sorolaser_real/decays.npz")
+REAL_DECAYS = real_data_path("decays")
 
 
 def _synthetic(freq, zeta, amplitude=8.0, angle=0.3, duration=2.0, rate=40.0, noise=0.0, seed=0):
@@ -50,7 +49,6 @@ def test_dropped_frames_are_ignored():
     assert result.first_mode_hz == pytest.approx(3.0, rel=0.02)
 
 
-@pytest.mark.skipif(not REAL_DECAYS.exists(), reason="real data not present on this machine")
 def test_real_decays_figures():
     analyses = [analyse_decay(d) for d in read_real_npz(REAL_DECAYS)]
     summary = summarize_decays(analyses)

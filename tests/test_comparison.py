@@ -9,14 +9,13 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from ssmpc.datasets import TIP2_CHANNELS, TIP_CHANNELS, Trajectory, read_real_npz, write_trajectories
+from ssmpc.datasets import TIP2_CHANNELS, TIP_CHANNELS, Trajectory, write_trajectories
 from ssmpc.models import save_model
 from ssmpc.models.comparison import PredictionComparison, compare_predictions, plot_prediction_comparison
 from ssmpc.models.constant_curvature import ConstantCurvatureModel, arc_points
 from ssmpc.models.koopman import KoopmanModel
 from ssmpc.models.prediction import prediction_errors
 
-REAL = Path("/work/shared/data/sorolaser_real")
 TENSIONS = ("tension_y_pos", "tension_y_neg", "tension_z_pos", "tension_z_neg")
 DT = 0.01
 
@@ -232,9 +231,9 @@ def test_cli_compare_prediction(tmp_path: Path, data, models, monkeypatch, capsy
 
 
 @pytest.mark.slow
-def test_real_data_open_loop_table() -> None:
+def test_real_data_open_loop_table(real_data) -> None:
     """Fit on one forced run (+ decays), predict the other, and the reverse (figures in the report)."""
-    decays, forced = read_real_npz(REAL / "decays.npz"), read_real_npz(REAL / "forced.npz")
+    decays, forced = real_data
     for train, test in ((0, 1), (1, 0)):
         candidates = {
             "koopman": KoopmanModel().fit(decays, [forced[train]]),

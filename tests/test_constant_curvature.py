@@ -12,7 +12,7 @@ import scipy.signal
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ssmpc.datasets import TIP2_CHANNELS, TIP_CHANNELS, Trajectory, read_real_npz
+from ssmpc.datasets import TIP2_CHANNELS, TIP_CHANNELS, Trajectory
 from ssmpc.models import NotFittedError, discretize, load_model, prediction_errors, save_model
 from ssmpc.models.constant_curvature import (
     ConstantCurvatureModel,
@@ -22,7 +22,6 @@ from ssmpc.models.constant_curvature import (
     infer_input_map,
 )
 
-REAL = Path("/work/shared/data/sorolaser_real")
 TENSIONS = ("tension_y_pos", "tension_y_neg", "tension_z_pos", "tension_z_neg")
 L, CAP = 94.0, 5.0
 OMEGA = 2 * np.pi * np.array([3.0, 3.6])
@@ -276,15 +275,10 @@ def test_invalid_lengths_name_the_field(value: float) -> None:
             ConstantCurvatureModel(**{name: value}).fit([], [])
 
 
-# ------------------------------------------------------------------------------ real data
-@pytest.fixture(scope="module")
-def real() -> tuple[list[Trajectory], list[Trajectory]]:
-    return read_real_npz(REAL / "decays.npz"), read_real_npz(REAL / "forced.npz")
-
-
+# ------------------------------------------------------------------------------ real_data data
 @pytest.mark.parametrize("train, test", [(0, 1), (1, 0)])
-def test_real_data_held_out_run(real, train: int, test: int) -> None:
-    decays, forced = real
+def test_real_data_held_out_run(real_data, train: int, test: int) -> None:
+    decays, forced = real_data
     model = ConstantCurvatureModel().fit(decays, [forced[train]])
     assert model.frame_ == "relative" and model.input_names_ == ("y_motor_cmd", "z_motor_cmd")
     errors = prediction_errors([forced[test]], [model.predict(forced[test])], skip=1)

@@ -267,19 +267,15 @@ def test_long_closed_loop_at_n50_rti_tracks_converged(poly: PolynomialTestModel)
 
 @pytest.mark.slow
 def test_fitted_ssm_of_the_real_robot_plugs_in() -> None:
-    from pathlib import Path
 
-    real = Path("/work/shared/data/sorolaser_real")
-    if not (real / "decays.npz").exists():
-        pytest.skip("the real robot data are not on this machine")
     from ssmpc.control.casadi_reference import CasadiReference
-    from ssmpc.datasets import read_real_npz
+    from ssmpc.datasets import load_real_data
     from ssmpc.models import model_class
 
     # the default real-data model: [v, |v|] input features (smoothed |v|) and creep states. Without
     # the single-shooting safeguard of the line search the converged SQP stalled here (cost 10.4
     # against IPOPT's 3.43: the l1 merit cut every step short); with it, 47 iterations to tol 1e-6
-    model = model_class("ssm")().fit(read_real_npz(real / "decays.npz"), read_real_npz(real / "forced.npz"))
+    model = model_class("ssm")().fit(*load_real_data())
     assert model.n_creep_ > 0 and model.input_features_ == "abs"
     with pytest.warns(UserWarning, match="makes the stable ssm model unstable"):
         MPCProblem(model, DT, horizon=10, u_min=-1100, u_max=1100, u_rest=0.0, method="euler")

@@ -17,12 +17,13 @@ from ssmpc.datasets import (
     read_hdf5,
     read_real_npz,
     read_trajectories,
+    real_data_path,
     resample_held,
     write_csv,
     write_hdf5,
 )
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "sorolaser_real"
+REAL = real_data_path()
 
 
 def make_trajectory(samples: int = 50, inputs: bool = True, seed: int = 0) -> Trajectory:
@@ -173,7 +174,6 @@ def test_resample_held_leaves_a_clean_log_alone() -> None:
     assert resample_held(clean) is clean
 
 
-@pytest.mark.skipif(not REAL.exists(), reason="the real data folder ../shared/data/sorolaser_real is absent")
 def test_real_decays_are_deduplicated_to_40_hz() -> None:
     decays = read_real_npz(REAL / "decays.npz")
     assert len(decays) == 10
@@ -189,7 +189,6 @@ def test_real_decays_are_deduplicated_to_40_hz() -> None:
     assert raw[0].n_samples > 20 * decays[0].n_samples
 
 
-@pytest.mark.skipif(not REAL.exists(), reason="the real data folder ../shared/data/sorolaser_real is absent")
 def test_real_forced_runs_keep_their_inputs() -> None:
     runs = read_real_npz(REAL / "forced.npz", channels="pose")
     assert len(runs) == 2

@@ -9,11 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ssmpc.datasets import TIP_CHANNELS, Trajectory, read_real_npz
+from ssmpc.datasets import TIP_CHANNELS, Trajectory
 from ssmpc.models import NotFittedError, discretize, load_model, prediction_errors, save_model
 from ssmpc.models.koopman import FourierLiftingFn, KoopmanModel, fourier_features
 
-REAL = Path("/work/shared/data/sorolaser_real")
 INPUTS = ("tension_y_pos", "tension_z_pos", "tension_y_neg")
 A_TRUE = np.array([[0.95, 0.10, 0.00], [-0.10, 0.93, 0.02], [0.01, 0.00, 0.90]])
 B_TRUE = np.array(
@@ -42,11 +41,6 @@ def linear_runs(n_runs: int = 3, samples: int = 300, seed: int = 0) -> list[Traj
             )
         )
     return runs
-
-
-@pytest.fixture(scope="module")
-def real() -> tuple[list[Trajectory], list[Trajectory]]:
-    return read_real_npz(REAL / "decays.npz"), read_real_npz(REAL / "forced.npz")
 
 
 @pytest.mark.parametrize(
@@ -208,9 +202,9 @@ def test_fourier_lifting_is_deterministic_and_bounded(n: int, frequency: float, 
 
 @pytest.mark.parametrize("train, test", [(0, 1), (1, 0)])
 def test_real_data_held_out_run(
-    real: tuple[list[Trajectory], list[Trajectory]], train: int, test: int
+    real_data: tuple[list[Trajectory], list[Trajectory]], train: int, test: int
 ) -> None:
-    decays, forced = real
+    decays, forced = real_data
     model = KoopmanModel().fit(decays, [forced[train]])
     errors = prediction_errors([forced[test]], [model.predict(forced[test])], skip=1)
     # measured: 1.08 mm / 7.6 % (train 0) and 0.87 mm / 7.8 % (train 1); a one-delay ARX gets ~1 mm

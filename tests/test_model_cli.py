@@ -10,9 +10,10 @@ import pytest
 
 import ssmpc.cli.main as cli
 from ssmpc.datasets import Trajectory, write_trajectories
+from ssmpc.datasets.real import real_data_path
 from ssmpc.models import load_model
 
-REAL = Path("/work/shared/data/sorolaser_real")
+REAL = real_data_path()
 
 
 @pytest.fixture()

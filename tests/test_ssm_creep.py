@@ -6,18 +6,15 @@ dynamics like the input itself: ``x' = r(x) + C_r g(a) + sum_i C_i c_i``.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ssmpc.datasets import Trajectory, read_real_npz
+from ssmpc.datasets import Trajectory
 from ssmpc.models import discretize
 from ssmpc.models.ssm import SSMModel
 
-REAL = Path("/work/shared/data/sorolaser_real")
 DT = 0.025
 OMEGA, ZETA = 2 * np.pi * 1.0, 0.05
 GAIN, CREEP_GAIN, TAU = 1.0, 0.5, 10.0
@@ -160,13 +157,8 @@ def test_creep_is_chosen_on_held_out_runs_when_there_are_several(
 
 
 @pytest.fixture(scope="module")
-def real() -> tuple[list[Trajectory], list[Trajectory]]:
-    return read_real_npz(REAL / "decays.npz"), read_real_npz(REAL / "forced.npz")
-
-
-@pytest.fixture(scope="module")
-def creep(real: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
-    decays, forced = real
+def creep(real_data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
+    decays, forced = real_data
     return SSMModel(
         n_state=4, order=1, alpha=1e-6, input_lag=0.1, input_features="abs", creep_time_constants=(1.0, 20.0)
     ).fit(decays[:6], forced[:1])
@@ -230,9 +222,9 @@ def test_creep_symbolic_rhs_matches_numeric(creep: SSMModel) -> None:
 
 
 def test_creep_states_from_the_input_history(
-    creep: SSMModel, real: tuple[list[Trajectory], list[Trajectory]]
+    creep: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
-    history = real[1][0].inputs[200:500]
+    history = real_data[1][0].inputs[200:500]
     full = creep.creep_states(history)
     # carried forward one input at a time (what a controller with a short history does)
     c = creep.creep_states(history[:1])
@@ -251,7 +243,7 @@ def test_creep_states_from_the_input_history(
     )
     np.testing.assert_allclose(step, expected, rtol=1e-9)
     # the same as the discrete model's own creep rows
-    z = real[1][0].measurements[498:500]
+    z = real_data[1][0].measurements[498:500]
     x = creep.encode(z, inputs=history)
     np.testing.assert_allclose(x[6:], full)
     np.testing.assert_allclose(x[4:6], creep.lag_states(history))
@@ -277,9 +269,9 @@ def test_quasi_static_encoding_holds_the_state_at_rest(creep: SSMModel) -> None:
 
 
 def test_prediction_with_creep_is_finite_and_restartable(
-    creep: SSMModel, real: tuple[list[Trajectory], list[Trajectory]]
+    creep: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
-    run = real[1][1].slice(0, 1200)
+    run = real_data[1][1].slice(0, 1200)
     whole = creep.predict(run)
     restarted = creep.predict(run, horizon=1.0)
     err_whole = np.mean(np.linalg.norm(whole.measurements - run.measurements, axis=1))

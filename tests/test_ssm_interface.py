@@ -3,38 +3,30 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ssmpc.datasets import Trajectory, read_real_npz
+from ssmpc.datasets import Trajectory
 from ssmpc.models import discretize
 from ssmpc.models.base import NotFittedError
 from ssmpc.models.ssm import SSMModel, delay_embed
 
-REAL = Path("/work/shared/data/sorolaser_real")
-
 
 @pytest.fixture(scope="module")
-def real() -> tuple[list[Trajectory], list[Trajectory]]:
-    return read_real_npz(REAL / "decays.npz"), read_real_npz(REAL / "forced.npz")
-
-
-@pytest.fixture(scope="module")
-def model(real: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
+def model(real_data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
     """The paper's model: no input lag, C_r from the derivative residual."""
-    decays, forced = real
+    decays, forced = real_data
     return SSMModel(n_state=4, order=2, alpha=1e-6, input_lag=0.0, control_fit="derivative").fit(
         decays, forced[:1]
     )
 
 
 @pytest.fixture(scope="module")
-def lagged(real: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
-    decays, forced = real
+def lagged(real_data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
+    decays, forced = real_data
     # the lag alone (no creep states, linear C_r u): the automatic choices would add both here
     return SSMModel(
         n_state=4, order=2, alpha=1e-6, input_lag=0.1, creep_time_constants=(), input_features="linear"
@@ -111,8 +103,8 @@ def test_twenty_stage_rhs_and_jacobians_are_cheap(model: SSMModel) -> None:
     assert best < 1e-3  # measured ~0.05 ms on the development machine; shared cores, so loose
 
 
-def test_encoders(model: SSMModel, real: tuple[list[Trajectory], list[Trajectory]]) -> None:
-    decays, forced = real
+def test_encoders(model: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]) -> None:
+    decays, forced = real_data
     z = forced[0].measurements[:400]
     by_embedding = model._chart(delay_embed(z, 1))
     # encode() on a window is the causal delay embedding
@@ -232,19 +224,19 @@ def test_input_lag_states(lagged: SSMModel) -> None:
 
 
 def test_lag_states_from_known_inputs(
-    lagged: SSMModel, real: tuple[list[Trajectory], list[Trajectory]]
+    lagged: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
     history = np.vstack([np.zeros((40, 2)), np.full((1, 2), 600.0)])
     a = lagged.lag_states(history)
     # one sample of a step: a = (1 - exp(-dt / tau)) * step (scaled)
     expected = (1 - np.exp(-lagged.dt_ / 0.1)) * 600.0 / lagged.input_scale_
     np.testing.assert_allclose(a, expected, rtol=1e-12)
-    z = real[1][0].measurements[100:102]
+    z = real_data[1][0].measurements[100:102]
     x = lagged.encode(z, inputs=history)
     np.testing.assert_allclose(x[4:], a)
     np.testing.assert_allclose(x[:4], lagged.encode(z)[:4])
     # a free decay (no inputs) is predicted with the lag states at rest: same as the unlagged chart
-    decay = real[0][0]
+    decay = real_data[0][0]
     predicted = lagged.predict(decay)
     assert np.all(np.isfinite(predicted.measurements))
     error = np.mean(np.linalg.norm(predicted.measurements - decay.measurements, axis=1))
@@ -253,9 +245,9 @@ def test_lag_states_from_known_inputs(
 
 @pytest.mark.parametrize("lag", [0.0, 0.1])
 def test_abs_input_features_jacobians_and_symbolic(
-    real: tuple[list[Trajectory], list[Trajectory]], lag: float
+    real_data: tuple[list[Trajectory], list[Trajectory]], lag: float
 ) -> None:
-    decays, forced = real
+    decays, forced = real_data
     model = SSMModel(
         n_state=4, order=1, alpha=1e-6, input_lag=lag, input_features="abs", creep_time_constants=()
     ).fit(decays, forced[:1])

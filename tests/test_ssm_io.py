@@ -9,21 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssmpc.datasets import Trajectory, read_real_npz
+from ssmpc.datasets import Trajectory
 from ssmpc.models import ModelFormatError, load_model, save_model
 from ssmpc.models.ssm import SSMModel
 
-REAL = Path("/work/shared/data/sorolaser_real")
-
 
 @pytest.fixture(scope="module")
-def data() -> tuple[list[Trajectory], list[Trajectory]]:
-    return read_real_npz(REAL / "decays.npz"), read_real_npz(REAL / "forced.npz")
-
-
-@pytest.fixture(scope="module")
-def model(data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
-    decays, forced = data
+def model(real_data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
+    decays, forced = real_data
     # 4 chart coordinates + 2 lag states + 8 creep states (2 time constants x [v, |v|] of 2 inputs)
     return SSMModel(
         n_state=4, order="cv", alpha=1e-6, order_grid=(1, 2), creep_time_constants=(0.5, 3.0)
@@ -31,7 +24,7 @@ def model(data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
 
 
 def test_round_trip_is_exact(
-    model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]], tmp_path: Path
+    model: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]], tmp_path: Path
 ) -> None:
     path = save_model(tmp_path / "ssm.npz", model)
     loaded = load_model(path)
@@ -46,13 +39,13 @@ def test_round_trip_is_exact(
     np.testing.assert_array_equal(loaded.rhs(x, u), model.rhs(x, u))
     for a, b in zip(loaded.rhs_jacobians(x, u), model.rhs_jacobians(x, u), strict=True):
         np.testing.assert_array_equal(a, b)
-    z = data[1][1].measurements[:50]
+    z = real_data[1][1].measurements[:50]
     np.testing.assert_array_equal(loaded.encode(z[:2]), model.encode(z[:2]))
-    history = data[1][1].inputs[:60]
+    history = real_data[1][1].inputs[:60]
     np.testing.assert_array_equal(loaded.encode(z[:2], inputs=history), model.encode(z[:2], inputs=history))
     np.testing.assert_array_equal(loaded.encode_sequence(z), model.encode_sequence(z))
     np.testing.assert_array_equal(loaded.decode(x), model.decode(x))
-    short = data[1][1].slice(0, 200)
+    short = real_data[1][1].slice(0, 200)
     np.testing.assert_array_equal(loaded.predict(short).measurements, model.predict(short).measurements)
     assert loaded.cv_ == json.loads(json.dumps(model.cv_))
     assert load_model(path, kind="ssm").order_ == model.order_
@@ -125,9 +118,9 @@ def test_inconsistent_arrays_are_refused(model: SSMModel) -> None:
         SSMModel(**model.get_config()).load_fitted(values2, arrays2)
 
 
-def test_files_without_creep_entries_still_load(data: tuple[list[Trajectory], list[Trajectory]]) -> None:
+def test_files_without_creep_entries_still_load(real_data: tuple[list[Trajectory], list[Trajectory]]) -> None:
     """Files written before creep states and fitted input features hold neither entry."""
-    decays, forced = data
+    decays, forced = real_data
     old = SSMModel(
         n_state=4, order=1, alpha=1e-6, input_lag=0.1, creep_time_constants=(), input_features="linear"
     ).fit(decays[:4], forced[:1])

@@ -7,16 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ssmpc.datasets import Trajectory, read_real_npz
+from ssmpc.datasets import Trajectory
 from ssmpc.models.ssm import SSMModel
 from ssmpc.models.ssm.plots import plot_manifold, plot_prediction, plot_singular_values
 
-REAL = Path("/work/shared/data/sorolaser_real")
-
 
 @pytest.fixture(scope="module")
-def fitted() -> tuple[SSMModel, list[Trajectory]]:
-    decays = read_real_npz(REAL / "decays.npz")
+def fitted(real_data: tuple[list[Trajectory], list[Trajectory]]) -> tuple[SSMModel, list[Trajectory]]:
+    decays = real_data[0]
     return SSMModel(n_state=4, order=1, alpha=1e-6).fit(decays), decays
 
 

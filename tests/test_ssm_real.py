@@ -1,4 +1,4 @@
-"""The SSM model on the real robot's measurements (shared/data/sorolaser_real).
+"""The SSM model on the real robot's measurements (the bundled ssmpc/data/sorolaser_real).
 
 Fit on 8 of the 10 decays and one forced run; predict the other forced run open loop over its
 whole 120 s and the two held-out decays. Figures measured on the development machine (default
@@ -33,26 +33,17 @@ The tolerances below are regression bounds ~10-15 % above the measured figures.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from ssmpc.datasets import Trajectory, read_real_npz
+from ssmpc.datasets import Trajectory
 from ssmpc.models import prediction_errors
 from ssmpc.models.arx import ARXBaseline
 from ssmpc.models.ssm import SSMModel
 
-REAL = Path("/work/shared/data/sorolaser_real")
 
-
-@pytest.fixture(scope="module")
-def data() -> tuple[list[Trajectory], list[Trajectory]]:
-    return read_real_npz(REAL / "decays.npz"), read_real_npz(REAL / "forced.npz")
-
-
-def _fit(data: tuple[list[Trajectory], list[Trajectory]], train_run: int) -> SSMModel:
-    decays, forced = data
+def _fit(real_data: tuple[list[Trajectory], list[Trajectory]], train_run: int) -> SSMModel:
+    decays, forced = real_data
     return SSMModel().fit(decays[:8], [forced[train_run]])
 
 
@@ -64,8 +55,8 @@ def _arx_mean_error(train: Trajectory, test: Trajectory, creep: tuple[float, ...
 
 
 @pytest.fixture(scope="module")
-def model(data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
-    return _fit(data, 0)
+def model(real_data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
+    return _fit(real_data, 0)
 
 
 def test_model_structure_on_real_data(model: SSMModel) -> None:
@@ -86,9 +77,9 @@ def test_model_structure_on_real_data(model: SSMModel) -> None:
 
 
 def test_held_out_forced_run_open_loop(
-    model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
+    model: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
-    run1 = data[1][1]
+    run1 = real_data[1][1]
     whole = prediction_errors([run1], [model.predict(run1)], skip=model.n_history_)
     assert whole["n_samples"] > 4700
     assert whole["mean_error_mm"] < 1.15  # measured 1.035 mm
@@ -110,9 +101,9 @@ def test_the_creep_states_keep_a_plausible_static_gain(model: SSMModel) -> None:
 
 
 def test_default_model_beats_the_arx_baseline(
-    model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
+    model: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
-    forced = data[1]
+    forced = real_data[1]
     error = prediction_errors([forced[1]], [model.predict(forced[1])], skip=model.n_history_)["mean_error_mm"]
     arx = _arx_mean_error(forced[0], forced[1])
     assert arx == pytest.approx(1.139, abs=0.01)
@@ -120,12 +111,12 @@ def test_default_model_beats_the_arx_baseline(
 
 
 def test_the_held_out_run_offset_and_the_dynamic_part(
-    model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
+    model: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
     """Run1 held out sits off what run0 predicts by a constant (z: SSM -0.73 mm, ARX -0.37 mm; the
     signs flip when the runs swap roles, ``benchmarks/bench_real_holdout.py``). With each model's
     constant removed, the SSM's error is 0.71 x the plain ARX model's (0.729 vs 1.023 mm)."""
-    run0, run1 = data[1]
+    run0, run1 = real_data[1]
     arx = ARXBaseline().fit([run0])
     errors = {}
     for name, predicted in (("ssm", model.predict(run1)), ("arx", arx.predict(run1))):
@@ -135,19 +126,19 @@ def test_the_held_out_run_offset_and_the_dynamic_part(
     assert errors["ssm"][1] < 0.8 * errors["arx"][1]  # measured 0.729 vs 1.023 mm
 
 
-def test_held_out_decays(model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]) -> None:
-    held = data[0][8:]
+def test_held_out_decays(model: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]) -> None:
+    held = real_data[0][8:]
     errors = prediction_errors(held, [model.predict(d) for d in held], skip=model.n_history_)
     assert errors["mean_error_mm"] < 0.85  # measured 0.763 mm
     assert errors["nmte_percent"] < 11.5  # measured 10.26 %
 
 
-def test_input_lag_and_simulation_fit_matter(data: tuple[list[Trajectory], list[Trajectory]]) -> None:
+def test_input_lag_and_simulation_fit_matter(real_data: tuple[list[Trajectory], list[Trajectory]]) -> None:
     """The paper's plain structure (no lag, C_r from the derivative residual) predicts worse.
 
     (With ``control_fit="derivative"`` the automatic creep and input-feature choices mean none and
     linear, so this is still exactly the paper's model.)"""
-    decays, forced = data
+    decays, forced = real_data
     plain = SSMModel(input_lag=0.0, control_fit="derivative").fit(decays[:8], forced[:1])
     assert plain.n_state_ == 4 and plain.n_creep_ == 0 and plain.input_features_ == "linear"
     run1 = forced[1]
@@ -155,9 +146,11 @@ def test_input_lag_and_simulation_fit_matter(data: tuple[list[Trajectory], list[
     assert error > 1.8  # measured 2.03 mm
 
 
-def test_abs_input_features_beat_the_arx_baseline(data: tuple[list[Trajectory], list[Trajectory]]) -> None:
+def test_abs_input_features_beat_the_arx_baseline(
+    real_data: tuple[list[Trajectory], list[Trajectory]],
+) -> None:
     """|v| features alone (no creep states) already beat the ARX baseline, narrowly."""
-    decays, forced = data
+    decays, forced = real_data
     model = SSMModel(input_features="abs", creep_time_constants=()).fit(decays[:8], forced[:1])
     run1 = forced[1]
     error = prediction_errors([run1], [model.predict(run1)], skip=model.n_history_)["mean_error_mm"]
@@ -166,9 +159,9 @@ def test_abs_input_features_beat_the_arx_baseline(data: tuple[list[Trajectory], 
 
 
 @pytest.mark.slow
-def test_other_split_and_arx_baseline(data: tuple[list[Trajectory], list[Trajectory]]) -> None:
-    decays, forced = data
-    model = _fit(data, 1)
+def test_other_split_and_arx_baseline(real_data: tuple[list[Trajectory], list[Trajectory]]) -> None:
+    decays, forced = real_data
+    model = _fit(real_data, 1)
     run0 = forced[0]
     errors = prediction_errors([run0], [model.predict(run0)], skip=model.n_history_)
     assert errors["mean_error_mm"] < 0.88 and errors["nmte_percent"] < 7.9  # measured 0.790 mm, 7.07 %
@@ -183,17 +176,17 @@ def test_other_split_and_arx_baseline(data: tuple[list[Trajectory], list[Traject
 
 @pytest.mark.slow
 def test_an_arx_model_with_the_same_creep_features_is_as_good(
-    model: SSMModel, data: tuple[list[Trajectory], list[Trajectory]]
+    model: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
     """The honest comparison: ARX with the creep filters of u and |u| as extra inputs does as well
     as the SSM model on these slow (< 1.1 Hz) forced runs: better on run1, level on run0."""
-    forced = data[1]
+    forced = real_data[1]
     taus = tuple(float(t) for t in model.creep_time_constants_)
     arx_run1 = _arx_mean_error(forced[0], forced[1], creep=taus)
     arx_run0 = _arx_mean_error(forced[1], forced[0], creep=taus)
     assert arx_run1 == pytest.approx(0.957, abs=0.02) and arx_run0 == pytest.approx(0.807, abs=0.02)
     error = prediction_errors([forced[1]], [model.predict(forced[1])], skip=model.n_history_)["mean_error_mm"]
     assert error > arx_run1  # measured 1.035 against 0.957 mm
-    other = _fit(data, 1)
+    other = _fit(real_data, 1)
     error = prediction_errors([forced[0]], [other.predict(forced[0])], skip=other.n_history_)["mean_error_mm"]
     assert abs(error - arx_run0) < 0.05  # measured 0.790 against 0.807 mm

@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from ssmpc.analysis import analyse_decay, frame_noise_estimate_mm, frame_noise_mm, summarize_decays
 from ssmpc.datasets import read_real_npz
+from ssmpc.datasets.real import real_data_path
 from ssmpc.testbed import TestbedPlant
 from ssmpc.testbed.characterize import characterize_design, characterize_real
 from ssmpc.testbed.protocols import ProtocolConfig, collect_decays
 
-REAL_DECAYS = Path("/work/shared/data/sorolaser_real/decays.npz")
+REAL_DECAYS = real_data_path("decays")
 
 
 @pytest.fixture(scope="module")
@@ -65,12 +64,11 @@ def test_characterize_keys_and_real_side_by_side():
         assert np.isfinite(result[key]), key
     assert result["gravity_sag_direction"][2] < -0.9  # sag along gravity (-z)
     assert 30.0 < result["tip_range_mm"] < 90.0
-    if REAL_DECAYS.exists():
-        real = characterize_real(REAL_DECAYS)
-        assert "gravity_sag_mm" not in real and real["n_decays"] == 10
-        assert abs(result["first_mode_hz"] - real["first_mode_hz"]) < 0.35
-        assert abs(result["damping_ratio"] - real["damping_ratio"]) < 0.03
-        assert len(result["frame_noise_mm"]) == len(real["frame_noise_mm"]) == 3
+    real = characterize_real(REAL_DECAYS)
+    assert "gravity_sag_mm" not in real and real["n_decays"] == 10
+    assert abs(result["first_mode_hz"] - real["first_mode_hz"]) < 0.35
+    assert abs(result["damping_ratio"] - real["damping_ratio"]) < 0.03
+    assert len(result["frame_noise_mm"]) == len(real["frame_noise_mm"]) == 3
 
 
 def test_tracker_noise_like_the_real_records(simulated):
@@ -79,10 +77,9 @@ def test_tracker_noise_like_the_real_records(simulated):
     decays, _, _ = simulated
     simulated_noise = frame_noise_estimate_mm(decays)
     np.testing.assert_allclose(simulated_noise, 0.02, rtol=0.3)  # measured 0.018-0.021 mm
-    if REAL_DECAYS.exists():
-        real = frame_noise_estimate_mm(read_real_npz(REAL_DECAYS, resample=False))
-        np.testing.assert_allclose(real, [0.0045, 0.0100, 0.0122], rtol=0.05)
-        assert np.all(simulated_noise > 1.4 * real)
+    real = frame_noise_estimate_mm(read_real_npz(REAL_DECAYS, resample=False))
+    np.testing.assert_allclose(real, [0.0045, 0.0100, 0.0122], rtol=0.05)
+    assert np.all(simulated_noise > 1.4 * real)
 
 
 def test_noise_estimator_is_unbiased_on_short_records_and_hardly_sees_the_motion():

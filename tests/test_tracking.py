@@ -271,10 +271,9 @@ def test_grid_keys_joined_by_plus_vary_fields_together() -> None:
 @pytest.fixture(scope="module")
 def real_ssm() -> SSMModel:
     """The real robot's default SSM (input lag, |v| features, creep states)."""
-    from ssmpc.datasets import read_real_npz
+    from ssmpc.datasets import load_real_data
 
-    real = Path("/work/shared/data/sorolaser_real")
-    decays, forced = read_real_npz(real / "decays.npz"), read_real_npz(real / "forced.npz")
+    decays, forced = load_real_data()
     return SSMModel().fit(decays[:8], forced[:1])
 
 

@@ -13,7 +13,7 @@ from ssmpc.datasets.io import (
     write_hdf5,
     write_trajectories,
 )
-from ssmpc.datasets.real import read_real_npz
+from ssmpc.datasets.real import load_real_data, read_real_npz, real_data_path
 from ssmpc.datasets.resample import held_fraction, resample_held, resample_uniform
 from ssmpc.datasets.trajectory import TIP2_CHANNELS, TIP_CHANNELS, Trajectory
 
@@ -26,10 +26,12 @@ __all__ = [
     "Trajectory",
     "atomic_path",
     "held_fraction",
+    "load_real_data",
     "read_csv",
     "read_dataset_metadata",
     "read_hdf5",
     "read_real_npz",
+    "real_data_path",
     "read_trajectories",
     "resample_held",
     "resample_uniform",

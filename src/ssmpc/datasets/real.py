@@ -1,4 +1,7 @@
-"""Reader for the NPZ layout of the real manipulator's measurements (shared/data/sorolaser_real).
+"""The real manipulator's measurements: the bundled copy and the reader for their NPZ layout.
+
+The measurements of the SoRoLaser manipulator (MIT licence, see ``ssmpc/data/sorolaser_real/``)
+ship with the package; :func:`real_data_path` finds them wherever ssmpc is installed.
 
 ``decays.npz`` holds ``decayNN_t`` (s) and ``decayNN_pose`` (samples, 7: x_mm, y_mm, z_mm, q1..q4),
 logged at 1 kHz with the ~40 Hz tracker frames held. ``forced.npz`` holds ``runN_t``,
@@ -10,6 +13,7 @@ from __future__ import annotations
 
 import os
 import re
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +22,39 @@ from ssmpc.datasets.io import ARCHIVE_ERRORS, DatasetFormatError
 from ssmpc.datasets.resample import resample_held
 from ssmpc.datasets.trajectory import TIP_CHANNELS, Trajectory
 
-__all__ = ["read_real_npz", "REAL_POSE_COLUMNS"]
+__all__ = ["read_real_npz", "real_data_path", "load_real_data", "REAL_POSE_COLUMNS", "REAL_DATASETS"]
 
 REAL_POSE_COLUMNS = ("x_mm", "y_mm", "z_mm", "q1", "q2", "q3", "q4")
 _QUATERNION_CHANNELS = ("q1", "q2", "q3", "q4")
 _CHANNEL_SETS = ("position", "pose")
+REAL_DATASETS = ("decays", "forced")
+
+
+def real_data_path(name: str | None = None) -> Path:
+    """Path of the bundled real measurements: the folder, or ``decays.npz`` / ``forced.npz``.
+
+    >>> real_data_path("decays").name
+    'decays.npz'
+    """
+    folder = Path(str(resources.files("ssmpc") / "data" / "sorolaser_real"))
+    if name is None:
+        return folder
+    if name not in REAL_DATASETS:
+        raise ValueError(f"`name` must be None or one of {REAL_DATASETS}; received {name!r}")
+    path = folder / f"{name}.npz"
+    if not path.exists():
+        raise FileNotFoundError(
+            f"the bundled real data file {path} is missing: reinstall ssmpc (it ships in ssmpc/data)"
+        )
+    return path
+
+
+def load_real_data(channels: str = "position") -> tuple[list[Trajectory], list[Trajectory]]:
+    """The bundled real decays and forced runs, resampled to the tracker rate."""
+    return (
+        read_real_npz(real_data_path("decays"), channels=channels),
+        read_real_npz(real_data_path("forced"), channels=channels),
+    )
 
 
 def read_real_npz(
