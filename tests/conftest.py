@@ -19,3 +19,34 @@ def real_dir() -> Path:
 def real_data() -> tuple[list[Trajectory], list[Trajectory]]:
     """The real decays and forced runs, resampled to the tracker rate (position channels)."""
     return load_real_data()
+
+
+@pytest.fixture(scope="session")
+def testbed_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An SSM model file fitted on a quick collect of the default design (one-sample dead time)."""
+    from ssmpc.cli.main import main
+    from ssmpc.testbed.protocols import collect_all
+
+    folder = tmp_path_factory.mktemp("testbed_model")
+    collect_all("diamond_70A", folder / "data", seed=0, quick=True, plots=False, progress=False)
+    path = folder / "ssm.npz"
+    assert (
+        main(
+            [
+                "fit",
+                "ssm",
+                "--decays",
+                str(folder / "data/decays.h5"),
+                "--forced",
+                str(folder / "data/forced.h5"),
+                "--out",
+                str(path),
+                "--input-delay",
+                "1",
+                "--set",
+                "reference_encoder=embedding",
+            ]
+        )
+        == 0
+    )
+    return path

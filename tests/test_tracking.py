@@ -135,36 +135,6 @@ def test_model_plant_refuses_commands_out_of_bounds(model) -> None:
     np.testing.assert_allclose(plant.step(np.full(4, 1.0)), model.decode(x))
 
 
-@pytest.fixture(scope="module")
-def testbed_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """An SSM model fitted on a quick collect of the default design."""
-    from ssmpc.testbed.protocols import collect_all
-
-    folder = tmp_path_factory.mktemp("track")
-    collect_all("diamond_70A", folder / "data", seed=0, quick=True, plots=False, progress=False)
-    path = folder / "ssm.npz"
-    assert (
-        main(
-            [
-                "fit",
-                "ssm",
-                "--decays",
-                str(folder / "data/decays.h5"),
-                "--forced",
-                str(folder / "data/forced.h5"),
-                "--out",
-                str(path),
-                "--input-delay",
-                "1",
-                "--set",
-                "reference_encoder=embedding",
-            ]
-        )
-        == 0
-    )
-    return path
-
-
 def test_track_cli_on_the_testbed(testbed_model: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     capsys.readouterr()
     log = tmp_path / "log.h5"

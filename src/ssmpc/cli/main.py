@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "ssmpc.cli.model_commands",
     "ssmpc.cli.bench_commands",
     "ssmpc.cli.compare_commands",
+    "ssmpc.cli.tune_commands",
     "ssmpc.cli.track_commands",
     "ssmpc.cli.reproduce_commands",
     "ssmpc.cli.sweep_commands",

@@ -2,9 +2,10 @@
 
 Datasets are anything :func:`ssmpc.datasets.read_trajectories` reads: a file written by
 ``ssmpc collect`` (.h5/.hdf5/.csv) or the real robot's NPZ files (resampled to the tracker rate).
-``fit`` works for every kind in :data:`ssmpc.models.MODEL_KINDS`; ``--set key=value`` overrides a
-hyper-parameter (the value is parsed as JSON when it can be, e.g. ``--set n_state=4``,
-``--set order='"cv"'`` or simply ``--set order=cv``).
+``fit`` works for every kind in :data:`ssmpc.models.MODEL_KINDS` and starts from the reproduce's
+hyper-parameters (:data:`ssmpc.models.defaults.FIT_DEFAULTS`) and dead-time search;
+``--set key=value`` overrides a hyper-parameter (the value is parsed as JSON when it can be, e.g.
+``--set n_state=4``, ``--set order='"cv"'`` or simply ``--set order=cv``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from ssmpc.cli.common import CommandError, print_json, save_figure
 from ssmpc.datasets import read_trajectories
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models import MODEL_KINDS, load_model, model_class, prediction_errors, save_model
+from ssmpc.models.defaults import fit_defaults
 from ssmpc.models.delay import fit_model
 
 __all__ = ["register", "parse_settings"]
@@ -112,7 +114,8 @@ def run_fit(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix != ".npz":
         raise CommandError(f"`--out` must end in .npz; received {out.name!r}")
-    config = parse_settings(args.settings, args.kind)
+    # the reproduce's hyper-parameters, then the user's changes on top
+    config = fit_defaults(args.kind) | parse_settings(args.settings, args.kind)
     decays = _read(args.decays, "decays")
     forced = _read(args.forced, "forced")
     start = time.perf_counter()

@@ -5,12 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
 from ssmpc.cli.common import CommandError, print_json
+from ssmpc.cli.tune_commands import check_model_fits_testbed
 from ssmpc.closed_loop.loop import track
 from ssmpc.closed_loop.settings import TrackingSettings
+from ssmpc.closed_loop.settings_file import SettingsFileError, file_sha256, read_settings
+from ssmpc.closed_loop.tuning import PLANT_SEED_OFFSET
 from ssmpc.datasets import IncrementalTrajectoryWriter, write_hdf5
 from ssmpc.models import load_model
 
@@ -52,7 +56,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="reference name (circle_2s ... figure8_8s) or a dataset path, optionally PATH::NAME",
     )
     parser.add_argument("--duration", type=float, default=None, help="seconds (default: three periods)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the plant's noise")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the run (plant noise: seed + 1, as in the reproduce)"
+    )
+    parser.add_argument(
+        "--settings",
+        dest="settings_file",
+        default=None,
+        metavar="FILE",
+        help="controller settings written by `ssmpc tune` (JSON); `--set` changes them further",
+    )
     parser.add_argument(
         "--set",
         dest="settings",
@@ -67,9 +80,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=run_track)
 
 
-def parse_tracking_settings(items: list[str]) -> TrackingSettings:
-    """``["horizon=10", "r_weight=1"]`` -> validated :class:`TrackingSettings`."""
-    values: dict[str, Any] = {}
+def tracking_settings(settings_file: str | None, items: list[str], model_path: str) -> TrackingSettings:
+    """The settings of a run: the file's (or the defaults), then the ``--set`` changes."""
+    if settings_file is None:
+        return parse_tracking_settings(items)
+    try:
+        base, tuned_for = read_settings(settings_file)
+    except SettingsFileError as error:
+        raise CommandError(f"`--settings` {error}") from error
+    digest = tuned_for.get("model_sha256")
+    if digest is not None and Path(model_path).is_file() and digest != file_sha256(model_path):
+        print(
+            f"ssmpc: warning: `--settings` {settings_file} were tuned for another model file "
+            f"({tuned_for.get('model')!r}); using them with {model_path}",
+            file=sys.stderr,
+        )
+    return parse_tracking_settings(items, base)
+
+
+def parse_tracking_settings(items: list[str], base: TrackingSettings | None = None) -> TrackingSettings:
+    """``["horizon=10", "r_weight=1"]`` -> validated :class:`TrackingSettings` (changes to ``base``)."""
+    values: dict[str, Any] = dict(base.to_dict()) if base is not None else {}
     for item in items:
         key, sep, text = item.partition("=")
         if not sep or not key.strip():
@@ -88,20 +119,10 @@ def run_track(args: argparse.Namespace) -> int:
         raise CommandError(f"`--duration` must be positive seconds; received {args.duration}")
     if args.out and Path(args.out).suffix.lower() not in (".h5", ".hdf5"):
         raise CommandError(f"`--out` must be an HDF5 log path ending in .h5 or .hdf5; received {args.out!r}")
-    settings = parse_tracking_settings(args.settings)
+    settings = tracking_settings(args.settings_file, args.settings, args.model)
     model = load_model(args.model)
-    plant = TestbedPlant(args.design, seed=args.seed)
-    if tuple(plant.measurement_names) != tuple(model.measurement_names_):
-        raise CommandError(
-            f"`--model` {args.model}: the {model.kind} model's channels {list(model.measurement_names_)} "
-            "must "
-            f"match the testbed tracker's {list(plant.measurement_names)} (fit it on `ssmpc collect` data)"
-        )
-    if len(plant.input_names) != model.n_input_:
-        raise CommandError(
-            f"`--model` {args.model}: the {model.kind} model has {model.n_input_} inputs; the testbed has "
-            f"{len(plant.input_names)} {list(plant.input_names)}"
-        )
+    plant = TestbedPlant(args.design, seed=args.seed + PLANT_SEED_OFFSET)
+    check_model_fits_testbed(model, plant, args.model)
     reference = load_reference(args.reference, plant.design, seed=args.seed)
     root = {"design": plant.design.name, "model": args.model}
     partial = _partial_path(Path(args.out)) if args.out else None

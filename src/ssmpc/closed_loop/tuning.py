@@ -23,7 +23,9 @@ from ssmpc.models.base import SurrogateModel
 
 __all__ = [
     "DEFAULT_GRID",
+    "PLANT_SEED_OFFSET",
     "TUNING_BASE",
+    "TUNING_DURATION_S",
     "TuningResult",
     "settings_grid",
     "tune_controller",
@@ -46,6 +48,11 @@ DEFAULT_GRID: Mapping[str, Sequence[Any]] = {
 TUNING_BASE = TrackingSettings(disturbance_noise_mm=0.03)
 #: What the tuning minimises (available on a real robot too).
 OBJECTIVE = "measured_mean_error_mm"
+#: Closed-loop seconds per grid point (the reproduce's and ``ssmpc tune``'s).
+TUNING_DURATION_S = 6.0
+#: The testbed plant of a closed-loop run with seed ``s`` draws its noise from ``s + 1`` (the data
+#: protocols used ``s``), in the reproduce, ``ssmpc tune`` and ``ssmpc track`` alike.
+PLANT_SEED_OFFSET = 1
 
 
 @dataclasses.dataclass(frozen=True)

@@ -103,13 +103,16 @@ def fit_model(
 ) -> tuple[SurrogateModel, dict[str, Any]]:
     """Fit a surrogate of ``kind`` the way every controller's model is fitted.
 
+    ``config=None`` uses the shared hyper-parameters :data:`ssmpc.models.defaults.FIT_DEFAULTS`
+    (those of the reproduce); a mapping is used as it is (``{}``: the class defaults).
     ``input_delay="auto"`` chooses the dead time by :func:`select_input_delay` (needs two or more
     forced runs; without forced runs the delay is 0); an integer fixes it.
     """
+    from ssmpc.models.defaults import fit_defaults
     from ssmpc.models.io import model_class
 
     cls = model_class(kind)
-    config = dict(config or {})
+    config = fit_defaults(kind) if config is None else dict(config)
     if input_delay == "auto":
         if len(forced) >= 2:
             return select_input_delay(lambda: cls(**config), decays, forced)

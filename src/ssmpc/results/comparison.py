@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from ssmpc.closed_loop import track, tune_controller, tuning_reference
-from ssmpc.closed_loop.tuning import DEFAULT_GRID, TUNING_BASE
+from ssmpc.closed_loop.tuning import DEFAULT_GRID, PLANT_SEED_OFFSET, TUNING_BASE, TUNING_DURATION_S
 from ssmpc.datasets import Trajectory, read_trajectories
+from ssmpc.models.defaults import FIT_DEFAULTS
 from ssmpc.models.delay import fit_model
 
 __all__ = ["CONTROLLERS", "MODEL_CONFIGS", "compare_controllers"]
@@ -36,15 +37,9 @@ TRACKING_KEYS = (
 )
 #: Controller name -> model kind.
 CONTROLLERS = {"SSM-MPC": "ssm", "LK-MPC": "koopman", "CC-MPC": "cc"}
-#: Model hyper-parameters used for every design. SSM: the delay-embedding encoder also maps the
-#: reference (the paper's non-delayed v_z cannot see velocities); LK: one delay so the lifted state
-#: sees velocity (the paper's 10-dimensional lifting has no room for it with six channels).
-#: ``ssmpc reproduce --model-set KIND.KEY=VALUE`` changes them for one run.
-MODEL_CONFIGS: dict[str, dict[str, Any]] = {
-    "ssm": {"reference_encoder": "embedding"},
-    "koopman": {"delays": 1, "dimension": 16},
-    "cc": {},
-}
+#: Model hyper-parameters used for every design (:data:`ssmpc.models.defaults.FIT_DEFAULTS`, shared
+#: with ``ssmpc fit``); ``ssmpc reproduce --model-set KIND.KEY=VALUE`` changes them for one run.
+MODEL_CONFIGS: dict[str, dict[str, Any]] = {kind: dict(values) for kind, values in FIT_DEFAULTS.items()}
 
 
 def compare_controllers(
@@ -53,7 +48,7 @@ def compare_controllers(
     references: Sequence[str | Trajectory],
     seed: int = 0,
     duration: float | None = None,
-    tuning_duration: float = 6.0,
+    tuning_duration: float = TUNING_DURATION_S,
     grid: dict[str, Sequence[Any]] | None = None,
     controllers: Sequence[str] = tuple(CONTROLLERS),
     progress: bool = True,
@@ -75,7 +70,7 @@ def compare_controllers(
     data_dir = Path(data_dir)
     decays = read_trajectories(data_dir / "decays.h5")
     forced = read_trajectories(data_dir / "forced.h5")
-    plant = TestbedPlant(design, seed=seed + 1)
+    plant = TestbedPlant(design, seed=seed + PLANT_SEED_OFFSET)
     latency = plant.design.sensor.latency_s
     tuning = tuning_reference(plant.design, seed=seed)
     evaluation = {}

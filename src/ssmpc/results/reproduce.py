@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.closed_loop.tuning import DEFAULT_GRID
+from ssmpc.closed_loop.tuning import DEFAULT_GRID, TUNING_DURATION_S
 from ssmpc.datasets import atomic_path
 from ssmpc.results.comparison import CONTROLLERS, MODEL_CONFIGS
 from ssmpc.results.schema import SCHEMA_VERSION
@@ -142,7 +142,7 @@ class ReproduceConfig:
     protocol_quick: bool = False
     decay_release: str = "hand"
     duration_s: float | None = None
-    tuning_duration_s: float = 6.0
+    tuning_duration_s: float = TUNING_DURATION_S
     grid: Mapping[str, tuple[Any, ...]] = dataclasses.field(
         default_factory=lambda: {k: tuple(v) for k, v in DEFAULT_GRID.items()}
     )
