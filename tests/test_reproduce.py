@@ -46,6 +46,8 @@ def test_to_dict_from_dict_round_trip_is_json() -> None:
         ({"spot_duration_s": 1.5}, r"`spot_duration_s` must be > 2 s; received 1.5"),
         ({"grid": {"horizn": (10,)}}, r"unknown tuning parameter\(s\) \['horizn'\]"),
         ({"heldout_runs": 0}, r"`heldout_runs` must be an integer >= 1; received 0"),
+        ({"seeds": 0}, r"`seeds` must be an integer >= 1; received 0"),
+        ({"seeds": True}, r"`seeds` must be an integer >= 1; received True"),
         ({"model_settings": {"nn": {}}}, r"`model_settings` kinds must be some of .*; received 'nn'"),
         ({"model_settings": {"ssm": {"linear_refit": "x"}}}, r"`model_settings\['ssm'\]`: `linear_refit`"),
         ({"model_settings": {"ssm": {"nope": 1}}}, r"`model_settings\['ssm'\]`: .*nope"),
@@ -100,6 +102,56 @@ def test_tasks_have_stable_keys_that_follow_the_configuration() -> None:
     for task in tasks:
         assert (changed[task.name] != task.key) == (task.controller == "SSM-MPC")
     assert ReproduceConfig.from_dict(json.loads(json.dumps(refit.to_dict()))) == refit
+
+
+def test_more_seeds_add_tasks_and_keep_the_base_seed_tasks() -> None:
+    one = plan_tasks(ReproduceConfig(seed=3))
+    three = plan_tasks(ReproduceConfig(seed=3, seeds=3))
+    assert len(three) == 3 * len(one)
+    assert [(t.name, t.key) for t in three[: len(one)]] == [(t.name, t.key) for t in one]  # same cache
+    extra = three[len(one) :]
+    assert {t.params["seed"] for t in extra} == {4, 5}
+    assert len({t.name for t in three}) == len(three) and len({t.key for t in three}) == len(three)
+    for task in extra:
+        assert task.design == f"{task.params['design']}__seed{task.params['seed']}" == task.params["label"]
+        if task.kind == "control":
+            assert task.params["spot_seed"] == task.params["seed"] + reproduce.SPOT_SEED_OFFSET
+            collect = next(t for t in extra if t.kind == "collect" and t.design == task.design)
+            assert task.depends == (collect.key,)
+
+
+def test_reproduce_with_seeds_summarises_every_seed(tmp_path, monkeypatch) -> None:
+    """The runners are faked: seed s gives SSM 0.1 + 0.01 s and LK 0.2 + 0.01 s on every reference."""
+
+    def collect(params, out_dir):
+        return {"design": params["design"], "files": {"heldout": "none"}, "counts": {}}
+
+    def control(params, out_dir):
+        base = {"SSM-MPC": 0.1, "LK-MPC": 0.2}[params["controller"]] + 0.01 * params["seed"]
+        tracking = {ref: {"mean_error_mm": base} for ref in params["references"]}
+        return {"tracking": tracking, "laser_spot": {"mean_error_mm": 2 * base}}
+
+    captured = {}
+
+    def assemble(config, tasks, records, out):
+        captured["tasks"] = tasks
+        return {"wall_time_s": 0.0}
+
+    monkeypatch.setitem(reproduce._RUNNERS, "collect", collect)
+    monkeypatch.setitem(reproduce._RUNNERS, "control", control)
+    monkeypatch.setattr("ssmpc.results.assemble.assemble_results", assemble)
+    config = ReproduceConfig.quick(controllers=("SSM-MPC", "LK-MPC"), seeds=3)
+    results = reproduce.run_reproduce(config, tmp_path, progress=False, report=False)
+    assert {t.params["seed"] for t in captured["tasks"]} == {0}  # the tables stay the base seed's
+    summary = results["seeds"]
+    assert summary["seeds"] == [0, 1, 2]
+    ssm = summary["designs"]["diamond_70A"]["controllers"]["SSM-MPC"]
+    assert ssm["mean_error_mm"]["values"] == pytest.approx([0.10, 0.11, 0.12])
+    assert ssm["laser_spot_mm"]["mean"] == pytest.approx(0.22)
+    difference = summary["designs"]["diamond_70A"]["differences"]["SSM-MPC - LK-MPC"]
+    assert difference["mean_error_mm"]["mean"] == pytest.approx(-0.1)
+    assert difference["verdict"] == "SSM-MPC better than LK-MPC at 95 %"
+    assert json.loads((tmp_path / "results.json").read_text())["seeds"]["seeds"] == [0, 1, 2]
 
 
 def test_cache_keys_follow_the_code(monkeypatch) -> None:
@@ -194,6 +246,7 @@ def test_spot_metrics_on_misses() -> None:
     [
         (["--jobs", "0"], "--jobs must be an integer >= 1; received 0"),
         (["--seed", "-2"], "--seed must be an integer >= 0; received -2"),
+        (["--seeds", "0"], "--seeds must be an integer >= 1; received 0"),
         (["--designs", "octagon_50A"], "unknown design 'octagon_50A'"),
         (["--references", "circle_3s"], "`references` must be some of"),
         (["--model-set", "ssm"], "`--model-set` expects KIND.KEY=VALUE"),

@@ -58,6 +58,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run seeds SEED .. SEED+N-1 and report means with 95 %% intervals over them (default 1)",
+    )
+    parser.add_argument(
         "--model-set",
         action="append",
         default=[],
@@ -107,6 +114,24 @@ def summary_table(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def seed_table(seeds: dict[str, Any]) -> str:
+    """Mean error over the seeds with its 95 % interval, and the paired differences in words."""
+    lines = [f"over seeds {seeds['seeds']} (mean [95 % interval], mm):"]
+    for design, summary in seeds["designs"].items():
+        for controller, v in summary["controllers"].items():
+            m = v["mean_error_mm"]
+            lines.append(
+                f"  {design:<17} {controller:<8} {_fmt(m['mean'])} [{_fmt(m['low'])}, {_fmt(m['high'])}]"
+            )
+        for name, d in summary["differences"].items():
+            m = d["mean_error_mm"]
+            lines.append(
+                f"  {design:<17} {name}: {_fmt(m['mean'])} [{_fmt(m['low'])}, {_fmt(m['high'])}]: "
+                f"{d['verdict']}"
+            )
+    return "\n".join(lines)
+
+
 def _model_settings(items: list[str]) -> dict[str, dict[str, Any]]:
     """``["ssm.linear_refit=cv", ...]`` -> ``{"ssm": {"linear_refit": "cv"}}`` (JSON values or text)."""
     from ssmpc.cli.common import CommandError
@@ -139,7 +164,9 @@ def run_reproduce_command(args: argparse.Namespace) -> int:
         raise ValueError(f"--jobs must be an integer >= 1; received {args.jobs}")
     if args.seed < 0:
         raise ValueError(f"--seed must be an integer >= 0; received {args.seed}")
-    changes: dict[str, Any] = {"seed": args.seed}
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be an integer >= 1; received {args.seeds}")
+    changes: dict[str, Any] = {"seed": args.seed, "seeds": args.seeds}
     if args.designs is not None:
         changes["designs"] = tuple(args.designs)
     if args.decay_release is not None:
@@ -170,10 +197,14 @@ def run_reproduce_command(args: argparse.Namespace) -> int:
         "timing": results["timing"],
         "goals": results["goals"],
     }
+    if "seeds" in results:
+        summary["seeds"] = results["seeds"]
     if args.json:
         print_json(summary)
         return 0
     print(summary_table(results))
+    if "seeds" in results:
+        print(seed_table(results["seeds"]))
     for goal in results["goals"]:
         print(
             f"goal: {goal['goal']}: {_fmt(goal['measured_mm'])} mm -> {'met' if goal['met'] else 'NOT met'}"

@@ -285,6 +285,44 @@ def _finite(value: Any) -> float:
     return float(value) if isinstance(value, int | float) and math.isfinite(value) else math.inf
 
 
+def _interval(v: Mapping[str, Any]) -> str:
+    return f"{_mm(v.get('mean'))} [{_mm(v.get('low'))}, {_mm(v.get('high'))}]"
+
+
+def seed_blocks(seeds: Mapping[str, Any]) -> list[Block]:
+    """The seed section: every controller's mean with its 95 % interval, and the paired differences."""
+    blocks: list[Block] = [("h2", f"Over {len(seeds['seeds'])} seeds")]
+    rows = [
+        [design, controller, _interval(v["mean_error_mm"]), _interval(v["laser_spot_mm"])]
+        for design, summary in seeds["designs"].items()
+        for controller, v in summary["controllers"].items()
+    ]
+    header = ["design", "controller", "mean error (mm) [95 %]", "laser spot (mm) [95 %]"]
+    blocks.append(("table", header, rows))
+    rows = [
+        [design, name, _interval(d["mean_error_mm"]), d["verdict"]]
+        for design, summary in seeds["designs"].items()
+        for name, d in summary["differences"].items()
+    ]
+    blocks.append(("table", ["design", "paired difference", "mm [95 %]", "in words"], rows))
+    rows = [
+        [design, name, ref, _interval(v)]
+        for design, summary in seeds["designs"].items()
+        for name, d in summary["differences"].items()
+        for ref, v in d["references"].items()
+    ]
+    blocks.append(("table", ["design", "paired difference", "reference", "mm [95 %]"], rows))
+    blocks.append(
+        (
+            "p",
+            f"Seeds {seeds['seeds']}: each seed collects its own data and draws its own plant and tracker "
+            "noise. Intervals are Student's t over the seeds; a difference is paired by seed (the same "
+            "data, plant and references for both controllers). The tables above are the base seed's.",
+        )
+    )
+    return blocks
+
+
 # --------------------------------------------------------------------------- blocks
 def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_dir: Path) -> list[Block]:
     """The report as blocks: ("h1"|"h2"|"p", text), ("table", header, rows), ("img", rel, caption)."""
@@ -350,6 +388,8 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
         )
     )
     img("comparison", "Mean tracking error per design and controller; whiskers to the p95; x: the paper.")
+    if "seeds" in results:
+        blocks.extend(seed_blocks(results["seeds"]))
     blocks.append(("h2", "Goals"))
     blocks.append(
         (

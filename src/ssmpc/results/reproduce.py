@@ -118,6 +118,10 @@ class ReproduceConfig:
     references : evaluation references (names of :data:`ssmpc.testbed.REFERENCE_NAMES`).
     controllers : some of :data:`ssmpc.results.comparison.CONTROLLERS`.
     seed : base seed; every task derives its own seeds from it.
+    seeds : how many seeds to run (``seed .. seed + seeds - 1``; data, plant and tracker noise all
+        change). The tables are the base seed's; ``results["seeds"]`` adds every figure's mean and
+        95 % interval over the seeds and the paired controller differences
+        (:mod:`ssmpc.results.seeds`).
     protocol_quick : use the CI-sized data protocols (:meth:`ProtocolConfig.quick`).
     decay_release : how the decays are released (``"hand"``, like the real rig, or ``"cables"``).
     duration_s : closed-loop duration per reference (None: three periods).
@@ -139,6 +143,7 @@ class ReproduceConfig:
     )
     controllers: tuple[str, ...] = tuple(CONTROLLERS)
     seed: int = 0
+    seeds: int = 1
     protocol_quick: bool = False
     decay_release: str = "hand"
     duration_s: float | None = None
@@ -158,6 +163,8 @@ class ReproduceConfig:
         object.__setattr__(self, "controllers", _strings("controllers", self.controllers, tuple(CONTROLLERS)))
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"`seed` must be an integer >= 0; received {self.seed!r}")
+        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
+            raise ValueError(f"`seeds` must be an integer >= 1; received {self.seeds!r}")
         if not isinstance(self.protocol_quick, bool):
             raise ValueError(f"`protocol_quick` must be true or false; received {self.protocol_quick!r}")
         from ssmpc.testbed.protocols import DECAY_RELEASES
@@ -270,44 +277,56 @@ def _design_label(design: str) -> str:
     return Path(design).stem if design.endswith(".toml") else design
 
 
+def seed_label(design: str, seed: int, base_seed: int) -> str:
+    """The folder and task label of ``design`` at ``seed``: the plain label for the base seed."""
+    label = _design_label(design)
+    return label if seed == base_seed else f"{label}__seed{seed}"
+
+
 def plan_tasks(config: ReproduceConfig) -> list[Task]:
-    """The collect and control tasks of ``config`` (collect tasks first)."""
+    """The collect and control tasks of ``config`` (collect tasks first), for every seed."""
     tasks = []
-    for design in config.designs:
-        collect = {
-            "design": design,
-            "seed": config.seed,
-            "protocol_quick": config.protocol_quick,
-            "decay_release": config.decay_release,
-            "heldout_runs": config.heldout_runs,
-            "heldout_seed": config.seed + HELDOUT_SEED_OFFSET,
-        }
-        ckey = task_key({"kind": "collect", **collect})
-        tasks.append(Task("collect", _design_label(design), None, collect, ckey))
-        for controller in config.controllers:
-            control = {
+    for seed in range(config.seed, config.seed + config.seeds):
+        for design in config.designs:
+            label = seed_label(design, seed, config.seed)
+            collect = {
                 "design": design,
-                "controller": controller,
-                "model_config": config.model_config(CONTROLLERS[controller]),
-                "references": list(config.references),
-                "seed": config.seed,
-                "duration_s": config.duration_s,
-                "tuning_duration_s": config.tuning_duration_s,
-                "grid": {k: list(v) for k, v in config.grid.items()},
-                "spot_duration_s": config.spot_duration_s,
-                "spot_seed": config.seed + SPOT_SEED_OFFSET,
-                "data_key": ckey,
+                "seed": seed,
+                "protocol_quick": config.protocol_quick,
+                "decay_release": config.decay_release,
+                "heldout_runs": config.heldout_runs,
+                "heldout_seed": seed + HELDOUT_SEED_OFFSET,
             }
-            tasks.append(
-                Task(
-                    "control",
-                    _design_label(design),
-                    controller,
-                    control,
-                    task_key({"kind": "control", **control}),
-                    depends=(ckey,),
+            if seed != config.seed:  # the base seed's keys (and cache) stay those of a one-seed run
+                collect["label"] = label
+            ckey = task_key({"kind": "collect", **collect})
+            tasks.append(Task("collect", label, None, collect, ckey))
+            for controller in config.controllers:
+                control = {
+                    "design": design,
+                    "controller": controller,
+                    "model_config": config.model_config(CONTROLLERS[controller]),
+                    "references": list(config.references),
+                    "seed": seed,
+                    "duration_s": config.duration_s,
+                    "tuning_duration_s": config.tuning_duration_s,
+                    "grid": {k: list(v) for k, v in config.grid.items()},
+                    "spot_duration_s": config.spot_duration_s,
+                    "spot_seed": seed + SPOT_SEED_OFFSET,
+                    "data_key": ckey,
+                }
+                if seed != config.seed:
+                    control["label"] = label
+                tasks.append(
+                    Task(
+                        "control",
+                        label,
+                        controller,
+                        control,
+                        task_key({"kind": "control", **control}),
+                        depends=(ckey,),
+                    )
                 )
-            )
     return tasks
 
 
@@ -326,7 +345,7 @@ def _run_collect(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
     from ssmpc.datasets import write_trajectories
     from ssmpc.testbed.protocols import ProtocolConfig, collect_all, collect_forced
 
-    folder = Path(out_dir) / "data" / _design_label(params["design"])
+    folder = Path(out_dir) / "data" / params.get("label", _design_label(params["design"]))
     summary = collect_all(
         params["design"],
         folder,
@@ -354,7 +373,7 @@ def _run_control(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
     from ssmpc.testbed import TestbedPlant
 
     design = params["design"]
-    label = _design_label(design)
+    label = params.get("label", _design_label(design))
     controller = params["controller"]
     out = compare_controllers(
         design,
@@ -536,7 +555,18 @@ def run_reproduce(
     started = time.perf_counter()
     tasks = plan_tasks(config)
     records, stats = run_tasks(tasks, out, jobs=jobs, progress=progress)
-    results = assemble_results(config, tasks, records, out)
+    base = [t for t in tasks if t.params["seed"] == config.seed]
+    results = assemble_results(config, base, records, out)
+    if config.seeds > 1:
+        from ssmpc.results.seeds import seed_summary
+
+        per_seed: dict[int, dict[str, dict[str, Any]]] = {}
+        for task in tasks:
+            if task.kind == "control":
+                design = _design_label(task.params["design"])
+                per_seed.setdefault(task.params["seed"], {}).setdefault(design, {})
+                per_seed[task.params["seed"]][design][task.controller] = records[task.name]["result"]
+        results["seeds"] = seed_summary(per_seed)
     results["run"] = {
         "jobs": jobs,
         "tasks_skipped": stats["skipped"],

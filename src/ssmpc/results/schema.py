@@ -23,6 +23,11 @@ All lengths are mm, times s unless the key says ms; NaN is written as null.
     ``uncompensated_mean_error_mm`` (tip held at rest), ``tip_mean_error_mm`` (tip vs its reference).
 ``models[design][controller]`` : model summary, chosen input delay, tuned settings, tuning table,
     fit / tune seconds.
+``seeds`` (only with ``seeds`` > 1, :mod:`ssmpc.results.seeds`) : ``seeds`` (the list), ``level``
+    (0.95) and ``designs[design]`` with ``controllers[c]`` (``mean_error_mm``, ``references[ref]``,
+    ``laser_spot_mm``: each ``{"mean", "low", "high", "n", "values"}`` over the seeds) and
+    ``differences["SSM-MPC - LK-MPC" | "SSM-MPC - CC-MPC"]`` (paired by seed: ``mean_error_mm``,
+    ``references[ref]``, ``verdict`` in words).
 ``goals`` : list of ``{"goal", "target_mm", "measured_mm", "met"}`` (the issue's goals).
 ``run`` : ``jobs``, the tasks run and skipped (cache), seconds per task.
 ``report`` : paths of report.md, report.html and the figures.
