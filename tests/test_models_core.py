@@ -227,3 +227,26 @@ def test_input_delay_search_reopens_the_hyper_parameters_coupled_to_the_delay() 
     _, report = select_input_delay(Uncoupled, [], _probe_runs(), candidates=(0, 1, 2, 3))
     assert report["input_delay"] == 0  # the lag fixed at 0.1 hides the dead time
     assert all(c == {"lag": 0.1, "order": 3} for c in Uncoupled.built[1:-1])
+
+
+def test_input_delay_search_widens_past_the_edge_of_its_candidates() -> None:
+    """A dead time of 6 samples, longer than the first candidates (0..3): the search looks one
+    sample further while the best sits at the edge, stops one past the optimum, and never goes
+    beyond ``max_delay``."""
+    from ssmpc.models.delay import select_input_delay
+
+    class LongDelay(_DelayProbe):
+        delay_coupled_parameters = ()
+        target = 6
+
+        def predict(self, trajectory: Trajectory, horizon: float | None = None) -> Trajectory:
+            error = 0.1 * abs(getattr(self, "input_delay_", 0) - self.target) + 0.01
+            return trajectory.replace(measurements=trajectory.measurements + error)
+
+    model, report = select_input_delay(LongDelay, [], _probe_runs(), candidates=(0, 1, 2, 3))
+    assert report["input_delay"] == 6 == model.input_delay_
+    assert sorted(report["scores_mm"]) == list(range(8))  # 7 was worse, so the search stopped
+    _, capped = select_input_delay(LongDelay, [], _probe_runs(), candidates=(0, 1, 2, 3), max_delay=4)
+    assert capped["input_delay"] == 4 and max(capped["scores_mm"]) == 4
+    with pytest.raises(ValueError, match="`candidates` must be integers >= 0"):
+        select_input_delay(LongDelay, [], _probe_runs(), candidates=(-1, 2))

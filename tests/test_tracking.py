@@ -304,3 +304,30 @@ def test_the_real_data_default_model_is_trackable_on_itself(real_ssm: SSMModel) 
     result = track(plant, model, reference, settings, duration=16.0)
     assert result.metrics["mean_error_mm"] < 0.3  # measured 0.171 mm on a circle of ~10 mm
     assert result.metrics["fallbacks"] == 0 and result.metrics["bound_violations"] == 0
+
+
+def test_tuning_extends_the_input_weight_past_the_grid_edge(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A controller whose best input weight (10) lies above the grid (0.1 .. 1): the tuning steps
+    outward by the grid's ratio while the measured error falls, and stops one step past the best."""
+    import types
+
+    import ssmpc.closed_loop.tuning as tuning
+
+    def fake_track(plant, model, reference, settings, *args, **kwargs):
+        score = (np.log10(settings.r_weight) - 1.0) ** 2 + 0.1
+        return types.SimpleNamespace(metrics={"measured_mean_error_mm": score, "mean_error_mm": score})
+
+    monkeypatch.setattr(tuning, "track", fake_track)
+    reference = Trajectory(np.arange(3) * 0.025, np.zeros((3, 3)), metadata={"name": "r"})
+    grid = {"horizon": (10,), "r_weight": (0.1, 0.3, 1.0)}
+    result = tuning.tune_controller(None, None, reference, grid)
+    weights = [row["settings"]["r_weight"] for row in result.table]
+    assert weights[:3] == [0.1, 0.3, 1.0]
+    assert weights[3:] == pytest.approx([10 / 3, 100 / 9, 1000 / 27])  # 37 is worse: stop
+    assert all(row.get("extension") for row in result.table[3:])
+    assert result.best.r_weight == pytest.approx(100 / 9)
+    # an optimum inside the grid adds nothing; max_extensions bounds the walk
+    inside = tuning.tune_controller(None, None, reference, {"r_weight": (3.0, 10.0, 30.0)})
+    assert len(inside.table) == 3 and inside.best.r_weight == 10.0
+    short = tuning.tune_controller(None, None, reference, grid, max_extensions=1)
+    assert len(short.table) == 4 and short.best.r_weight == pytest.approx(10 / 3)

@@ -23,6 +23,8 @@ from ssmpc.models.base import SurrogateModel
 
 __all__ = [
     "DEFAULT_GRID",
+    "EXTENDABLE",
+    "MAX_EXTENSIONS",
     "PLANT_SEED_OFFSET",
     "TUNING_BASE",
     "TUNING_DURATION_S",
@@ -48,6 +50,10 @@ DEFAULT_GRID: Mapping[str, Sequence[Any]] = {
 TUNING_BASE = TrackingSettings(disturbance_noise_mm=0.03)
 #: What the tuning minimises (available on a real robot too).
 OBJECTIVE = "measured_mean_error_mm"
+#: Grid axes that the tuning extends past their edge when the best value sits there (geometric).
+EXTENDABLE: tuple[str, ...] = ("r_weight",)
+#: At most this many steps past each edge.
+MAX_EXTENSIONS = 3
 #: Closed-loop seconds per grid point (the reproduce's and ``ssmpc tune``'s).
 TUNING_DURATION_S = 6.0
 #: The testbed plant of a closed-loop run with seed ``s`` draws its noise from ``s + 1`` (the data
@@ -121,11 +127,21 @@ def tune_controller(
     duration: float | None = None,
     seed: int = 0,
     latency_s: float | None = None,
+    extend: Sequence[str] = EXTENDABLE,
+    max_extensions: int = MAX_EXTENSIONS,
 ) -> TuningResult:
-    """Run every setting of ``grid`` on ``reference`` and keep the best by the measured error."""
-    table = []
+    """Run every setting of ``grid`` on ``reference`` and keep the best by the measured error.
+
+    When the best value of a geometric grid axis named in ``extend`` (the input weight) sits at
+    the axis' edge, the search continues outward along that axis with the same ratio, the other
+    fields held at the best setting's, while the score improves (at most ``max_extensions``
+    steps per axis). Rows found so are marked ``"extension": True`` in the table.
+    """
+    table: list[dict[str, Any]] = []
     best: tuple[float, TrackingSettings] | None = None
-    for settings in settings_grid(grid, base):
+
+    def evaluate(settings: TrackingSettings, extension: bool = False) -> float:
+        nonlocal best
         try:
             metrics = track(plant, model, reference, settings, duration, seed, latency_s).metrics
             score = float(metrics[OBJECTIVE])
@@ -133,10 +149,30 @@ def tune_controller(
             metrics, score = {"error": str(error)}, math.inf
         if not math.isfinite(score):
             score = math.inf
-        row = {"settings": settings.to_dict(), "score": score}
+        row: dict[str, Any] = {"settings": settings.to_dict(), "score": score}
         row |= {k: metrics[k] for k in ("mean_error_mm", "p95_error_mm", "solve_ms_median") if k in metrics}
+        if extension:
+            row["extension"] = True
         table.append(row)
         if best is None or score < best[0]:
             best = (score, settings)
+        return score
+
+    for settings in settings_grid(grid, base):
+        evaluate(settings)
     assert best is not None  # settings_grid never returns an empty list
+    for key in extend:
+        values = sorted(float(v) for v in grid.get(key, ()))
+        if len(values) < 2 or values[0] <= 0:
+            continue
+        for edge, ratio in ((values[0], values[0] / values[1]), (values[-1], values[-1] / values[-2])):
+            value, score = edge, best[0]
+            for _ in range(max_extensions):
+                if not math.isclose(getattr(best[1], key), value):
+                    break  # the best is not (or no longer) at this edge
+                value *= ratio
+                candidate = dataclasses.replace(best[1], **{key: value})
+                if evaluate(candidate, extension=True) >= score:
+                    break
+                score = best[0]
     return TuningResult(best=best[1], table=table, reference=str(reference.metadata.get("name", "")))

@@ -20,7 +20,10 @@ import numpy as np
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["delay_inputs", "fit_with_input_delay", "select_input_delay"]
+__all__ = ["MAX_INPUT_DELAY", "delay_inputs", "fit_with_input_delay", "select_input_delay"]
+
+#: The longest dead time the search widens to (samples; 0.3 s at the tracker's 40 Hz).
+MAX_INPUT_DELAY = 12
 
 
 def delay_inputs(trajectory: Trajectory, steps: int) -> Trajectory:
@@ -54,8 +57,13 @@ def select_input_delay(
     forced: Sequence[Trajectory],
     candidates: Sequence[int] = (0, 1, 2, 3),
     horizon: float | None = 1.0,
+    max_delay: int = MAX_INPUT_DELAY,
 ) -> tuple[SurrogateModel, dict[str, Any]]:
     """Choose the dead time by held-out forced-run prediction, then refit on all data.
+
+    The search widens by one sample at a time while the best score sits at the longest delay
+    tried (up to ``max_delay`` samples), so a design whose dead time is longer than the initial
+    ``candidates`` is not cut off at their edge.
 
     The forced runs are split in two halves (every other run); each candidate is fitted on one
     half and scored on the other (open loop, restarted every ``horizon`` s), and the reverse.
@@ -78,8 +86,7 @@ def select_input_delay(
     requested = first.get_config()
     for name in getattr(type(first), "delay_coupled_parameters", ()):
         config[name] = requested[name]
-    scores: dict[int, float] = {}
-    for steps in candidates:
+    def score(steps: int) -> float:
         errors = []
         for train, test in folds:
             try:
@@ -88,8 +95,15 @@ def select_input_delay(
                 errors.append(prediction_errors(test, predicted)["mean_error_mm"])
             except (ValueError, np.linalg.LinAlgError, FloatingPointError):
                 errors.append(float("inf"))
-        scores[int(steps)] = float(np.mean(errors))
+        return float(np.mean(errors))
+
+    if not candidates or any(not isinstance(c, int | np.integer) or c < 0 for c in candidates):
+        raise ValueError(f"`candidates` must be integers >= 0; received {list(candidates)!r}")
+    scores = {int(steps): score(int(steps)) for steps in candidates}
     best = min(scores, key=lambda d: scores[d])
+    while best == max(scores) and best < max_delay and np.isfinite(scores[best]):
+        scores[best + 1] = score(best + 1)  # the optimum sits at the edge: look one sample further
+        best = min(scores, key=lambda d: scores[d])
     model = fit_with_input_delay(make_model(), decays, forced, best)
     return model, {"input_delay": best, "scores_mm": scores, "horizon_s": horizon}
 
