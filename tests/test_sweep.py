@@ -441,6 +441,7 @@ def test_real_points_are_identical_on_both_executors(tmp_path, dask_client):
             "controllers": ["LK-MPC", "CC-MPC"],
             "parameters": {"payload.mass_g": [10.0], "reference.amplitude": [0.3]},
             "point": {
+                "protocol_quick": True,
                 "duration_s": 4.0,
                 "tuning_duration_s": 2.0,
                 "grid": {"horizon": [10], "r_weight": [1.0]},

@@ -16,9 +16,9 @@ A spec is a TOML or JSON file::
     "geometry.notch_shape" = {values = ["diamond", "rectangular"]}
     "reference.amplitude" = {low = 0.25, high = 0.45}
 
-    [point]                               # per-point settings (the quick protocol by default)
-    protocol_quick = true
-    duration_s = 5.0
+    [point]                               # optional: less than the reproduce's procedure
+    protocol_quick = true                 # (the default is the reproduce's: full protocols,
+    duration_s = 5.0                      #  three periods, the shared grid, 6 s tuning runs)
     tuning_duration_s = 3.0
     grid = {horizon = [10], r_weight = [0.3, 1.0]}
 
@@ -41,9 +41,11 @@ from typing import Any
 
 import numpy as np
 
+from ssmpc.closed_loop.tuning import DEFAULT_GRID, TUNING_DURATION_S
+
 __all__ = [
     "EXTRA_KNOBS",
-    "DEFAULT_POINT_GRID",
+    "QUICK_POINT_GRID",
     "Parameter",
     "PointSettings",
     "SweepSpec",
@@ -55,8 +57,8 @@ __all__ = [
 EXTRA_KNOBS: dict[str, tuple[float, float]] = {
     "reference.amplitude": (0.0, 1.0),  # fraction of the tension range, (0, 1]
 }
-#: The tuning grid of a sweep point (two settings: short enough for hundreds of points).
-DEFAULT_POINT_GRID: dict[str, tuple[Any, ...]] = {"horizon": (10,), "r_weight": (0.3, 1.0)}
+#: A small tuning grid for quick sweeps (two settings), for specs that ask for it in ``[point]``.
+QUICK_POINT_GRID: dict[str, tuple[Any, ...]] = {"horizon": (10,), "r_weight": (0.3, 1.0)}
 
 
 def _is_number(value: Any) -> bool:
@@ -224,12 +226,20 @@ def _positive(where: str, value: Any, allow_none: bool = False) -> float | None:
 
 @dataclasses.dataclass(frozen=True)
 class PointSettings:
-    """What one point runs: data protocol size, closed-loop and tuning durations, tuning grid."""
+    """What one point runs: data protocol size, closed-loop and tuning durations, tuning grid.
 
-    protocol_quick: bool = True
-    duration_s: float | None = 5.0
-    tuning_duration_s: float = 3.0
-    grid: Mapping[str, tuple[Any, ...]] = dataclasses.field(default_factory=lambda: dict(DEFAULT_POINT_GRID))
+    The defaults are the reproduce's procedure (full data protocols, three periods per reference,
+    the shared tuning grid and duration), so a sweep point is judged like a shipped design; a
+    spec can ask for less in its ``[point]`` table (e.g. ``protocol_quick = true`` and
+    :data:`QUICK_POINT_GRID`) when many points matter more than the procedure.
+    """
+
+    protocol_quick: bool = False
+    duration_s: float | None = None
+    tuning_duration_s: float = TUNING_DURATION_S
+    grid: Mapping[str, tuple[Any, ...]] = dataclasses.field(
+        default_factory=lambda: {k: tuple(v) for k, v in DEFAULT_GRID.items()}
+    )
 
     def __post_init__(self) -> None:
         from ssmpc.closed_loop.tuning import settings_grid
@@ -246,7 +256,11 @@ class PointSettings:
             raise ValueError(
                 f"`point.grid` must map setting names to lists of values; received {self.grid!r}"
             )
-        grid = {str(k): tuple(v) if isinstance(v, list | tuple) else (v,) for k, v in self.grid.items()}
+        def values(v: Any) -> tuple[Any, ...]:  # JSON gives lists: tuples all the way down
+            items = v if isinstance(v, list | tuple) else (v,)
+            return tuple(tuple(x) if isinstance(x, list | tuple) else x for x in items)
+
+        grid = {str(k): values(v) for k, v in self.grid.items()}
         try:
             settings_grid(grid)
         except (ValueError, TypeError) as error:
