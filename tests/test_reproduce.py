@@ -154,6 +154,40 @@ def test_reproduce_with_seeds_summarises_every_seed(tmp_path, monkeypatch) -> No
     assert json.loads((tmp_path / "results.json").read_text())["seeds"]["seeds"] == [0, 1, 2]
 
 
+def test_the_ablation_adds_the_paper_plain_ssm_and_keeps_the_other_tasks() -> None:
+    from ssmpc.models.ssm import SSMModel
+    from ssmpc.report.writer import ablation_blocks, render_markdown
+    from ssmpc.results.assemble import _ablation
+
+    plain = {t.name: t.key for t in plan_tasks(ReproduceConfig())}
+    tasks = plan_tasks(ReproduceConfig(ablation=True))
+    extra = [t for t in tasks if t.name not in plain]
+    assert {t.name: t.key for t in tasks if t.name in plain} == plain
+    assert [t.controller for t in extra] == ["SSM-MPC-plain"] * 3
+    config = extra[0].params["model_config"]
+    assert config == {"reference_encoder": "embedding", "input_lag": 0.0, "control_fit": "derivative"}
+    SSMModel(**config)  # a valid configuration
+    with pytest.raises(ValueError, match="`ablation` must be true or false"):
+        ReproduceConfig(ablation="yes")
+
+    def record(mean: float) -> dict:
+        return {
+            "result": {
+                "tracking": {"c": {"mean_error_mm": mean, "p95_error_mm": 2 * mean}},
+                "laser_spot": {"mean_error_mm": 1.0},
+                "model_config": {},
+                "input_delay": {"input_delay": 1},
+                "settings": {},
+            }
+        }
+
+    rows = _ablation({"SSM-MPC": record(0.2), "LK-MPC": record(0.25)}, {"SSM-MPC-plain": record(0.5)})
+    assert rows["SSM-MPC-plain"]["minus_ssm_mpc_mm"] == pytest.approx(0.3)
+    assert rows["LK-MPC"]["p95_error_mm"] == pytest.approx(0.5) and rows["SSM-MPC"]["input_delay"] == 1
+    text = render_markdown(ablation_blocks({"d": rows}))
+    assert "## Ablation" in text and "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 |" in text
+
+
 def test_cache_keys_follow_the_code(monkeypatch) -> None:
     import ssmpc.results.reproduce as reproduce
 

@@ -58,6 +58,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument(
+        "--ablation",
+        action="store_true",
+        help="also run the paper-plain SSM-MPC (no input lag, ridge C_r) and report it beside the others",
+    )
+    parser.add_argument(
         "--seeds",
         type=int,
         default=1,
@@ -166,7 +171,7 @@ def run_reproduce_command(args: argparse.Namespace) -> int:
         raise ValueError(f"--seed must be an integer >= 0; received {args.seed}")
     if args.seeds < 1:
         raise ValueError(f"--seeds must be an integer >= 1; received {args.seeds}")
-    changes: dict[str, Any] = {"seed": args.seed, "seeds": args.seeds}
+    changes: dict[str, Any] = {"seed": args.seed, "seeds": args.seeds, "ablation": args.ablation}
     if args.designs is not None:
         changes["designs"] = tuple(args.designs)
     if args.decay_release is not None:
@@ -197,8 +202,9 @@ def run_reproduce_command(args: argparse.Namespace) -> int:
         "timing": results["timing"],
         "goals": results["goals"],
     }
-    if "seeds" in results:
-        summary["seeds"] = results["seeds"]
+    for section in ("seeds", "ablation"):
+        if section in results:
+            summary[section] = results[section]
     if args.json:
         print_json(summary)
         return 0

@@ -289,6 +289,34 @@ def _interval(v: Mapping[str, Any]) -> str:
     return f"{_mm(v.get('mean'))} [{_mm(v.get('low'))}, {_mm(v.get('high'))}]"
 
 
+def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
+    """The ablation table: the default controllers and the variants, same data and tuning."""
+    rows = [
+        [
+            design,
+            controller,
+            _mm(v["mean_error_mm"]),
+            _mm(v["p95_error_mm"]),
+            _mm(v.get("laser_spot_mm")),
+            str(v.get("input_delay")),
+            _mm(v.get("minus_ssm_mpc_mm")),
+        ]
+        for design, controllers in ablation.items()
+        for controller, v in controllers.items()
+    ]
+    header = ["design", "controller", "mean (mm)", "p95 (mm)", "spot (mm)", "dead time", "- SSM-MPC (mm)"]
+    return [
+        ("h2", "Ablation"),
+        ("table", header, rows),
+        (
+            "p",
+            "SSM-MPC-plain is the paper's SSM (no input-lag state, C_r by ridge regression, hence no "
+            "creep states and linear input features), fitted on the same data with the same dead-time "
+            "search and tuned by the same procedure as the other controllers.",
+        ),
+    ]
+
+
 def seed_blocks(seeds: Mapping[str, Any]) -> list[Block]:
     """The seed section: every controller's mean with its 95 % interval, and the paired differences."""
     blocks: list[Block] = [("h2", f"Over {len(seeds['seeds'])} seeds")]
@@ -390,6 +418,8 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
     img("comparison", "Mean tracking error per design and controller; whiskers to the p95; x: the paper.")
     if "seeds" in results:
         blocks.extend(seed_blocks(results["seeds"]))
+    if "ablation" in results:
+        blocks.extend(ablation_blocks(results["ablation"]))
     blocks.append(("h2", "Goals"))
     blocks.append(
         (

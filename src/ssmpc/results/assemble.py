@@ -136,6 +136,29 @@ def evaluate_goals(overall: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> li
     return goals
 
 
+def _ablation(
+    control: Mapping[str, Mapping[str, Any]], variants: Mapping[str, Mapping[str, Any]]
+) -> dict[str, Any]:
+    """One design's ablation rows: every controller's mean / p95 tip error over the references,
+    its laser spot, model configuration and dead time, and the difference to SSM-MPC."""
+    rows: dict[str, Any] = {}
+    for controller, record in {**control, **variants}.items():
+        entry = record["result"]
+        refs = entry["tracking"].values()
+        rows[controller] = {
+            "mean_error_mm": _nanmean([r["mean_error_mm"] for r in refs]),
+            "p95_error_mm": _nanmean([r["p95_error_mm"] for r in refs]),
+            "laser_spot_mm": entry.get("laser_spot", {}).get("mean_error_mm"),
+            "model_config": entry["model_config"],
+            "input_delay": entry["input_delay"].get("input_delay"),
+            "settings": entry["settings"],
+        }
+    reference = rows.get("SSM-MPC", {}).get("mean_error_mm")
+    for row in rows.values():
+        row["minus_ssm_mpc_mm"] = None if reference is None else row["mean_error_mm"] - reference
+    return rows
+
+
 def assemble_results(
     config: Any, tasks: Sequence[Any], records: Mapping[str, Mapping[str, Any]], out_dir: Path
 ) -> dict[str, Any]:
@@ -149,6 +172,7 @@ def assemble_results(
     models: dict[str, Any] = {}
     prediction: dict[str, Any] = {}
     data: dict[str, Any] = {}
+    ablation: dict[str, Any] = {}
     by_controller: dict[str, list] = {c: [] for c in config.controllers}
     deadline_ms = float("nan")
     from ssmpc.results.reproduce import _design_label
@@ -156,7 +180,11 @@ def assemble_results(
     for source in config.designs:
         design = _design_label(source)
         data[design] = records[f"collect-{design}"]["result"]
-        control = {t.controller: records[t.name] for t in tasks if t.kind == "control" and t.design == design}
+        design_tasks = [t for t in tasks if t.kind == "control" and t.design == design]
+        control = {t.controller: records[t.name] for t in design_tasks if t.controller in CONTROLLERS}
+        variants = {t.controller: records[t.name] for t in design_tasks if t.controller not in CONTROLLERS}
+        if variants:
+            ablation[design] = _ablation(control, variants)
         name = design
         deadline_ms = 1e3 / resolve_design(source).sensor.rate_hz
         tracking[name], overall[name], laser[name], models[name] = {}, {}, {}, {}
@@ -201,7 +229,8 @@ def assemble_results(
         if control:
             prediction[name] = _prediction(name, control, data[design]["files"]["heldout"], out_dir)
     timing = {c: _pooled_timing(r, deadline_ms) for c, r in by_controller.items() if r}
-    return {
+    extra = {"ablation": ablation} if ablation else {}
+    return extra | {
         "schema_version": SCHEMA_VERSION,
         "config": config.to_dict()
         | {"model_configs": {kind: config.model_config(kind) for kind in MODEL_CONFIGS}, "paper": PAPER},

@@ -23,7 +23,7 @@ from ssmpc.datasets import Trajectory, read_trajectories
 from ssmpc.models.defaults import FIT_DEFAULTS
 from ssmpc.models.delay import fit_model
 
-__all__ = ["CONTROLLERS", "MODEL_CONFIGS", "compare_controllers"]
+__all__ = ["ABLATION_VARIANTS", "CONTROLLERS", "MODEL_CONFIGS", "compare_controllers", "controller_kind"]
 
 #: The closed-loop figures kept per controller and reference.
 TRACKING_KEYS = (
@@ -37,6 +37,25 @@ TRACKING_KEYS = (
 )
 #: Controller name -> model kind.
 CONTROLLERS = {"SSM-MPC": "ssm", "LK-MPC": "koopman", "CC-MPC": "cc"}
+#: The ablation's extra controllers (``ssmpc reproduce --ablation``): name -> (model kind, changes to
+#: that kind's shared hyper-parameters). ``SSM-MPC-plain`` is the paper's SSM: no input-lag state,
+#: C_r by ridge regression on the derivative residual (which also means no creep states and linear
+#: input features), the same dead-time search, reference encoder and tuning as every controller.
+ABLATION_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "SSM-MPC-plain": ("ssm", {"input_lag": 0.0, "control_fit": "derivative"}),
+}
+
+
+def controller_kind(controller: str) -> str:
+    """The model kind behind a controller name (a main controller or an ablation variant)."""
+    if controller in CONTROLLERS:
+        return CONTROLLERS[controller]
+    if controller in ABLATION_VARIANTS:
+        return ABLATION_VARIANTS[controller][0]
+    known = [*CONTROLLERS, *ABLATION_VARIANTS]
+    raise ValueError(f"unknown controller {controller!r}; expected one of {known}")
+
+
 #: Model hyper-parameters used for every design (:data:`ssmpc.models.defaults.FIT_DEFAULTS`, shared
 #: with ``ssmpc fit``); ``ssmpc reproduce --model-set KIND.KEY=VALUE`` changes them for one run.
 MODEL_CONFIGS: dict[str, dict[str, Any]] = {kind: dict(values) for kind, values in FIT_DEFAULTS.items()}
@@ -82,7 +101,7 @@ def compare_controllers(
     grid = dict(DEFAULT_GRID if grid is None else grid)
     out: dict[str, Any] = {"design": plant.design.name, "seed": seed, "grid": grid, "controllers": {}}
     for controller in controllers:
-        kind = CONTROLLERS[controller]
+        kind = controller_kind(controller)
         started = time.perf_counter()
         model_config = dict((model_configs or {}).get(kind, MODEL_CONFIGS[kind]))
         model, delay_report = fit_model(kind, decays, forced, model_config)

@@ -38,7 +38,7 @@ import numpy as np
 
 from ssmpc.closed_loop.tuning import DEFAULT_GRID, TUNING_DURATION_S
 from ssmpc.datasets import atomic_path
-from ssmpc.results.comparison import CONTROLLERS, MODEL_CONFIGS
+from ssmpc.results.comparison import ABLATION_VARIANTS, CONTROLLERS, MODEL_CONFIGS, controller_kind
 from ssmpc.results.schema import SCHEMA_VERSION
 
 __all__ = [
@@ -118,6 +118,8 @@ class ReproduceConfig:
     references : evaluation references (names of :data:`ssmpc.testbed.REFERENCE_NAMES`).
     controllers : some of :data:`ssmpc.results.comparison.CONTROLLERS`.
     seed : base seed; every task derives its own seeds from it.
+    ablation : also run :data:`ssmpc.results.comparison.ABLATION_VARIANTS` (the paper-plain SSM),
+        reported in ``results["ablation"]`` beside the default controllers.
     seeds : how many seeds to run (``seed .. seed + seeds - 1``; data, plant and tracker noise all
         change). The tables are the base seed's; ``results["seeds"]`` adds every figure's mean and
         95 % interval over the seeds and the paired controller differences
@@ -144,6 +146,7 @@ class ReproduceConfig:
     controllers: tuple[str, ...] = tuple(CONTROLLERS)
     seed: int = 0
     seeds: int = 1
+    ablation: bool = False
     protocol_quick: bool = False
     decay_release: str = "hand"
     duration_s: float | None = None
@@ -165,6 +168,8 @@ class ReproduceConfig:
             raise ValueError(f"`seed` must be an integer >= 0; received {self.seed!r}")
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
             raise ValueError(f"`seeds` must be an integer >= 1; received {self.seeds!r}")
+        if not isinstance(self.ablation, bool):
+            raise ValueError(f"`ablation` must be true or false; received {self.ablation!r}")
         if not isinstance(self.protocol_quick, bool):
             raise ValueError(f"`protocol_quick` must be true or false; received {self.protocol_quick!r}")
         from ssmpc.testbed.protocols import DECAY_RELEASES
@@ -215,6 +220,18 @@ class ReproduceConfig:
     def model_config(self, kind: str) -> dict[str, Any]:
         """The hyper-parameters of model ``kind`` in this run (the shared ones and the changes)."""
         return dict(MODEL_CONFIGS[kind]) | dict(self.model_settings.get(kind, {}))
+
+    def controller_config(self, controller: str) -> dict[str, Any]:
+        """The hyper-parameters of a controller's model: its kind's, and an ablation variant's changes."""
+        config = self.model_config(controller_kind(controller))
+        if controller in ABLATION_VARIANTS:
+            config |= ABLATION_VARIANTS[controller][1]
+        return config
+
+    @property
+    def all_controllers(self) -> tuple[str, ...]:
+        """The controllers this run runs: the chosen ones, then the ablation's variants if asked."""
+        return self.controllers + (tuple(ABLATION_VARIANTS) if self.ablation else ())
 
     def to_dict(self) -> dict[str, Any]:
         values = dataclasses.asdict(self)
@@ -301,11 +318,11 @@ def plan_tasks(config: ReproduceConfig) -> list[Task]:
                 collect["label"] = label
             ckey = task_key({"kind": "collect", **collect})
             tasks.append(Task("collect", label, None, collect, ckey))
-            for controller in config.controllers:
+            for controller in config.all_controllers:
                 control = {
                     "design": design,
                     "controller": controller,
-                    "model_config": config.model_config(CONTROLLERS[controller]),
+                    "model_config": config.controller_config(controller),
                     "references": list(config.references),
                     "seed": seed,
                     "duration_s": config.duration_s,
@@ -386,7 +403,7 @@ def _run_control(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
         controllers=(controller,),
         progress=False,
         artifacts_dir=Path(out_dir) / "artifacts" / label,
-        model_configs={CONTROLLERS[controller]: params["model_config"]},
+        model_configs={controller_kind(controller): params["model_config"]},
     )
     entry = out["controllers"][controller]
     model = load_model(entry["files"]["model"])

@@ -23,6 +23,10 @@ All lengths are mm, times s unless the key says ms; NaN is written as null.
     ``uncompensated_mean_error_mm`` (tip held at rest), ``tip_mean_error_mm`` (tip vs its reference).
 ``models[design][controller]`` : model summary, chosen input delay, tuned settings, tuning table,
     fit / tune seconds.
+``ablation[design][controller]`` (only with ``ablation``) : the default controllers and the
+    ablation variants (:data:`ssmpc.results.comparison.ABLATION_VARIANTS`): ``mean_error_mm``,
+    ``p95_error_mm`` (over the references), ``laser_spot_mm``, ``model_config``, ``input_delay``,
+    ``settings``, ``minus_ssm_mpc_mm``.
 ``seeds`` (only with ``seeds`` > 1, :mod:`ssmpc.results.seeds`) : ``seeds`` (the list), ``level``
     (0.95) and ``designs[design]`` with ``controllers[c]`` (``mean_error_mm``, ``references[ref]``,
     ``laser_spot_mm``: each ``{"mean", "low", "high", "n", "values"}`` over the seeds) and
