@@ -126,7 +126,7 @@ def seed_table(seeds: dict[str, Any]) -> str:
         for controller, v in summary["controllers"].items():
             m = v["mean_error_mm"]
             lines.append(
-                f"  {design:<17} {controller:<8} {_fmt(m['mean'])} [{_fmt(m['low'])}, {_fmt(m['high'])}]"
+                f"  {design:<17} {controller:<13} {_fmt(m['mean'])} [{_fmt(m['low'])}, {_fmt(m['high'])}]"
             )
         for name, d in summary["differences"].items():
             m = d["mean_error_mm"]
