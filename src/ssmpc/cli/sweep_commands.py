@@ -36,8 +36,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="run collect-fit-tune-track over a population of designs (local processes or Dask)",
         description=(
             "Every point of the spec (a base design with some fields varied: random samples or a grid) "
-            "is one task: generate the design, collect the quick data protocol, fit the SSM, Koopman and "
-            "constant-curvature models, tune the MPC controllers by one procedure and track the "
+            "is one task: generate the design, collect the data protocols (the full ones unless the "
+            "spec's [point] table asks for the quick ones), fit the SSM, Koopman and "
+            "constant-curvature models, tune the MPC controllers by the reproduce's procedure and track the "
             "references. Results: DIR/sweep.csv and DIR/sweep.json (one row per point, the parameters "
             "beside the errors), DIR/plots/error_vs_<parameter>.png. Points finished in DIR are skipped; "
             "a failing point is recorded with its error."

@@ -1,4 +1,4 @@
-"""One sweep point = one task: generate the design, collect (quick protocol), fit, tune, track.
+"""One sweep point = one task: generate the design, collect, fit, tune, track (the reproduce's way).
 
 A task is a plain JSON-able mapping (so any executor can ship it to any worker, no shared files
 needed): the base design as a table, the point's parameter values, the testbed seed, the
