@@ -10,11 +10,16 @@ Splits (the bundled real data, ssmpc/data/sorolaser_real; decays 0-7 always in t
   swap roles (the rest pose drifts during each run, differently in each).
 * ``half_held_out``: fit on one run and one half of the other, predict the other half.
 * ``decays_held_out``: decays 8 and 9 (SSM fitted on run 0).
+* ``ablation`` (each run held out in turn, like ``run_held_out``): every surrogate kind with its
+  shared hyper-parameters (:data:`ssmpc.models.defaults.FIT_DEFAULTS`), the paper-plain SSM (no
+  input lag, C_r by ridge regression: the reproduce's ``SSM-MPC-plain``) and the two ARX models.
+  All get the same decays and run; with one training run no dead time can be chosen by held-out
+  prediction, so every model is fitted without one.
 
 Models: the default ``SSMModel``; ``ARXBaseline()`` (linear, one delay: the issue's yardstick);
 ``ARXBaseline(creep_time_constants=(0.5, 3.0))`` (the same input features as the SSM's creep).
 
-    python benchmarks/bench_real_holdout.py [--data DIR] [--json]
+    python benchmarks/bench_real_holdout.py [--data DIR] [--ablation] [--json]
 """
 
 from __future__ import annotations
@@ -28,8 +33,9 @@ from typing import Any
 import numpy as np
 
 from ssmpc.datasets import Trajectory, read_real_npz, real_data_path
-from ssmpc.models import prediction_errors
+from ssmpc.models import model_class, prediction_errors
 from ssmpc.models.arx import ARXBaseline
+from ssmpc.models.defaults import fit_defaults
 from ssmpc.models.ssm import SSMModel
 
 REAL = real_data_path()
@@ -57,7 +63,19 @@ def _models(decays: list[Trajectory], forced: list[Trajectory]) -> dict[str, Any
     }
 
 
-def run(data: Path) -> dict[str, Any]:
+def _ablation_models(decays: list[Trajectory], forced: list[Trajectory]) -> dict[str, Any]:
+    from ssmpc.results.comparison import ABLATION_VARIANTS
+
+    kind, changes = ABLATION_VARIANTS["SSM-MPC-plain"]
+    models = {k: model_class(k)(**fit_defaults(k)).fit(decays, forced) for k in ("ssm", "koopman", "cc")}
+    models["ssm_plain"] = model_class(kind)(**(fit_defaults(kind) | changes)).fit(decays, forced)
+    return models | {
+        "arx": ARXBaseline().fit(forced),
+        "arx_same_features": ARXBaseline(creep_time_constants=(0.5, 3.0), ridge=1e-6).fit(forced),
+    }
+
+
+def run(data: Path, ablation: bool = False) -> dict[str, Any]:
     decays, forced = read_real_npz(data / "decays.npz"), read_real_npz(data / "forced.npz")
     if len(decays) < 10 or len(forced) < 2:
         raise ValueError(
@@ -81,6 +99,13 @@ def run(data: Path) -> dict[str, Any]:
             out["half_held_out"][f"run{held}_{half}_half"] = {
                 name: _scores(test_part, m.predict(test_part)) for name, m in models.items()
             }
+    if ablation:
+        out["ablation"] = {}
+        for held in (1, 0):
+            test = forced[held]
+            models = _ablation_models(decays[:8], [forced[1 - held]])
+            scores = {name: _scores(test, m.predict(test)) for name, m in models.items()}
+            out["ablation"][f"run{held}"] = scores
     held_decays = decays[8:]
     out["decays_held_out"] = prediction_errors(held_decays, [ssm.predict(d) for d in held_decays], skip=SKIP)
     out["seconds"] = time.perf_counter() - start
@@ -90,13 +115,18 @@ def run(data: Path) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=REAL, help="folder with decays.npz and forced.npz")
+    parser.add_argument(
+        "--ablation", action="store_true", help="also every model kind and the paper-plain SSM (slower)"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = run(args.data)
+    result = run(args.data, ablation=args.ablation)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    for split in ("run_held_out", "half_held_out"):
+    for split in ("run_held_out", "half_held_out", "ablation"):
+        if split not in result:
+            continue
         print(f"{split}: mean error mm (NMTE %) | with the run's constant offset removed | offset x, y, z mm")
         for case, models in result[split].items():
             for name, s in models.items():
