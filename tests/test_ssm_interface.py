@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -91,16 +89,23 @@ def test_symbolic_rhs_matches_numeric(model: SSMModel) -> None:
     np.testing.assert_allclose(np.array(jac(x, u)), model.rhs_jacobians(x, u)[0], rtol=1e-9, atol=1e-9)
 
 
-def test_twenty_stage_rhs_and_jacobians_are_cheap(model: SSMModel) -> None:
-    x = np.zeros((20, 4)) + 0.1 * model.state_scale_
-    u = np.zeros((20, 2))
-    best = np.inf
-    for _ in range(200):
-        start = time.perf_counter()
-        model.rhs(x, u)
-        model.rhs_jacobians(x, u)
-        best = min(best, time.perf_counter() - start)
-    assert best < 1e-3  # measured ~0.05 ms on the development machine; shared cores, so loose
+def test_twenty_stage_rhs_and_jacobians_are_one_batched_call(model: SSMModel) -> None:
+    """The MPC's 20 stages in one vectorised call equal the stage-by-stage values (what makes the
+    call cheap; its time, ~0.08 ms, is a benchmark figure: benchmarks/bench_model_eval.py)."""
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(20, 4)) * 0.1 * model.state_scale_
+    u = rng.uniform(-800, 800, size=(20, 2))
+    f = model.rhs(x, u)
+    A, B = model.rhs_jacobians(x, u)
+    f2, A2, B2 = model.rhs_and_jacobians(x, u)
+    assert f.shape == (20, 4) and A.shape == (20, 4, 4) and B.shape == (20, 4, 2)
+    for ours, combined in ((f, f2), (A, A2), (B, B2)):
+        np.testing.assert_allclose(combined, ours, rtol=1e-12, atol=0)
+    for k in range(20):
+        A_k, B_k = model.rhs_jacobians(x[k], u[k])
+        np.testing.assert_allclose(f[k], model.rhs(x[k], u[k]), rtol=1e-12, atol=1e-12 * np.abs(f).max())
+        np.testing.assert_allclose(A[k], A_k, rtol=1e-12, atol=1e-12 * np.abs(A).max())
+        np.testing.assert_allclose(B[k], B_k, rtol=1e-12, atol=1e-12 * np.abs(B).max())
 
 
 def test_encoders(model: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]) -> None:
