@@ -306,6 +306,9 @@ def run_closed_loop(
         if true_measurement is not None:
             log_true[k] = true_measurement()
         z = plant.step(u)
+        # the RTI's preparation phase, after the command is sent and before the next measurement:
+        # the next step() is then only the feedback phase (MPCController.prepare; solve_ms excludes it)
+        controller.prepare()
         input_history = np.vstack([input_history[1:], u])
         if creep is not None:  # the command that has just taken effect (after the dead time)
             creep = model.creep_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=creep)

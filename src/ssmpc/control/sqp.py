@@ -283,9 +283,18 @@ class SQPSolver:
 
     # ----------------------------------------------------------------- pieces
     def _condense(
-        self, xbar: np.ndarray, ubar: np.ndarray, x_ref: np.ndarray
+        self,
+        xbar: np.ndarray,
+        ubar: np.ndarray,
+        x_ref: np.ndarray,
+        linearization: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        from_stage_one: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Linearise at (xbar, ubar) and condense into the buffers; returns (A, gaps).
+
+        ``linearization`` is ``(F, A, B)`` at (xbar, ubar) when already evaluated.
+        ``from_stage_one`` takes ``A_0 = I`` in the transition products (``P_i = A_i ... A_1``, for
+        the preparation phase of :mod:`ssmpc.control.rti_split`; ``G`` does not depend on ``A_0``).
 
         Solves ``M [G | e] = [blockdiag(B) | c]`` (``Y_i = X_i + A_i Y_{i-1}``) by recursive
         doubling, ceil(log2 N) rounds of two batched products. Before the round with offset
@@ -295,10 +304,12 @@ class SQPSolver:
         calls) and scans ``T_i <- T_i T_{i-s}``. At the end ``t_i = e_i``.
         """
         N = self._N
-        F, A, B = self._lin(xbar[:-1], ubar)
+        F, A, B = self._lin(xbar[:-1], ubar) if linearization is None else linearization
         self._Yb_diag[...] = B
         T, c = self._T, self._T_c
         self._T_A[...] = A
+        if from_stage_one:
+            self._T_A[0] = np.eye(self._n)
         self._T_last[...] = self._unit_row  # 0 * nan = nan: a non-finite call must not persist
         np.subtract(F, x_ref[1:], out=c)
         if N > 1:
@@ -544,6 +555,28 @@ class SQPSolver:
             ):
                 status = SolveStatus.SOLVED
                 break
+        return self._finish(
+            xbar, ubar, status, it, qp_iterations, active, active_rows, du, gaps, start, x_ref, u_prev
+        )
+
+    def _finish(
+        self,
+        xbar: np.ndarray,
+        ubar: np.ndarray,
+        status: SolveStatus,
+        it: int,
+        qp_iterations: int,
+        active: np.ndarray | None,
+        active_rows: np.ndarray | None,
+        du: np.ndarray | None,
+        gaps: np.ndarray | None,
+        start: float,
+        x_ref: np.ndarray,
+        u_prev: np.ndarray | None,
+    ) -> SQPResult:
+        """The result: inputs clipped to the box (``clipped`` when that mattered), non-finite -> rest."""
+        p = self.problem
+        N, m = self._N, self._m
         u_out = np.minimum(np.maximum(ubar, p.u_min), p.u_max)
         clipped = False
         if not np.isfinite(u_out.sum()):
