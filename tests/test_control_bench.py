@@ -10,12 +10,15 @@ from pathlib import Path
 import pytest
 
 from ssmpc.cli.main import main
-from ssmpc.control.benchmark import BENCH_SOLVERS, run_mpc_benchmark
+from ssmpc.control.benchmark import BENCH_SOLVERS, available_solvers, run_mpc_benchmark
 from ssmpc.control.linearization import c_compiler
 from ssmpc.control.testing import LinearTestModel
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = {"solver", "horizon", "median_ms", "p99_ms", "cost"}
+#: the solvers that run here (acados-rti only where acados' Python interface is installed)
+HERE = [name for name, why in available_solvers().items() if not why]
+PHASE_KEYS = {f"{phase}_{stat}_ms" for phase in ("prepare", "feedback") for stat in ("median", "p99")}
 
 
 def test_bench_mpc_json_rows(capsys: pytest.CaptureFixture[str]) -> None:
@@ -23,8 +26,17 @@ def test_bench_mpc_json_rows(capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["bench", "mpc", *args])
     assert code == 0
     rows = json.loads(capsys.readouterr().out)
-    assert [(r["solver"], r["horizon"]) for r in rows] == [(s, n) for n in (4, 6) for s in BENCH_SOLVERS]
+    assert [(r["solver"], r["horizon"]) for r in rows] == [(s, n) for n in (4, 6) for s in HERE]
+    assert set(HERE) <= set(BENCH_SOLVERS) and "ssmpc-rti-joint" in HERE
     for row in rows:
+        if row["solver"] in ("ssmpc-rti", "acados-rti"):
+            # the preparation and feedback phases of the split RTI step, and where the time goes
+            assert PHASE_KEYS <= set(row)
+            assert row["feedback_median_ms"] <= row["median_ms"] * (1 + 1e-9)
+        if row["solver"] == "ssmpc-rti":
+            assert {"feedback/qp", "feedback/stage0", "prepare/condense", "prepare/linearise"} <= set(
+                row["phases_ms"]
+            )
         assert KEYS <= set(row) and (row["model"], row["n_state"], row["n_input"]) == ("synthetic", 3, 4)
         assert 0 < row["median_ms"] <= row["p99_ms"]
         # the synthetic model has symbolic dynamics: the default derivatives are CasADi's
@@ -36,6 +48,8 @@ def test_bench_mpc_json_rows(capsys: pytest.CaptureFixture[str]) -> None:
         assert by[("ssmpc-converged", n)] == pytest.approx(by[("ipopt", n)], rel=1e-6)
         assert by[("ssmpc-rti", n)] == pytest.approx(by[("ssmpc-converged", n)], rel=1e-3)
         assert by[("casadi-qrqp-rti", n)] == pytest.approx(by[("ssmpc-converged", n)], rel=1e-3)
+        # the split and the joint RTI step are the same iteration
+        assert by[("ssmpc-rti", n)] == pytest.approx(by[("ssmpc-rti-joint", n)], rel=1e-9)
 
 
 def test_default_bench_model_is_an_ssm_of_the_testbed(capsys: pytest.CaptureFixture[str]) -> None:
@@ -43,7 +57,7 @@ def test_default_bench_model_is_an_ssm_of_the_testbed(capsys: pytest.CaptureFixt
     code = main(["bench", "mpc", "--json", "--horizons", "5", "--steps", "4", "--warmup", "1"])
     assert code == 0
     rows = json.loads(capsys.readouterr().out)
-    assert [r["solver"] for r in rows] == list(BENCH_SOLVERS)
+    assert [r["solver"] for r in rows] == HERE
     assert {r["model"] for r in rows} == {"ssm:diamond_70A"}
     assert rows[0]["n_state"] >= 4 and rows[0]["n_input"] == 4
     assert rows[0]["derivatives"] == ("casadi-jit" if c_compiler() else "casadi")
@@ -57,7 +71,7 @@ def test_bench_model_names() -> None:
 
     synthetic = bench_model("synthetic")
     assert (synthetic.label, synthetic.problem_options, synthetic.model.n_state_) == ("synthetic", {}, 3)
-    with pytest.raises(ValueError, match="`model` must be 'ssm', 'synthetic' or an existing model file"):
+    with pytest.raises(ValueError, match="`model` must be 'ssm', 'real', 'synthetic' or an existing model"):
         bench_model("/nonexistent/model.npz")
 
 
@@ -66,6 +80,9 @@ def test_bench_mpc_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> No
     assert "every horizon must be an integer >= 1; received 0" in capsys.readouterr().err
     assert main(["bench", "mpc", "--solvers", "acados", "--steps", "3"]) == 2
     assert "unknown solver(s) ['acados']" in capsys.readouterr().err
+    if "acados-rti" not in HERE:
+        assert main(["bench", "mpc", "--solvers", "acados-rti", "--steps", "3"]) == 2
+        assert "solver(s) not available here: {'acados-rti'" in capsys.readouterr().err
 
 
 def test_bench_with_a_discrete_model() -> None:

@@ -11,9 +11,9 @@ __all__ = ["register"]
 
 
 def _bench_mpc(args: argparse.Namespace) -> int:
-    from ssmpc.control.benchmark import BENCH_SOLVERS, bench_model, check_options, run_mpc_benchmark
+    from ssmpc.control.benchmark import available_solvers, bench_model, check_options, run_mpc_benchmark
 
-    solvers = args.solvers or list(BENCH_SOLVERS)
+    solvers = args.solvers or [name for name, why in available_solvers().items() if not why]
     check_options(args.horizons, args.steps, args.warmup, solvers)
     if not args.json and args.model == "ssm":
         print(f"fitting the benchmark SSM on a quick collection of {args.design} ...", file=sys.stderr)
@@ -45,12 +45,28 @@ def _bench_mpc(args: argparse.Namespace) -> int:
         return 0
     first = rows[0] if rows else {}
     print(f"model {first.get('model')}: {first.get('n_state')} states, {first.get('n_input')} inputs")
-    print(f"{'solver':<18} {'N':>4} {'median ms':>10} {'p99 ms':>9} {'cost':>12}")
+    print(
+        f"{'solver':<18} {'N':>4} {'median ms':>10} {'p99 ms':>9} {'prepare':>9} {'feedback':>9} "
+        f"{'p99':>7} {'C solve':>8} {'cost':>12}"
+    )
     for row in rows:
-        print(
-            f"{row['solver']:<18} {row['horizon']:>4} {row['median_ms']:>10.3f} {row['p99_ms']:>9.3f} "
-            f"{row['cost']:>12.6g}"
+        phases = "".join(
+            f" {row[key]:>{width}.3f}" if key in row else " " * (width + 1)
+            for key, width in (
+                ("prepare_median_ms", 9),
+                ("feedback_median_ms", 9),
+                ("feedback_p99_ms", 7),
+                ("solve_median_ms", 8),
+            )
         )
+        print(
+            f"{row['solver']:<18} {row['horizon']:>4} {row['median_ms']:>10.3f} {row['p99_ms']:>9.3f}"
+            f"{phases} {row['cost']:>12.9g}"
+        )
+    for row in rows:
+        if "phases_ms" in row:
+            pieces = ", ".join(f"{key} {value:.3f}" for key, value in row["phases_ms"].items())
+            print(f"N={row['horizon']} {row['solver']} medians (ms): {pieces}")
     return 0
 
 
@@ -65,7 +81,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--model",
         default="ssm",
         help="'ssm' (default: an SSM fitted in memory on a quick seeded testbed collection of --design, "
-        "~10 s), 'synthetic' (the 3-state polynomial test model) or a model file (.npz from `ssmpc fit`)",
+        "~10 s), 'real' (the SSM fitted on the bundled real measurements, 14 states), 'synthetic' (the "
+        "3-state polynomial test model) or a model file (.npz from `ssmpc fit`)",
     )
     mpc.add_argument(
         "--design", default="diamond_70A", help="testbed design of the 'ssm' model (default diamond_70A)"
@@ -82,7 +99,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--solvers",
         nargs="+",
         default=None,
-        help="subset of ssmpc-rti ssmpc-converged casadi-qrqp-rti ipopt (default all)",
+        help="subset of ssmpc-rti ssmpc-rti-joint ssmpc-converged casadi-qrqp-rti ipopt acados-rti "
+        "(default: every one that can run here; acados-rti needs acados' Python interface)",
     )
     mpc.add_argument(
         "--u-min", type=float, help="lower input bound (default: the design's pretension for 'ssm'; 0.5 N)"

@@ -8,17 +8,26 @@ blocks of 20 steps so that load on the machine affects them alike. Everything ru
 core: BLAS threads are limited to one and the process is pinned to a single CPU while timing.
 
 Model: by default an SSM fitted in memory on a quick, seeded testbed collection of the default
-design (:func:`bench_model`, ~10 s, nothing cached), with the design's tension bounds; ``"synthetic"``
-is the 3-state polynomial test model (:class:`~ssmpc.control.testing.PolynomialTestModel`) and a
-path loads a fitted model file.
+design (:func:`bench_model`, ~10 s, nothing cached), with the design's tension bounds; ``"real"``
+the SSM fitted on the bundled real measurements (14 states, motor inputs within +-1100);
+``"synthetic"`` is the 3-state polynomial test model
+(:class:`~ssmpc.control.testing.PolynomialTestModel`) and a path loads a fitted model file.
 
-Solvers: ``ssmpc-rti`` (one Gauss-Newton iteration per step), ``ssmpc-converged`` (to
+Solvers: ``ssmpc-rti`` (one Gauss-Newton iteration per step, split into
+:meth:`~ssmpc.control.MPCController.prepare` after the command and
+:meth:`~ssmpc.control.MPCController.feedback` at the measurement), ``ssmpc-rti-joint`` (the same
+iteration in one piece after the measurement, ``split=False``), ``ssmpc-converged`` (to
 ``tol=1e-8``), ``casadi-qrqp-rti`` (``sqpmethod`` + ``qrqp``, ``max_iter=1``, exact Hessian,
-warm-started primal and dual) and ``ipopt`` (tolerance 1e-8, primal warm start). Our time is
-the whole ``MPCController.step`` (validation, warm-start shift, solve); CasADi's is its solver
-call alone. ``cost`` is the mean, over the timed steps, of the objective of each solver's
-returned plan with the states simulated from the measured state (no gaps), so the columns are
-comparable.
+warm-started primal and dual), ``ipopt`` (tolerance 1e-8, primal warm start) and, when acados'
+Python interface is importable, ``acados-rti`` (SQP_RTI, HPIPM, see
+:mod:`ssmpc.control.acados_rti`). Our time is the whole controller step (validation, warm-start
+shift, preparation and feedback), with ``prepare_*``/``feedback_*`` per phase and ``phases_ms``
+(medians per piece); CasADi's is its solver call alone; acados' ``median_ms`` is its step through
+the Python interface (shift, references, both phases), ``solve_*`` its own C timing
+(``time_tot`` of both ``rti_phase`` calls), ``prepare_*``/``feedback_*`` through Python and
+``prepare_c_*``/``feedback_c_*`` in C. ``cost`` is the mean, over the timed steps, of the
+objective of each solver's returned plan with the states simulated from the measured state (no
+gaps), so the columns are comparable.
 """
 
 from __future__ import annotations
@@ -40,6 +49,7 @@ from ssmpc.models.base import SurrogateModel
 __all__ = [
     "BENCH_SOLVERS",
     "BENCH_DESIGN",
+    "available_solvers",
     "BenchModel",
     "bench_model",
     "check_options",
@@ -49,7 +59,7 @@ __all__ = [
     "single_core",
 ]
 
-BENCH_SOLVERS = ("ssmpc-rti", "ssmpc-converged", "casadi-qrqp-rti", "ipopt")
+BENCH_SOLVERS = ("ssmpc-rti", "ssmpc-rti-joint", "ssmpc-converged", "casadi-qrqp-rti", "ipopt", "acados-rti")
 #: the testbed design whose quick collection the default benchmark model is fitted on
 BENCH_DESIGN = "diamond_70A"
 
@@ -66,7 +76,7 @@ class BenchModel:
 def bench_model(
     name: str | os.PathLike[str] = "ssm", design: str = BENCH_DESIGN, seed: int = 0
 ) -> BenchModel:
-    """The benchmark's model: ``"ssm"`` (default), ``"synthetic"`` or a path to a fitted model file.
+    """The benchmark's model: ``"ssm"`` (default), ``"real"``, ``"synthetic"`` or a fitted model file.
 
     ``"ssm"`` collects a quick testbed data set of ``design`` (seeded) in memory, fits an SSM on it
     the way ``ssmpc fit ssm`` does (input lag and delay chosen by cross-validation) and bounds the
@@ -76,6 +86,14 @@ def bench_model(
         from ssmpc.control.testing import PolynomialTestModel
 
         return BenchModel(PolynomialTestModel().fit(), "synthetic")
+    if str(name) == "real":
+        from ssmpc.datasets import load_real_data
+        from ssmpc.models import model_class
+
+        model = model_class("ssm")().fit(*load_real_data())
+        # motor positions within +-1100 counts: tiny input weights (as the real-robot test's problem)
+        options = {"u_min": -1100.0, "u_max": 1100.0, "u_rest": 0.0, "R": 1e-9, "R_rate": 1e-8}
+        return BenchModel(model, "ssm:real", options)
     if str(name) == "ssm":
         from ssmpc.models.delay import fit_model
         from ssmpc.testbed.design import resolve_design
@@ -93,7 +111,7 @@ def bench_model(
     path = Path(name)
     if not path.exists():
         raise ValueError(
-            f"`model` must be 'ssm', 'synthetic' or an existing model file; received {str(name)!r}"
+            f"`model` must be 'ssm', 'real', 'synthetic' or an existing model file; received {str(name)!r}"
         )
     return BenchModel(load_model(path), str(path))
 
@@ -162,6 +180,22 @@ def _percentile_ms(times: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(times) * 1e3, q))
 
 
+def available_solvers() -> dict[str, str]:
+    """Every solver of :data:`BENCH_SOLVERS` with ``""`` when it can run here, else the reason."""
+    import casadi as ca
+
+    reasons = dict.fromkeys(BENCH_SOLVERS, "")
+    if not ca.has_conic("qrqp"):
+        reasons["casadi-qrqp-rti"] = f"this casadi ({ca.__version__}, {ca.__file__}) has no qrqp plugin"
+    if not ca.has_nlpsol("ipopt"):
+        reasons["ipopt"] = f"this casadi ({ca.__version__}, {ca.__file__}) has no ipopt plugin"
+    from ssmpc.control.acados_rti import acados_available
+
+    if not acados_available():
+        reasons["acados-rti"] = "acados' Python interface is not importable (see the README)"
+    return reasons
+
+
 def check_options(
     horizons: Sequence[int], steps: int, warmup: int, solvers: Sequence[str], block: int = 20
 ) -> None:
@@ -171,6 +205,9 @@ def check_options(
     unknown = set(solvers) - set(BENCH_SOLVERS)
     if unknown:
         raise ValueError(f"unknown solver(s) {sorted(unknown)}; expected some of {list(BENCH_SOLVERS)}")
+    missing = {name: why for name, why in available_solvers().items() if why and name in solvers}
+    if missing:
+        raise ValueError(f"solver(s) not available here: {missing}")
     if not (isinstance(steps, int) and steps >= 2):
         raise ValueError(f"`steps` must be an integer >= 2; received {steps!r}")
     if not (isinstance(warmup, int) and 0 <= warmup):
@@ -185,13 +222,14 @@ def run_mpc_benchmark(
     horizons: Sequence[int] = (10, 20, 50),
     steps: int = 200,
     warmup: int = 10,
-    solvers: Sequence[str] = BENCH_SOLVERS,
+    solvers: Sequence[str] | None = None,
     progress: Callable[[str], None] | None = None,
     block: int = 20,
     problem_options: dict[str, Any] | None = None,
     derivatives: str = "auto",
 ) -> list[dict[str, Any]]:
-    """Rows ``{"solver", "horizon", "median_ms", "p99_ms", "cost"}`` for every solver and horizon.
+    """Rows ``{"solver", "horizon", "median_ms", "p99_ms", "cost"}`` for every solver and horizon
+    (``solvers=None``: every one that can run here, see :func:`available_solvers`).
 
     ``model``: a fitted model, a :class:`BenchModel`, or a name for :func:`bench_model` (``None``
     means ``"ssm"``, the SSM fitted on a quick testbed collection). Each row also says ``model``
@@ -203,6 +241,8 @@ def run_mpc_benchmark(
     of :func:`default_problem` (the control period is 0.025 s, the tracker's 40 Hz, unless given);
     ``derivatives`` is passed to our solvers (``"auto"``, ``"numpy"`` or ``"casadi"``).
     """
+    if solvers is None:
+        solvers = [name for name, why in available_solvers().items() if not why]
     check_options(horizons, steps, warmup, solvers, block)
     if model is None or isinstance(model, str | os.PathLike):
         model = bench_model("ssm" if model is None else model)
@@ -256,71 +296,138 @@ def _bench_horizon(
         states[k] = x
         x = problem.discrete.step(x, driver.step(x, ref[k : k + horizon + 1]).u)
 
-    # each call returns (plan, input applied before, seconds): our whole controller step (shift,
-    # validation and solve) against CasADi's solver call alone (its Python-side argument
-    # packing and warm-start shifting are not counted)
-    calls: dict[str, Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None, float]]] = {}
+    # each call returns (plan, input applied before, {timing: seconds}) with "total" always: our
+    # whole controller step (validation, shift, preparation and feedback) against CasADi's solver
+    # call alone (its Python-side argument packing and warm-start shifting are not counted)
+    calls: dict[str, Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None, dict]]] = {}
     used: dict[str, str] = {}  # how each solver evaluates the model's derivatives
+    closers: list[Callable[[], None]] = []
     for name in solvers:
         used[name] = "casadi"
         if name.startswith("ssmpc-"):
+            mode = "converged" if name == "ssmpc-converged" else "rti"
             controller = MPCController(
-                problem, name.removeprefix("ssmpc-"), tol=1e-8, derivatives=derivatives
+                problem, mode, tol=1e-8, derivatives=derivatives, split=name == "ssmpc-rti"
             )
             used[name] = controller.solver.derivatives_
-
-            def call(x0: np.ndarray, x_ref: np.ndarray, c: MPCController = controller) -> Any:
-                u_prev = c.u_prev_
-                start = time.perf_counter()
-                plan = c.step(x0, x_ref).u_plan
-                return plan, u_prev, time.perf_counter() - start
-
+            calls[name] = _ssmpc_call(controller)
+        elif name == "acados-rti":
+            calls[name], close = _acados_call(problem)
+            closers.append(close)
         else:
-            from ssmpc.control.casadi_reference import CasadiReference
-
-            ref_solver = CasadiReference(
-                problem, "qrqp-rti" if name == "casadi-qrqp-rti" else "ipopt", tol=1e-8
-            )
-            # the same cold start as our controller: one converged solve at the first step
-            starter = CasadiReference(problem, "ipopt", tol=1e-10)
-
-            def call(x0: np.ndarray, x_ref: np.ndarray, r: Any = ref_solver, s: Any = starter) -> Any:
-                u_prev = r.u_prev_
-                if r._w is None:
-                    first = s.solve(x0, x_ref, u_prev=u_prev)
-                    out = r.solve(x0, x_ref, u_init=first["u"], x_init=first["x"], u_prev=u_prev)
-                else:
-                    out = r.solve(x0, x_ref, u_prev=u_prev)
-                r.u_prev_ = out["u"][0].copy()
-                return out["u"], u_prev, out["solve_time_s"]
-
-        calls[name] = call
-    times: dict[str, list[float]] = {name: [] for name in solvers}
+            calls[name] = _casadi_call(problem, name)
+    times: dict[str, list[dict[str, float]]] = {name: [] for name in solvers}
     costs: dict[str, list[float]] = {name: [] for name in solvers}
     # solvers take turns in blocks of `block` steps: load on the machine hits them alike, and
     # within a block each runs with warm caches as in a loop that only controls
     plans: dict[str, list[tuple[np.ndarray, np.ndarray | None]]] = {name: [] for name in solvers}
-    for first in range(0, total, block):
-        for name in solvers:
-            for k in range(first, min(first + block, total)):
-                u_plan, u_prev, elapsed = calls[name](states[k], ref[k : k + horizon + 1])
-                if k >= warmup:
-                    times[name].append(elapsed)
-                    plans[name].append((u_plan, u_prev))
+    try:
+        for first in range(0, total, block):
+            for name in solvers:
+                for k in range(first, min(first + block, total)):
+                    u_plan, u_prev, timing = calls[name](states[k], ref[k : k + horizon + 1])
+                    if k >= warmup:
+                        times[name].append(timing)
+                        plans[name].append((u_plan, u_prev))
+    finally:
+        for close in closers:
+            close()
     for name in solvers:
         for k, (u_plan, u_prev) in enumerate(plans[name], start=warmup):
             costs[name].append(problem.simulated_cost(states[k], u_plan, ref[k : k + horizon + 1], u_prev))
     rows = []
     for name in solvers:
-        row = {
+        row: dict[str, Any] = {
             "solver": name,
             "horizon": horizon,
-            "median_ms": _percentile_ms(times[name], 50),
-            "p99_ms": _percentile_ms(times[name], 99),
+            "median_ms": _percentile_ms([t["total"] for t in times[name]], 50),
+            "p99_ms": _percentile_ms([t["total"] for t in times[name]], 99),
             "cost": float(np.mean(costs[name])),
             "derivatives": used[name],
         }
+        keys = [key for key in times[name][0] if key != "total" and "/" not in key] if times[name] else []
+        for key in keys:
+            row[f"{key}_median_ms"] = _percentile_ms([t[key] for t in times[name]], 50)
+            row[f"{key}_p99_ms"] = _percentile_ms([t[key] for t in times[name]], 99)
+        pieces = [key for key in times[name][0] if "/" in key] if times[name] else []
+        if pieces:
+            row["phases_ms"] = {
+                key: _percentile_ms([t.get(key, 0.0) for t in times[name]], 50) for key in pieces
+            }
         rows.append(row)
         if progress is not None:
-            progress(f"N={horizon} {name}: median {row['median_ms']:.3f} ms, p99 {row['p99_ms']:.3f} ms")
+            extra = "".join(
+                f", {key} {row[key + '_median_ms']:.3f}"
+                for key in ("prepare", "feedback", "solve")
+                if key in keys
+            )
+            progress(
+                f"N={horizon} {name}: median {row['median_ms']:.3f} ms, p99 {row['p99_ms']:.3f} ms{extra}"
+            )
     return rows
+
+
+def _ssmpc_call(controller: MPCController) -> Callable[..., Any]:
+    """Our controller step, timed as feedback (measurement -> plan) then prepare (after the command)."""
+    split = controller.split_rti
+
+    def call(x0: np.ndarray, x_ref: np.ndarray) -> Any:
+        u_prev = controller.u_prev_
+        prepared = split is not None and split.prepared
+        start = time.perf_counter()
+        plan = controller.feedback(x0, x_ref).u_plan
+        middle = time.perf_counter()
+        controller.prepare()
+        end = time.perf_counter()
+        timing = {"total": end - start}
+        if split is not None:
+            timing |= {"feedback": middle - start, "prepare": end - middle}
+            if prepared:  # the feedback phase's pieces (a cold step has none)
+                timing |= {f"feedback/{key}": value for key, value in split.feedback_times_.items()}
+            if split.prepared:
+                timing |= {f"prepare/{key}": value for key, value in split.prepare_times_.items()}
+        return plan, u_prev, timing
+
+    return call
+
+
+def _casadi_call(problem: MPCProblem, name: str) -> Callable[..., Any]:
+    from ssmpc.control.casadi_reference import CasadiReference
+
+    ref_solver = CasadiReference(problem, "qrqp-rti" if name == "casadi-qrqp-rti" else "ipopt", tol=1e-8)
+    # the same cold start as our controller: one converged solve at the first step
+    starter = CasadiReference(problem, "ipopt", tol=1e-10)
+
+    def call(x0: np.ndarray, x_ref: np.ndarray) -> Any:
+        u_prev = ref_solver.u_prev_
+        if ref_solver._w is None:
+            first = starter.solve(x0, x_ref, u_prev=u_prev)
+            out = ref_solver.solve(x0, x_ref, u_init=first["u"], x_init=first["x"], u_prev=u_prev)
+        else:
+            out = ref_solver.solve(x0, x_ref, u_prev=u_prev)
+        ref_solver.u_prev_ = out["u"][0].copy()
+        return out["u"], u_prev, {"total": out["solve_time_s"]}
+
+    return call
+
+
+def _acados_call(problem: MPCProblem) -> tuple[Callable[..., Any], Callable[[], None]]:
+    from ssmpc.control.acados_rti import AcadosRTI
+
+    solver = AcadosRTI(problem)
+    # the same cold start as our controller: its first step starts from a converged solution
+    starter = MPCController(problem, "converged", tol=1e-10)
+
+    def call(x0: np.ndarray, x_ref: np.ndarray) -> Any:
+        u_prev = solver.u_prev_
+        start = None
+        if u_prev is None:
+            first = starter.step(x0, x_ref)
+            start = (first.x_plan, first.u_plan)
+        plan = solver.step(x0, x_ref, u_prev, start=start)
+        t = solver.times_
+        timing = {"total": t["total_py"], "solve": t["solve_c"], "prepare": t["prepare_py"]}
+        timing |= {"feedback": t["feedback_py"], "prepare_c": t["prepare_c"], "feedback_c": t["feedback_c"]}
+        return plan, u_prev, timing
+
+    return call

@@ -129,6 +129,7 @@ def c_compiler() -> str | None:
 
 def _compiled(stage: Any) -> Any:
     """``stage`` compiled to machine code by CasADi's JIT (``-O2``, sources in the temp folder)."""
+    import contextlib
     import tempfile
 
     import casadi as ca
@@ -140,7 +141,9 @@ def _compiled(stage: Any) -> Any:
             "compiler": "shell",
             "jit_options": {"flags": ["-O2"], "directory": tempfile.gettempdir()},
         }
-        _JIT_CACHE[key] = ca.Function(stage.name(), stage.sx_in(), stage.call(stage.sx_in()), options)
+        # some CasADi versions (3.6) write the generated source to the working directory: never the repo
+        with contextlib.chdir(tempfile.gettempdir()):
+            _JIT_CACHE[key] = ca.Function(stage.name(), stage.sx_in(), stage.call(stage.sx_in()), options)
     return _JIT_CACHE[key]
 
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.linalg.lapack import dpotrf, dpotrs
+from scipy.linalg.lapack import dposv, dpotrf, dpotrs
 
 from ssmpc.control.qp import QPStatus
 from ssmpc.control.sqp import SolveStatus, SQPResult, SQPSolver
@@ -95,11 +95,15 @@ class SplitRTI:
         r = Wh.shape[1]
         Zp = np.matmul(Wh, self._P2.reshape(N, n, n)).reshape(N * r, n)
         Zr = np.matmul(Wh, self._Gr.reshape(N, n, (N - 1) * m)).reshape(N * r, (N - 1) * m)
-        self._Wh = Wh
-        self._K1 = Zp.T @ Zp
-        self._K2 = Zp.T @ Zr
+        K1, K2 = Zp.T @ Zp, Zp.T @ Zr
+        self._K1, self._K2 = K1, K2
         self._Hrr = Zr.T @ Zr + self._Rwrr
-        self._ZT = np.ascontiguousarray(np.hstack([Zp, Zr]).T)
+        ZT = np.hstack([Zp, Zr]).T  # (n + (N - 1) m, N r)
+        # gradient y = [P | G_r]' W (x_pred - x_ref) = y_c + J [delta; x_ref_1..N], delta = F_0 - F_0^prep
+        self._y_c = ZT @ np.matmul(Wh, self._xpred[:, :, None]).reshape(-1)
+        ZTW = np.matmul(ZT.reshape(-1, N, r).transpose(1, 0, 2), Wh).transpose(1, 0, 2).reshape(-1, N * n)
+        self._J = np.hstack([np.vstack([K1, K2.T]), -ZTW])
+        self._PG = np.hstack([self._P2, self._Gr])  # predicted states per [delta + B_0 du_0; du_r]
         uf = ubar.reshape(-1)
         const = s._R_with_prev @ uf - s._c_rest
         const[:m] -= p.R_rate @ u_prev
@@ -116,37 +120,51 @@ class SplitRTI:
         self.prepared = True
 
     def _factorise(self, active: np.ndarray | None) -> bool:
-        """The warm-start guess's elimination of the inputs of stages 1..N-1 (False: not possible)."""
-        m = self._m
+        """The warm-start guess's elimination of the inputs of stages 1..N-1 (False: not possible).
+
+        With ``v_r = a + Y v_0`` on the free inputs ``fr`` of stages 1..N-1 (``a = a0 - H_ff^{-1} w_r``,
+        ``Y = -(M1 B_0 + M2)``), the first block's Schur complement is
+        ``S = B_0' (S1 B_0 - S2) - S2' B_0 + S4`` and its right-hand side ``-(B_0' q_x + q_u)`` with
+        ``q = g + [K2_fr; R_0fr] (a - a0)`` (plus ``w_p`` on ``q_x``).
+        """
+        m, n = self._m, self._n
         Nm = self._N * m
         lower = np.zeros(Nm, bool) if active is None else active < 0
         upper = np.zeros(Nm, bool) if active is None else active > 0
         free = ~(lower | upper)
-        fr = np.flatnonzero(free[m:])
-        if fr.size == 0:
+        fixed_any = not free.all()
+        fr_index = np.flatnonzero(free[m:])
+        if fr_index.size == 0:
             return False
+        fr: slice | np.ndarray = slice(None) if fr_index.size == Nm - m else fr_index
         vfix = np.zeros(Nm)
         vfix[lower] = self._lb[lower]
         vfix[upper] = self._ub[upper]
-        factor, info = dpotrf(self._Hrr[np.ix_(fr, fr)], lower=0, clean=0, overwrite_a=0)
+        Hff = self._Hrr if isinstance(fr, slice) else self._Hrr[np.ix_(fr, fr)]
+        factor, info = dpotrf(Hff, lower=0, clean=0, overwrite_a=0)
         if info != 0:
             return False
         K2fr = np.ascontiguousarray(self._K2[:, fr])
-        Rwr0_fr = self._Rwr0[fr]
-        M, info = dpotrs(factor, np.hstack([K2fr.T, Rwr0_fr]), lower=0)
+        Rw0fr = np.ascontiguousarray(self._Rw0r[:, fr])
         vr_fix = vfix[m:]
-        q = self._Hrr @ vr_fix
-        a_const, info2 = dpotrs(factor, q[fr], lower=0)
-        if info != 0 or info2 != 0:
+        c0, cr = self._const[:m], self._const[m:]
+        rhs = np.column_stack([K2fr.T, Rw0fr.T, (self._Hrr @ vr_fix + cr + self._y_c[n:])[fr]])
+        M, info = dpotrs(factor, rhs, lower=0)
+        if info != 0:
             return False
-        n = self._n
+        M1, M2, a0 = M[:, :n], M[:, n : n + m], -M[:, n + m]
+        S2 = K2fr @ M2
+        self._S1, self._S2, self._S2T = self._K1 - K2fr @ M1, S2, np.ascontiguousarray(S2.T)
+        self._S4 = self._Rw00 - Rw0fr @ M2
+        self._M1, self._M2, self._a0 = np.ascontiguousarray(M1), np.ascontiguousarray(M2), a0
+        self._Kstack = np.vstack([K2fr, Rw0fr])
+        self._g = np.concatenate(
+            [self._y_c[:n] + self._K2 @ vr_fix + K2fr @ a0, c0 + self._Rw0r @ vr_fix + Rw0fr @ a0]
+        )
         self._factor, self._fr = factor, fr
-        self._M1, self._M2 = np.ascontiguousarray(M[:, :n]), np.ascontiguousarray(M[:, n:])
-        self._a_const = -a_const
-        self._K2fr, self._Rw0fr = K2fr, np.ascontiguousarray(self._Rw0r[:, fr])
-        self._k2v, self._rw0v = self._K2 @ vr_fix, self._Rw0r @ vr_fix
-        self._vfix, self._lower, self._upper = vfix, lower, upper
-        self._f0 = np.flatnonzero(free[:m])
+        self._vfix, self._lower, self._upper, self._fixed_any = vfix, lower, upper, fixed_any
+        f0 = np.flatnonzero(free[:m])
+        self._f0 = slice(None) if f0.size == m else f0
         self._x0i = np.flatnonzero(~free[:m])
         return True
 
@@ -164,25 +182,15 @@ class SplitRTI:
         F0, B0 = F[0], B[0]
         t1 = time.perf_counter()
         delta = F0 - self._F0
-        e = self._xpred - x_ref[1:]
-        e += (self._P2 @ delta).reshape(N, n)
-        y = self._ZT @ np.matmul(self._Wh, e[:, :, None]).reshape(-1)
-        B0T = B0.T
-        h0 = B0T @ y[:n] + self._const[:m]
-        hr = y[n:] + self._const[m:]
-        H00 = B0T @ self._K1 @ B0 + self._Rw00
-        B0K2 = B0T @ self._K2
-        H0r = B0K2 + self._Rw0r
+        w = self._J @ np.concatenate([delta, x_ref[1:].reshape(-1)])
         t2 = time.perf_counter()
-        solved = self._fast_qp(B0, B0T, H00, H0r, B0K2, h0, hr) if self._fast else None
+        solved = self._fast_qp(B0, w) if self._fast else None
         if solved is not None:
             self.fast_qps_ += 1
             du, qp_status, qp_it, active, active_rows = solved
         else:
             self.full_qps_ += 1
-            H = np.empty((N * m, N * m))
-            H[:m, :m], H[:m, m:], H[m:, :m], H[m:, m:] = H00, H0r, H0r.T, self._Hrr
-            h = np.concatenate([h0, hr])
+            H, h = self._qp_data(B0, w)
             du, qp_status, qp_it, active, active_rows = s._solve_qp(
                 H, h, ubar, self._u_prev, self._active, self._active_rows
             )
@@ -196,8 +204,8 @@ class SplitRTI:
             status, u = SolveStatus.QP_FAILED, ubar.copy()
         else:
             du = du.reshape(N, m)
-            x[1:] = self._xpred + (self._P2 @ (delta + B0 @ du[0])).reshape(N, n)
-            x[1:] += (self._Gr @ du[1:].reshape(-1)).reshape(N, n)
+            step = np.concatenate([delta + B0 @ du[0], du[1:].reshape(-1)])
+            np.add(self._xpred, (self._PG @ step).reshape(N, n), out=x[1:])
             status, u = SolveStatus.RTI_STEP, ubar + du
         result = s._finish(x, u, status, 1, qp_it, active, active_rows, du, gaps, start, x_ref, self._u_prev)
         times = self.feedback_times_
@@ -205,48 +213,65 @@ class SplitRTI:
         times["expand"] = time.perf_counter() - t3
         return result
 
+    def _qp_data(self, B0: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The whole condensed QP (Hessian, gradient), as the joint step builds it."""
+        N, n, m = self._N, self._n, self._m
+        y = self._y_c + w
+        H = np.empty((N * m, N * m))
+        H[:m, :m] = B0.T @ self._K1 @ B0 + self._Rw00
+        H[:m, m:] = B0.T @ self._K2 + self._Rw0r
+        H[m:, :m] = H[:m, m:].T
+        H[m:, m:] = self._Hrr
+        h = np.empty(N * m)
+        h[:m] = B0.T @ y[:n]
+        h[m:] = y[n:]
+        h += self._const
+        return H, h
+
     def _fast_qp(
-        self,
-        B0: np.ndarray,
-        B0T: np.ndarray,
-        H00: np.ndarray,
-        H0r: np.ndarray,
-        B0K2: np.ndarray,
-        h0: np.ndarray,
-        hr: np.ndarray,
+        self, B0: np.ndarray, w: np.ndarray
     ) -> tuple[np.ndarray, QPStatus, int, np.ndarray, None] | None:
-        """The first PDAS iteration from the warm-start guess by block elimination; None when it is
-        not the answer (the caller then solves the whole QP, as the joint step does)."""
-        m, fr = self._m, self._fr
-        sol, info = dpotrs(self._factor, hr[fr], lower=0)
+        """The first PDAS iteration of :func:`~ssmpc.control.qp.solve_box_qp` from the warm-start
+        guess by block elimination (see :meth:`_factorise`); None when that is not the answer (the
+        caller then solves the whole QP, as the joint step does)."""
+        n, m, fr = self._n, self._m, self._fr
+        sol, info = dpotrs(self._factor, w[n:][fr], lower=0)
         if info != 0:
             return None
-        a = self._a_const - sol
-        Y = -(self._M1 @ B0 + self._M2)
-        H0r_fr = B0T @ self._K2fr + self._Rw0fr
-        S = H00 + H0r_fr @ Y
-        rhs0 = -h0 - (B0T @ self._k2v + self._rw0v) - H0r_fr @ a
-        vfix = self._vfix
-        v0 = vfix[:m].copy()
-        f0 = self._f0
-        if f0.size:
-            x0i = self._x0i
-            rhs = rhs0[f0] - S[np.ix_(f0, x0i)] @ v0[x0i] if x0i.size else rhs0
-            Sff = S[np.ix_(f0, f0)] if x0i.size else S
-            factor, info = dpotrf(0.5 * (Sff + Sff.T), lower=0, clean=0, overwrite_a=0)
-            if info != 0:
-                return None
-            part, info = dpotrs(factor, rhs, lower=0)
+        q = self._g - self._Kstack @ sol
+        q[:n] += w[:n]
+        B0T = B0.T
+        rhs0 = -(B0T @ q[:n] + q[n:])
+        S = B0T @ (self._S1 @ B0 - self._S2) - self._S2T @ B0 + self._S4
+        v0 = self._vfix[:m].copy()
+        x0i = self._x0i
+        if x0i.size < m:
+            f0 = self._f0
+            if x0i.size:
+                rhs0 = rhs0[f0] - S[np.ix_(f0, x0i)] @ v0[x0i]
+                S = S[np.ix_(f0, f0)]
+            _, part, info = dposv(S, rhs0, lower=0)
             if info != 0:
                 return None
             v0[f0] = part
-        vr = vfix[m:].copy()
-        vr[fr] = a + Y @ v0
+        vr_free = (self._a0 - sol) - self._M1 @ (B0 @ v0) - self._M2 @ v0
+        if isinstance(fr, slice):
+            vr = vr_free
+        else:
+            vr = self._vfix[m:].copy()
+            vr[fr] = vr_free
         v = np.concatenate([v0, vr])
-        grad = np.concatenate([H00 @ v0 + H0r @ vr + h0, B0K2.T @ v0 + self._Rwr0 @ v0 + self._Hrr @ vr + hr])
+        lb, ub = self._lb, self._ub
+        if not self._fixed_any:  # all-free guess: the unconstrained minimiser, if feasible
+            if (v >= lb).all() and (v <= ub).all():
+                return v, QPStatus.SOLVED, 1, np.zeros(v.size, np.int8), None
+            return None
+        H, h = self._qp_data(B0, w)
+        grad = H @ v
+        grad += h
         if not np.isfinite(grad.sum()):
             return None
-        lower, upper, lb, ub = self._lower, self._upper, self._lb, self._ub
+        lower, upper = self._lower, self._upper
         new_lower = lower & (grad > 0)
         new_lower |= v < lb
         new_upper = upper & (grad < 0)
