@@ -1,14 +1,17 @@
-"""MPC step benchmark: ssmpc RTI / converged vs CasADi sqpmethod+qrqp RTI and IPOPT, one core.
+"""MPC step benchmark: ssmpc RTI (prepare / feedback phases) vs CasADi sqpmethod+qrqp RTI, IPOPT and,
+when acados' Python interface is importable, acados SQP_RTI; one core.
 
 Thin wrapper around :func:`ssmpc.control.benchmark.run_mpc_benchmark` (the same code as
-``ssmpc bench mpc``); prints a table, or JSON rows with ``--json``.
+``ssmpc bench mpc``); prints a table (and the per-phase breakdown of our RTI), or JSON rows with
+``--json``.
 
-    python benchmarks/bench_mpc.py [--model ssm|synthetic|MODEL.npz] [--horizons 10 20 50]
-        [--steps 200] [--derivatives auto|numpy|casadi] [--json]
+    python benchmarks/bench_mpc.py [--model ssm|real|synthetic|MODEL.npz] [--horizons 10 20 50]
+        [--steps 200] [--solvers ...] [--derivatives auto|numpy|casadi] [--json]
 
 The default model is an SSM fitted in memory on a quick seeded testbed collection of
-``diamond_70A`` (~10 s before the timing starts); ``--model synthetic`` is the 3-state polynomial
-test model.
+``diamond_70A`` (~10 s before the timing starts); ``--model real`` the SSM of the bundled real
+measurements (14 states); ``--model synthetic`` the 3-state polynomial test model. acados needs
+its own virtual environment (see the README, "acados comparison").
 """
 
 from __future__ import annotations

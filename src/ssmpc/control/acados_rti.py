@@ -67,6 +67,23 @@ def _preload_libraries(directory: str) -> None:
             ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
 
 
+@contextlib.contextmanager
+def _output_to(path: str) -> Any:
+    """Send stdout (Python's and the compiler's, file descriptor 1) to ``path`` (e.g. for ``--json``)."""
+    import sys
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(path, "w") as log, contextlib.redirect_stdout(log):
+            os.dup2(log.fileno(), 1)
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def acados_available() -> bool:
     """Whether :func:`import_acados_template` works."""
     try:
@@ -98,7 +115,9 @@ class AcadosRTI:
         ocp = at.AcadosOcp()
         ocp.model = model
         ocp.dims.N = N
-        ocp.solver_options.tf = N * p.dt
+        # acados scales the stage costs by the interval length (not the terminal one): unit intervals
+        # keep the objective ours (the discrete dynamics do not use the time grid)
+        ocp.solver_options.tf = float(N)
         ny = n + 2 * m
         Vx = np.zeros((ny, n + m))
         Vx[:n, :n] = np.eye(n)
@@ -125,7 +144,7 @@ class AcadosRTI:
         self._directory = tempfile.mkdtemp(prefix="ssmpc_acados_")
         ocp.code_export_directory = os.path.join(self._directory, "c_generated_code")
         json_file = os.path.join(self._directory, "acados_ocp.json")
-        with contextlib.chdir(self._directory), contextlib.redirect_stdout(None):
+        with contextlib.chdir(self._directory), _output_to(os.path.join(self._directory, "build.log")):
             self.solver = at.AcadosOcpSolver(ocp, json_file=json_file)
         self._yref = np.zeros(ny)
         self._yref[n : n + m] = p.u_rest

@@ -430,4 +430,4 @@ def _acados_call(problem: MPCProblem) -> tuple[Callable[..., Any], Callable[[], 
         timing |= {"feedback": t["feedback_py"], "prepare_c": t["prepare_c"], "feedback_c": t["feedback_c"]}
         return plan, u_prev, timing
 
-    return call
+    return call, solver.close

@@ -91,19 +91,17 @@ class SplitRTI:
         self._F0 = lin[0][0].copy()
         self._gaps, self._x1, self._xbar_tail = gaps, xbar[1].copy(), xbar[1:].copy()
         t2 = time.perf_counter()
-        Wh = s._Wh
-        r = Wh.shape[1]
-        Zp = np.matmul(Wh, self._P2.reshape(N, n, n)).reshape(N * r, n)
-        Zr = np.matmul(Wh, self._Gr.reshape(N, n, (N - 1) * m)).reshape(N * r, (N - 1) * m)
-        K1, K2 = Zp.T @ Zp, Zp.T @ Zr
-        self._K1, self._K2 = K1, K2
-        self._Hrr = Zr.T @ Zr + self._Rwrr
-        ZT = np.hstack([Zp, Zr]).T  # (n + (N - 1) m, N r)
-        # gradient y = [P | G_r]' W (x_pred - x_ref) = y_c + J [delta; x_ref_1..N], delta = F_0 - F_0^prep
-        self._y_c = ZT @ np.matmul(Wh, self._xpred[:, :, None]).reshape(-1)
-        ZTW = np.matmul(ZT.reshape(-1, N, r).transpose(1, 0, 2), Wh).transpose(1, 0, 2).reshape(-1, N * n)
-        self._J = np.hstack([np.vstack([K1, K2.T]), -ZTW])
+        # H_rr: the joint step's (chunked, symmetric) Hessian product; its block row 0 holds B_0 at
+        # the predicted state and is replaced in the feedback
+        self._Hrr = s._qp_data(ubar, u_prev)[0][m:, m:].copy()
         self._PG = np.hstack([self._P2, self._Gr])  # predicted states per [delta + B_0 du_0; du_r]
+        k = self._PG.shape[1]
+        WPG = np.matmul(s._W, self._PG.reshape(N, n, k)).reshape(N * n, k)
+        K = self._P2.T @ WPG  # [K1 | K2] = P' W [P | G_r]
+        self._K1, self._K2 = K[:, :n].copy(), K[:, n:].copy()
+        # gradient y = [P | G_r]' W (x_pred - x_ref) = y_c + J [delta; x_ref_1..N], delta = F_0 - F_0^prep
+        self._y_c = WPG.T @ self._xpred.reshape(-1)
+        self._J = np.hstack([np.vstack([self._K1, self._K2.T]), -WPG.T])
         uf = ubar.reshape(-1)
         const = s._R_with_prev @ uf - s._c_rest
         const[:m] -= p.R_rate @ u_prev
