@@ -145,3 +145,16 @@ def test_problem_options_reach_the_problem() -> None:
     assert rows[0]["cost"] > 0
     with pytest.raises(ValueError, match="`u_rest` must lie within"):
         run_mpc_benchmark(model, horizons=(4,), steps=3, problem_options={"u_rest": 9.0})
+
+
+@pytest.mark.slow
+def test_real_data_model_bench_rows() -> None:
+    # the SSM fitted on the bundled real measurements (14 states, motor inputs within +-1100)
+    rows = run_mpc_benchmark(
+        "real", horizons=(4,), steps=4, warmup=1, solvers=("ssmpc-rti", "ssmpc-rti-joint", "ssmpc-converged")
+    )
+    assert {(r["model"], r["n_state"], r["n_input"]) for r in rows} == {("ssm:real", 14, 4)}
+    by = {r["solver"]: r for r in rows}
+    assert by["ssmpc-rti"]["cost"] == pytest.approx(by["ssmpc-rti-joint"]["cost"], rel=1e-9)
+    assert by["ssmpc-rti"]["cost"] == pytest.approx(by["ssmpc-converged"]["cost"], rel=1e-3)
+    assert PHASE_KEYS <= set(by["ssmpc-rti"])

@@ -13,8 +13,13 @@ Closed loop (the model's coordinates; the reference mapped through the encoder i
     x_ref = model.encode_sequence(reference)     # (samples, n_state)
     for k in range(steps):
         x = model.encode(window)                 # state estimate
-        step = controller.step(x, x_ref[k : k + problem.horizon + 1])
+        step = controller.step(x, x_ref[k : k + problem.horizon + 1])  # = feedback when prepared
         window = plant.step(step.u)              # step.status, step.solve_time_s, step.clipped
+        controller.prepare()                     # linearise and condense for the next step
+
+``controller.step`` is :meth:`MPCController.prepare` (unless done) + :meth:`MPCController.feedback`:
+called after the command is sent, ``prepare`` leaves only the QP for the new state to the
+feedback (:mod:`ssmpc.control.rti_split`); the iterates are those of the joint step.
 """
 
 from ssmpc.control.controller import ControlStep, MPCController

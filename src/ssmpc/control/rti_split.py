@@ -54,6 +54,12 @@ class SplitRTI:
         self._Rwr0 = np.ascontiguousarray(Rw[m:, :m])
         self._Rwrr = np.ascontiguousarray(Rw[m:, m:])
         self._zero_ref = np.zeros((N + 1, n))
+        # work buffers of the preparation (large at long horizons: allocated once)
+        k = n + (N - 1) * m
+        self._PG = np.empty((N * n, k))  # predicted states per [delta + B_0 du_0; du_r]: [P | G_r]
+        self._WPG = np.empty((N, n, k))
+        self._J = np.empty((k, n + N * n))
+        self._Hrr = np.empty(((N - 1) * m, (N - 1) * m))
         self.prepared = False
         #: seconds per phase of the last prepare / feedback
         self.prepare_times_ = dict.fromkeys(PREPARE_PHASES, 0.0)
@@ -84,24 +90,25 @@ class SplitRTI:
         lin = s._lin(xbar[:-1], ubar)
         t1 = time.perf_counter()
         _, gaps = s._condense(xbar, ubar, self._zero_ref, linearization=lin, from_stage_one=True)
-        P = s._T[:, :n, :n]
-        self._P2 = P.reshape(N * n, n) if P.flags.c_contiguous else np.ascontiguousarray(P).reshape(N * n, n)
+        PG = self._PG
+        k = PG.shape[1]
+        PG.reshape(N, n, k)[:, :, :n] = s._T[:, :n, :n]  # P_i = A_i ... A_1
+        PG[:, n:] = s._G_rows[:, m:]
         self._xpred = s._T_c.copy()  # the linearised rollout at du = 0 (reference zero)
-        self._Gr = np.ascontiguousarray(s._G_rows[:, m:])  # (N n, (N - 1) m)
         self._F0 = lin[0][0].copy()
         self._gaps, self._x1, self._xbar_tail = gaps, xbar[1].copy(), xbar[1:].copy()
         t2 = time.perf_counter()
         # H_rr: the joint step's (chunked, symmetric) Hessian product; its block row 0 holds B_0 at
         # the predicted state and is replaced in the feedback
-        self._Hrr = s._qp_data(ubar, u_prev)[0][m:, m:].copy()
-        self._PG = np.hstack([self._P2, self._Gr])  # predicted states per [delta + B_0 du_0; du_r]
-        k = self._PG.shape[1]
-        WPG = np.matmul(s._W, self._PG.reshape(N, n, k)).reshape(N * n, k)
-        K = self._P2.T @ WPG  # [K1 | K2] = P' W [P | G_r]
-        self._K1, self._K2 = K[:, :n].copy(), K[:, n:].copy()
+        np.copyto(self._Hrr, s._qp_data(ubar, u_prev)[0][m:, m:])
+        WPG = np.matmul(s._W, PG.reshape(N, n, k), out=self._WPG).reshape(N * n, k)
+        K = PG[:, :n].T @ WPG  # [K1 | K2] = P' W [P | G_r]
+        self._K1, self._K2 = K[:, :n], K[:, n:]
         # gradient y = [P | G_r]' W (x_pred - x_ref) = y_c + J [delta; x_ref_1..N], delta = F_0 - F_0^prep
         self._y_c = WPG.T @ self._xpred.reshape(-1)
-        self._J = np.hstack([np.vstack([self._K1, self._K2.T]), -WPG.T])
+        J = self._J
+        J[:n, :n], J[n:, :n] = self._K1, self._K2.T
+        np.negative(WPG.T, out=J[:, n:])
         uf = ubar.reshape(-1)
         const = s._R_with_prev @ uf - s._c_rest
         const[:m] -= p.R_rate @ u_prev
