@@ -153,7 +153,7 @@ def test_real_data_model_bench_rows() -> None:
     rows = run_mpc_benchmark(
         "real", horizons=(4,), steps=4, warmup=1, solvers=("ssmpc-rti", "ssmpc-rti-joint", "ssmpc-converged")
     )
-    assert {(r["model"], r["n_state"], r["n_input"]) for r in rows} == {("ssm:real", 14, 4)}
+    assert {(r["model"], r["n_state"], r["n_input"]) for r in rows} == {("ssm:real", 14, 2)}
     by = {r["solver"]: r for r in rows}
     assert by["ssmpc-rti"]["cost"] == pytest.approx(by["ssmpc-rti-joint"]["cost"], rel=1e-9)
     assert by["ssmpc-rti"]["cost"] == pytest.approx(by["ssmpc-converged"]["cost"], rel=1e-3)
