@@ -53,13 +53,28 @@ def closed_loop(
 
 @pytest.mark.parametrize(
     ("horizon", "amplitude", "extra"),
-    [(20, 3.0, {}), (10, 2.0, {"R_rate": 1e-2}), (5, 3.0, {"rate_limit": 0.2, "R_rate": 1e-3}), (1, 2.0, {})],
+    [
+        (20, 3.0, {}),
+        (10, 2.0, {"R_rate": 1e-2}),
+        (5, 3.0, {"rate_limit": 0.2, "R_rate": 1e-3}),
+        (1, 2.0, {}),
+        # full, singular state weights (one untracked direction) and a terminal weight of their own
+        (
+            8,
+            2.0,
+            {
+                "Q": [[1.0, 0.5, 0.0], [0.5, 1.0, 0.0], [0.0, 0.0, 0.0]],
+                "Qf": [[2.0, 0.3, 0.1], [0.3, 1.0, 0.0], [0.1, 0.0, 0.5]],
+            },
+        ),
+    ],
 )
 def test_split_closed_loop_cost_equals_the_joint_one(
     poly, horizon: int, amplitude: float, extra: dict
 ) -> None:
     n = poly.n_state_
-    problem = MPCProblem(poly, DT, horizon=horizon, Q=np.eye(n), Qf=5.0 * np.eye(n), R=1e-3, **extra)
+    weights = {"Q": np.eye(n), "Qf": 5.0 * np.eye(n), "R": 1e-3, **extra}
+    problem = MPCProblem(poly, DT, horizon=horizon, **weights)
     split_cost, split_u, controller = closed_loop(problem, True, 80, amplitude)
     joint_cost, joint_u, _ = closed_loop(problem, False, 80, amplitude)
     assert split_cost == pytest.approx(joint_cost, rel=1e-9, abs=0)
