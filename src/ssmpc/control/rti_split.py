@@ -11,11 +11,15 @@ iterate up to round-off; acados calls the phases ``rti_phase`` 1 and 2):
   ``K1 = P'WP``, ``K2 = P'WG_r``, ``H_rr = G_r'WG_r + R_rr`` and, for the warm-start active set,
   the Cholesky factor of ``H_rr`` on its free inputs with ``H_rr^{-1} [K2' | R_r0]``;
 * :meth:`SplitRTI.feedback` (when ``x0`` arrives): ``F_0, B_0`` at ``(x0, ubar_0)`` (one stage),
-  the gradient ``[P | G_r]' W (x_pred - x_ref)`` (one product), the first block row of the Hessian
-  (``B_0' K1 B_0``, ``B_0' K2``) and the first PDAS iteration of
-  :func:`~ssmpc.control.qp.solve_box_qp` from the warm-start guess by block elimination (an
-  ``m x m`` Schur complement). When that guess is not optimal, rate limits apply or a factor
-  fails, the whole Hessian is assembled and the QP solved exactly as the joint step does.
+  the gradient ``[P | G_r]' W (x_pred - x_ref)`` (two matrix-vector products with precomputed
+  matrices) and the first PDAS iteration of :func:`~ssmpc.control.qp.solve_box_qp` from the
+  warm-start guess by block elimination: one triangular solve with the prepared factor and an
+  ``m x m`` Schur complement in ``B_0``. When that guess is not optimal, rate limits apply or a
+  factor fails, the whole Hessian (first block row ``B_0' K1 B_0``, ``B_0' K2``) is assembled and
+  the QP solved exactly as the joint step does.
+
+Phase times (seconds, last call) are in ``prepare_times_`` / ``feedback_times_``; ``ssmpc bench
+mpc`` prints their medians.
 """
 
 from __future__ import annotations
@@ -58,7 +62,6 @@ class SplitRTI:
         k = n + (N - 1) * m
         self._PG = np.empty((N * n, k))  # predicted states per [delta + B_0 du_0; du_r]: [P | G_r]
         self._WPG = np.empty((N, n, k))
-        self._J = np.empty((k, n + N * n))
         self._Hrr = np.empty(((N - 1) * m, (N - 1) * m))
         self.prepared = False
         #: seconds per phase of the last prepare / feedback
@@ -104,11 +107,10 @@ class SplitRTI:
         WPG = np.matmul(s._W, PG.reshape(N, n, k), out=self._WPG).reshape(N * n, k)
         K = PG[:, :n].T @ WPG  # [K1 | K2] = P' W [P | G_r]
         self._K1, self._K2 = K[:, :n], K[:, n:]
-        # gradient y = [P | G_r]' W (x_pred - x_ref) = y_c + J [delta; x_ref_1..N], delta = F_0 - F_0^prep
+        # gradient y = [P | G_r]' W (x_pred - x_ref) = y_c + w, w = K' delta - (W [P | G_r])' x_ref_1..N
+        # with delta = F_0 - F_0^prep (K1 is symmetric)
         self._y_c = WPG.T @ self._xpred.reshape(-1)
-        J = self._J
-        J[:n, :n], J[n:, :n] = self._K1, self._K2.T
-        np.negative(WPG.T, out=J[:, n:])
+        self._KT, self._WPGT = K.T, WPG.T
         uf = ubar.reshape(-1)
         const = s._R_with_prev @ uf - s._c_rest
         const[:m] -= p.R_rate @ u_prev
@@ -187,7 +189,8 @@ class SplitRTI:
         F0, B0 = F[0], B[0]
         t1 = time.perf_counter()
         delta = F0 - self._F0
-        w = self._J @ np.concatenate([delta, x_ref[1:].reshape(-1)])
+        w = self._KT @ delta
+        w -= self._WPGT @ x_ref[1:].reshape(-1)
         t2 = time.perf_counter()
         solved = self._fast_qp(B0, w) if self._fast else None
         if solved is not None:
