@@ -63,7 +63,7 @@ def test_wrappers_without_faults_change_nothing(model, reference) -> None:
     s = TrackingSettings(r_weight=1e-4)
     plain = track(ModelPlant(model, DT, LOWER, UPPER, noise_mm=0.05), model, reference, s, duration=4.0)
     wrapped = track(FaultyPlant(ModelPlant(model, DT, LOWER, UPPER, noise_mm=0.05)), model, reference, s, 4.0)
-    columns = [i for i, name in enumerate(plain.log.measurement_names) if name != "solve_ms"]
+    columns = [i for i, name in enumerate(plain.log.measurement_names) if name not in ("solve_ms", "prepare_ms")]
     np.testing.assert_array_equal(plain.log.measurements[:, columns], wrapped.log.measurements[:, columns])
     np.testing.assert_array_equal(plain.log.inputs, wrapped.log.inputs)
     for key in ("fallbacks", "predicted_frames", "dropped_frames", "bound_violations"):

@@ -108,9 +108,13 @@ def test_tuning_keeps_the_best_setting_by_the_measured_error(model) -> None:
         )
     finally:
         model.input_delay_ = 0
-    scores = [row["score"] for row in result.table]
-    assert len(scores) == 2 and result.best.r_weight == (1e-3, 10.0)[int(np.argmin(scores))]
-    assert result.best.r_weight == 1e-3  # a heavy input weight lags a 2 s circle
+    grid_rows = [row for row in result.table if not row.get("extension")]
+    assert [row["settings"]["r_weight"] for row in grid_rows] == [1e-3, 10.0]
+    assert grid_rows[0]["score"] < grid_rows[1]["score"]  # a heavy input weight lags a 2 s circle
+    # the best sits at the grid's low edge, so the tuning looked one step (x 1e-4) further down
+    assert [row["settings"]["r_weight"] for row in result.table[2:]] == pytest.approx([1e-7])
+    best = min(result.table, key=lambda row: row["score"])
+    assert result.best.r_weight == best["settings"]["r_weight"]
     with pytest.raises(ValueError, match=r"unknown tuning parameter\(s\) \['q'\]"):
         settings_grid({"q": (1,)})
     with pytest.raises(ValueError, match="tuning grid `horizon` must list at least one value"):

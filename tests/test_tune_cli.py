@@ -36,8 +36,9 @@ def test_tune_writes_the_best_setting_of_the_grid_and_its_origin(testbed_model: 
     _, document = tuned
     assert document["format"] == SETTINGS_FORMAT and document["schema_version"] == 1
     table = document["tuning"]["table"]
-    assert len(table) == 2 and {row["settings"]["r_weight"] for row in table} == {0.3, 1.0}
-    best = min(table, key=lambda row: row["score"])
+    grid_rows = [row for row in table if not row.get("extension")]
+    assert len(grid_rows) == 2 and {row["settings"]["r_weight"] for row in grid_rows} == {0.3, 1.0}
+    best = min(table, key=lambda row: row["score"])  # extension rows (past the grid's edge) count too
     assert document["settings"] == best["settings"]
     assert document["settings"]["horizon"] == 10
     tuned_for = document["tuned_for"]

@@ -26,6 +26,7 @@ TRACK_KEYS = (
     "max_error_mm",
     "solve_ms_median",
     "solve_ms_p99",
+    "prepare_ms_median",
     "deadline_misses",
     "bound_violations",
     "dropped_frames",

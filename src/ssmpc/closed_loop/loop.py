@@ -3,7 +3,9 @@
 ``u = controller.step(x_estimate, x_reference_horizon)``; ``measurement = plant.step(u)``.
 Every step is logged (measurement, true tip, reference, state estimate, command, applied tension,
 solve time, status) as one :class:`~ssmpc.datasets.Trajectory` whose measurement channels are named
-``meas:<ch>``, ``true:<ch>``, ``ref:<ch>``, ``x<i>``, ``applied:<input>``, ``solve_ms``, ``status``,
+``meas:<ch>``, ``true:<ch>``, ``ref:<ch>``, ``x<i>``, ``applied:<input>``, ``solve_ms`` (the
+feedback phase, from the frame to the command), ``prepare_ms`` (the RTI's preparation after it),
+``status``,
 ``dropped`` (and ``disturbance:<ch>`` with an offset-free estimator); its inputs are the commanded
 tensions. The state estimate comes from the model's encoder on the raw window by default or from
 an estimator of :mod:`ssmpc.closed_loop.estimation` (``TrackingSettings.estimator``).
@@ -17,7 +19,7 @@ Faults are survived, and counted in the metrics, without changing a run that has
 * a failed solve (status not ok, a non-finite input, or a numerical exception raised by the
   controller): the previous plan shifted by one step is applied, and once it has run out a safe
   hold at the rest tension (``fallbacks``);
-* a solve slower than the sample period (``deadline_misses``);
+* a step whose feedback and preparation together exceed the sample period (``deadline_misses``);
 * every command is clipped into the plant's bounds before it is sent (``bound_violations``
   counts the solver outputs that needed it).
 """
@@ -212,6 +214,7 @@ def run_closed_loop(
     log_u = np.full((steps, n_u), np.nan)
     log_applied = np.full((steps, n_u), np.nan)
     log_solve = np.full(steps, np.nan)
+    log_prepare = np.zeros(steps)
     log_status = np.full(steps, np.nan)
     log_dropped = np.zeros(steps)
     names = (
@@ -221,7 +224,7 @@ def run_closed_loop(
         + [f"ref_meas:{c}" for c in model.measurement_names_]
         + [f"x{i}" for i in range(n_x)]
         + [f"applied:{c}" for c in plant.input_names]
-        + ["solve_ms", "status", "dropped"]
+        + ["solve_ms", "prepare_ms", "status", "dropped"]
         + ([f"disturbance:{c}" for c in model.measurement_names_] if log_d is not None else [])
     )
     writer = log_to(tuple(names), tuple(plant.input_names)) if log_to is not None else None
@@ -308,7 +311,9 @@ def run_closed_loop(
         z = plant.step(u)
         # the RTI's preparation phase, after the command is sent and before the next measurement:
         # the next step() is then only the feedback phase (MPCController.prepare; solve_ms excludes it)
+        started = _time.perf_counter()
         controller.prepare()
+        log_prepare[k] = 1e3 * (_time.perf_counter() - started)
         input_history = np.vstack([input_history[1:], u])
         if creep is not None:  # the command that has just taken effect (after the dead time)
             creep = model.creep_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=creep)
@@ -317,7 +322,8 @@ def run_closed_loop(
             log_applied[k] = applied
         if writer is not None:
             row = [log_meas[k], log_true[k], log_ref_true[k], log_ref[k], log_x[k], log_applied[k]]
-            row += [log_solve[k : k + 1], log_status[k : k + 1], log_dropped[k : k + 1]]
+            row += [log_solve[k : k + 1], log_prepare[k : k + 1], log_status[k : k + 1]]
+            row += [log_dropped[k : k + 1]]
             writer.append(k * dt, np.concatenate(row + ([log_d[k]] if log_d is not None else [])), u)
 
     skip = period_samples if steps > 2 * period_samples else 0
@@ -330,7 +336,11 @@ def run_closed_loop(
     metrics |= {
         "solve_ms_median": float(np.median(log_solve)),
         "solve_ms_p99": float(np.percentile(log_solve, 99)),
-        "deadline_misses": int(np.sum(log_solve > 1e3 * dt)),
+        "prepare_ms_median": float(np.median(log_prepare)),
+        "prepare_ms_p99": float(np.percentile(log_prepare, 99)),
+        # both phases share the sample period: the feedback after a frame, the preparation after
+        # the command, before the next frame
+        "deadline_misses": int(np.sum(log_solve + log_prepare > 1e3 * dt)),
         "bound_violations": int(violations),
         "dropped_frames": int(log_dropped.sum()),
         "predicted_frames": int(predicted_frames),
@@ -342,7 +352,7 @@ def run_closed_loop(
         time=np.arange(steps) * dt,
         measurements=np.column_stack(
             [log_meas, log_true, log_ref_true, log_ref, log_x, log_applied]
-            + [log_solve, log_status, log_dropped]
+            + [log_solve, log_prepare, log_status, log_dropped]
             + ([log_d] if log_d is not None else [])
         ),
         inputs=log_u,

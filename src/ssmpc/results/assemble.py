@@ -80,11 +80,14 @@ def _prediction(design: str, control: Mapping[str, Mapping[str, Any]], heldout: 
 def _pooled_timing(control_records: Sequence[Mapping[str, Any]], deadline_ms: float) -> dict[str, Any]:
     from ssmpc.datasets import read_trajectories
 
-    solve = []
+    solve, prepare = [], []
     for record in control_records:
         for log in read_trajectories(record["result"]["files"]["tracking"]):
             solve.append(log.channels(["solve_ms"])[:, 0])
+            has_prepare = "prepare_ms" in log.measurement_names
+            prepare.append(log.channels(["prepare_ms"])[:, 0] if has_prepare else np.zeros(log.n_samples))
     times = np.concatenate(solve) if solve else np.zeros(0)
+    busy = times + (np.concatenate(prepare) if prepare else np.zeros(0))
     if times.size == 0:
         return {
             "solve_ms_median": float("nan"),
@@ -96,7 +99,8 @@ def _pooled_timing(control_records: Sequence[Mapping[str, Any]], deadline_ms: fl
     return {
         "solve_ms_median": float(np.median(times)),
         "solve_ms_p99": float(np.percentile(times, 99)),
-        "deadline_misses": int(np.sum(times > deadline_ms)),
+        "prepare_ms_median": float(np.median(busy - times)),
+        "deadline_misses": int(np.sum(busy > deadline_ms)),
         "steps": int(times.size),
         "deadline_ms": deadline_ms,
     }
