@@ -235,6 +235,8 @@ def run_closed_loop(
     plan_age = 0
     u_hold = np.clip(np.asarray(controller.problem.u_rest, float), lower, upper)
 
+    lag = 0  # slots a wall-clock runtime skipped (frames that came while the loop was busy)
+    log_time = np.arange(steps) * dt
     iterator: Any = range(steps)
     if progress:
         from tqdm import tqdm
@@ -267,7 +269,7 @@ def run_closed_loop(
         predicted_frames += int(predict)
         for pending in input_history[INPUT_HISTORY:]:
             x = discrete.step(x, pending)  # predict over the dead time with the inputs already sent
-        index = (k + delay + np.arange(horizon + 1)) % period_samples
+        index = (k + lag + delay + np.arange(horizon + 1)) % period_samples
         started = _time.perf_counter()
         targets = x_ref[index]
         if shift is not None:
@@ -300,12 +302,25 @@ def run_closed_loop(
             violations += 1
             u = np.clip(np.nan_to_num(u, nan=float(lower[0])), lower, upper)
         log_meas[k], log_x[k], log_u[k] = z, x, u
-        log_ref[k], log_ref_true[k] = z_ref[k % period_samples], z_ref_true[k % period_samples]
+        phase = (k + lag) % period_samples
+        log_ref[k], log_ref_true[k] = z_ref[phase], z_ref_true[phase]
+        log_time[k] = (k + lag) * dt
         log_solve[k] = 1e3 * solve
         log_status[k] = float(STATUS_CODES[status])
         if true_measurement is not None:
             log_true[k] = true_measurement()
         z = plant.step(u)
+        # a wall-clock runtime that fell behind hands over the frames it skipped, oldest first:
+        # the previous command was held over them; the window and the estimator take them in order
+        for skipped in getattr(plant, "skipped_measurements", ()):
+            lag += 1
+            input_history = np.vstack([input_history[1:], input_history[-1]])
+            if creep is not None:
+                creep = model.creep_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=creep)
+            if np.all(np.isfinite(skipped)):
+                window = np.vstack([window[1:], skipped])
+            if estimator is not None:
+                estimator.update(window, input_history, skipped)
         input_history = np.vstack([input_history[1:], u])
         if creep is not None:  # the command that has just taken effect (after the dead time)
             creep = model.creep_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=creep)
@@ -315,7 +330,7 @@ def run_closed_loop(
         if writer is not None:
             row = [log_meas[k], log_true[k], log_ref_true[k], log_ref[k], log_x[k], log_applied[k]]
             row += [log_solve[k : k + 1], log_status[k : k + 1], log_dropped[k : k + 1]]
-            writer.append(k * dt, np.concatenate(row + ([log_d[k]] if log_d is not None else [])), u)
+            writer.append(log_time[k], np.concatenate(row + ([log_d[k]] if log_d is not None else [])), u)
 
     skip = period_samples if steps > 2 * period_samples else 0
     measured_tip = log_meas[:, tip_index]
@@ -336,7 +351,7 @@ def run_closed_loop(
         "skipped_samples": skip,
     }
     log = Trajectory(
-        time=np.arange(steps) * dt,
+        time=log_time,
         measurements=np.column_stack(
             [log_meas, log_true, log_ref_true, log_ref, log_x, log_applied]
             + [log_solve, log_status, log_dropped]

@@ -1,0 +1,183 @@
+"""Benchmark: SSM-MPC through the software-in-the-loop path at wall-clock rate (issue 15).
+
+Runs the same controller (same model, settings, reference, seed) twice on the default design:
+in simulated time (``track`` on the testbed) and through the SIL path (the testbed in another
+process at 40 Hz behind the tracker / actuator interfaces, the wall-clock runtime, the safety
+layer and the watchdog). Prints the step jitter (p50 / p99 of |period - dt| over the steps without
+overrun), frames used twice, the tracking error of both runs and their ratio, and every overrun
+and how the policy handled it; ``--slow-solver-ms 30`` adds a run whose solver sleeps that long
+per step on purpose (slower than the 25 ms period). ``--json`` prints everything.
+
+    python benchmarks/bench_sil.py [--model SSM.npz] [--duration 60] [--slow-solver-ms 30] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+from unittest import mock
+
+from ssmpc.closed_loop import DEFAULT_GRID, TrackingSettings, track, tune_controller, tuning_reference
+from ssmpc.closed_loop import loop as loop_module
+from ssmpc.closed_loop.runtime import run_on_rig
+from ssmpc.closed_loop.tuning import TUNING_BASE
+from ssmpc.hardware.sil import SILRig
+from ssmpc.models import load_model
+from ssmpc.testbed import TestbedPlant, load_reference
+
+RUNTIME_KEYS = (
+    "jitter_ms_p50",
+    "jitter_ms_p99",
+    "frames_used_twice",
+    "overruns",
+    "skipped_frames",
+    "missing_frames",
+    "repeated_frames",
+    "predicted_frames",
+    "fallbacks",
+    "deadline_misses",
+    "frame_age_ms_p99",
+    "compute_ms_p99",
+    "safety_commands_sent",
+    "safety_stop_reason",
+)
+
+
+class SlowController:
+    """A controller whose ``step`` sleeps ``delay_s`` first (a solver slowed on purpose)."""
+
+    def __init__(self, inner: Any, delay_s: float) -> None:
+        self.inner, self.delay_s = inner, delay_s
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def step(self, *args: Any, **kwargs: Any) -> Any:
+        time.sleep(self.delay_s)
+        return self.inner.step(*args, **kwargs)
+
+
+def _fit(design: str, seed: int, quiet: bool) -> Path:
+    """Collect the design's data and fit the SSM as ``ssmpc reproduce`` does (MODEL_CONFIGS)."""
+    from ssmpc.datasets import read_trajectories
+    from ssmpc.models import save_model
+    from ssmpc.models.delay import fit_model
+    from ssmpc.results.comparison import MODEL_CONFIGS
+    from ssmpc.testbed.protocols import collect_all
+
+    folder = Path(tempfile.mkdtemp(prefix="bench_sil_"))
+    collect_all(design, folder / "data", seed=seed, progress=not quiet)
+    decays, forced = (read_trajectories(folder / f"data/{name}.h5") for name in ("decays", "forced"))
+    model, _ = fit_model("ssm", decays, forced, dict(MODEL_CONFIGS["ssm"]))
+    save_model(model, folder / "ssm.npz")
+    return folder / "ssm.npz"
+
+
+def _sil_run(
+    args: argparse.Namespace, model: Any, reference: Any, settings: TrackingSettings, slow_ms: float
+) -> dict[str, Any]:
+    rig = SILRig(design=args.design, seed=args.seed)
+    build = loop_module.build_controller
+
+    def slowed(*a: Any, **k: Any) -> Any:
+        return SlowController(build(*a, **k), slow_ms / 1e3)
+
+    started = time.perf_counter()
+    with mock.patch.object(loop_module, "build_controller", slowed if slow_ms > 0 else build):
+        result, _ = run_on_rig(
+            rig,
+            model,
+            reference,
+            TrackingSettings(),
+            runtime="wallclock",
+            duration=args.duration,
+            seed=args.seed,
+        )
+    m = result.metrics
+    out = {"mean_error_mm": m["mean_error_mm"], "p95_error_mm": m["p95_error_mm"]}
+    out |= {k: m[k] for k in RUNTIME_KEYS} | {
+        "slow_solver_ms": slow_ms,
+        "wall_s": time.perf_counter() - started,
+    }
+    out["solve_ms_median"] = m["solve_ms_median"]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default=None, help="an SSM model file (default: collect and fit now)")
+    parser.add_argument("--design", default="diamond_70A")
+    parser.add_argument("--reference", default="circle_4s")
+    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--slow-solver-ms", type=float, default=0.0, help="also run with a solver this slow")
+    parser.add_argument("--no-tune", action="store_true", help="default settings instead of the tuned ones")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    model_path = Path(args.model) if args.model else _fit(args.design, args.seed, args.json)
+    model = load_model(model_path)
+    plant = TestbedPlant(args.design, seed=args.seed)
+    reference = load_reference(args.reference, plant.design, seed=args.seed)
+    if args.no_tune:
+        settings = TrackingSettings()
+    else:  # the shared tuning procedure, in simulated time; the same settings serve every run
+        tuned = tune_controller(
+            TestbedPlant(args.design, seed=args.seed + 1),
+            model,
+            tuning_reference(plant.design, seed=args.seed),
+            DEFAULT_GRID,
+            TUNING_BASE,
+            6.0,
+            args.seed,
+            plant.design.sensor.latency_s,
+        )
+        settings = tuned.best
+    simulated = track(
+        plant,
+        model,
+        reference,
+        settings,
+        duration=args.duration,
+        seed=args.seed,
+        latency_s=plant.design.sensor.latency_s,
+    ).metrics
+    result: dict[str, Any] = {
+        "design": args.design,
+        "reference": args.reference,
+        "duration_s": args.duration,
+        "rate_hz": 1.0 / plant.sample_period,
+        "model": str(model_path),
+        "simulated": {k: simulated[k] for k in ("mean_error_mm", "p95_error_mm", "solve_ms_median")},
+        "settings": settings.to_dict(),
+        "sil": _sil_run(args, model, reference, settings, 0.0),
+    }
+    result["error_ratio_sil_over_simulated"] = result["sil"]["mean_error_mm"] / simulated["mean_error_mm"]
+    if args.slow_solver_ms > 0:
+        result["sil_slow_solver"] = _sil_run(args, model, reference, settings, args.slow_solver_ms)
+    if args.json:
+        json.dump(result, sys.stdout, indent=2, default=float)
+        print()
+        return 0
+    print(f"{args.design}, {args.reference}, {args.duration:g} s at {result['rate_hz']:g} Hz")
+    print(f"simulated time: mean error {simulated['mean_error_mm']:.3f} mm")
+    for key in ("sil", "sil_slow_solver"):
+        if key in result:
+            r = result[key]
+            print(
+                f"{key} (solver +{r['slow_solver_ms']:g} ms): mean error {r['mean_error_mm']:.3f} mm, "
+                "jitter p50 "
+                f"{r['jitter_ms_p50']:.3f} / p99 {r['jitter_ms_p99']:.3f} ms, frames used twice "
+                f"{r['frames_used_twice']}, overruns {r['overruns']}, skipped {r['skipped_frames']}, missing "
+                f"{r['missing_frames']}, predicted {r['predicted_frames']}, stop: {r['safety_stop_reason']}"
+            )
+    print(f"SIL / simulated error: {result['error_ratio_sil_over_simulated']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

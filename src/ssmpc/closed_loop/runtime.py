@@ -1,0 +1,356 @@
+"""Run the closed loop on a rig (tracker + actuator) in simulated or wall-clock time.
+
+:class:`RigRuntime` presents a :class:`~ssmpc.hardware.interface.Rig` as the closed loop's
+:class:`~ssmpc.closed_loop.loop.Plant`: ``step(u)`` sends ``u`` through the
+:class:`~ssmpc.hardware.safety.SafetyLayer` and returns the measurement of the next new frame.
+``runtime="simulated"`` (lock step: the rig makes the frame when the command arrives, e.g.
+:class:`~ssmpc.hardware.interface.TestbedRig`) or ``"wallclock"``: the runtime waits for each new
+frame on the monotonic clock and the policy (:class:`RuntimePolicy`) handles what goes wrong:
+
+* **late command (overrun)**: the command is sent after the next frame was due (``overruns``);
+  the actuator held the previous command meanwhile; the loop goes on with the newest frame;
+* **skipped frames**: frames that arrived while the loop was busy are never used for a solve
+  (``skipped_frames``); they are handed to the loop as ``skipped_measurements`` (its encoder
+  window and estimator take them in order, its reference phase advances by them), so a frame is
+  never used twice and the loop stays in step with the wall clock;
+* **missing frame** (none within ``frame_timeout`` of its due time) or a dropped one (NaN):
+  the loop predicts the state with the model (``max_predict_s``), then holds; after ``max_gap_s``
+  without a valid frame the run stops in the safe state (:class:`~ssmpc.hardware.safety.EmergencyStop`);
+* **repeated frame** (a number not above the last one): ignored and counted (``repeated_frames``);
+* **a loop that cannot keep up**: more than ``max_overruns`` overruns in a row -> safe stop.
+
+A policy stop raises :class:`~ssmpc.hardware.safety.EmergencyStop` (after the safe command)
+with the runtime attached as ``error.runtime`` so that its figures and log survive.
+
+Every step is logged (slot time, host time, frame number and timestamp, frame age and compute
+latency in ms, overrun / skipped / missing flags, and the command sent to the actuators). Use
+:func:`run_on_rig`: it wraps the run in the watchdog, the signal handlers and ``try/finally``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from typing import Any, Literal
+
+import numpy as np
+
+from ssmpc.closed_loop.loop import ClosedLoopResult, track
+from ssmpc.closed_loop.settings import TrackingSettings
+from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.hardware.safety import EmergencyStop, SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
+
+__all__ = ["RuntimePolicy", "RigRuntime", "run_on_rig", "RUNTIME_LOG_NAMES", "RUNTIMES"]
+
+RUNTIMES = ("simulated", "wallclock")
+
+#: The channels of the runtime log (its inputs are the commands sent to the actuators).
+RUNTIME_LOG_NAMES = (
+    "host_time_s",
+    "frame_number",
+    "frame_timestamp_s",
+    "frame_age_ms",
+    "compute_ms",
+    "overrun",
+    "skipped",
+    "missing",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class RuntimePolicy:
+    """What the wall-clock runtime does on late, missing and repeated frames (see the module notes).
+
+    ``frame_timeout`` (fraction of a period) past a frame's due time it counts as missing;
+    ``max_gap_s`` without a valid frame -> safe stop; ``first_frame_s``: how long to wait for
+    the first valid frame at the start; ``max_overruns``: overruns in a row before a safe stop.
+    """
+
+    frame_timeout: float = 0.5
+    max_gap_s: float = 1.0
+    first_frame_s: float = 5.0
+    max_overruns: int = 8
+
+    def __post_init__(self) -> None:
+        if (
+            isinstance(self.max_overruns, bool)
+            or not isinstance(self.max_overruns, int)
+            or self.max_overruns < 0
+        ):
+            raise ValueError(f"`max_overruns` must be an integer >= 0; received {self.max_overruns!r}")
+        for name in ("frame_timeout", "max_gap_s", "first_frame_s"):
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not (math.isfinite(value) and value > 0)
+            ):
+                raise ValueError(f"`{name}` must be a positive number; received {value!r}")
+
+
+class RigRuntime:
+    """A rig as the closed loop's plant, in ``"simulated"`` or ``"wallclock"`` time (module notes)."""
+
+    def __init__(
+        self,
+        rig: Any,
+        safety: SafetyLayer,
+        runtime: Literal["simulated", "wallclock"] = "wallclock",
+        policy: RuntimePolicy | None = None,
+        log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if runtime not in RUNTIMES:
+            raise ValueError(f"`runtime` must be one of {list(RUNTIMES)}; received {runtime!r}")
+        self.rig, self.safety, self.runtime = rig, safety, runtime
+        self.policy = policy or RuntimePolicy()
+        self.clock = clock
+        self.tracker, self.actuator = rig.tracker, rig.actuator
+        self.measurement_names = tuple(self.tracker.measurement_names)
+        self.input_names = tuple(self.actuator.input_names)
+        self.input_lower = np.asarray(self.actuator.input_lower, float)
+        self.input_upper = np.asarray(self.actuator.input_upper, float)
+        self.sample_period = float(rig.sample_period)
+        self.latency_s = float(rig.latency_s)
+        self.skipped_measurements: list[np.ndarray] = []
+        self.applied_tensions: np.ndarray | None = None
+        self._log_to = log_to
+        self._writer: Any = None
+        self._rows: list[np.ndarray] = []
+        self._sent: list[np.ndarray] = []
+        self._active = False
+        self._frame: Any = None  # the latest frame used
+        self._last_valid = -math.inf
+        self._slot = 0
+        self._overruns_in_row = 0
+        self.counts = {"overruns": 0, "skipped_frames": 0, "missing_frames": 0, "repeated_frames": 0}
+        self.frames_used: list[int] = []
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """configure -> activate the tracker and the actuator (nothing moves before ``step``)."""
+        for part in (self.tracker, self.actuator):
+            part.configure()
+        for part in (self.tracker, self.actuator):
+            part.activate()
+        self._active = True
+        if self._log_to is not None and self._writer is None:
+            self._writer = self._log_to(RUNTIME_LOG_NAMES, self.input_names)
+
+    def stop(self, reason: str) -> None:
+        """Safe command, laser off, then deactivate the parts (errors there are not masked)."""
+        try:
+            self.safety.safe_stop(reason)
+        finally:
+            try:
+                for part in (self.actuator, self.tracker):
+                    part.deactivate()
+            finally:
+                self._active = False
+                if self._writer is not None:
+                    self._writer.close()
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start (once) and return the measurement of the next new valid frame."""
+        if not self._active:
+            self.start()
+        deadline = self.clock() + (self.policy.first_frame_s if self.runtime == "wallclock" else 0.0)
+        while True:
+            after = self._frame.frame_number if self._frame is not None else 0
+            frames = self.tracker.wait_frames(after, max(0.0, deadline - self.clock()))
+            valid = [f for f in frames if f.valid]
+            if valid:
+                self._use(valid[-1])
+                self.safety.set_laser(True)
+                return valid[-1].measurement.copy()
+            if frames:
+                self._frame = frames[-1]
+            if self.clock() >= deadline:
+                raise EmergencyStop(
+                    f"no valid tracker frame within {self.policy.first_frame_s:g} s of the start; "
+                    "check the tool is in the field of view"
+                )
+
+    def _use(self, frame: Any) -> None:
+        self._frame = frame
+        self.frames_used.append(int(frame.frame_number))
+        if frame.valid:
+            self._last_valid = frame.host_time
+
+    def true_measurement(self) -> np.ndarray:
+        """The true tip at the latest frame (a simulated rig's; NaN on hardware)."""
+        truth = getattr(self._frame, "true_measurement", None)
+        return np.full(len(self.measurement_names), np.nan) if truth is None else truth.copy()
+
+    # ------------------------------------------------------------------ one step
+    def step(self, command: np.ndarray) -> np.ndarray:
+        """Send ``command`` (through the safety layer); the measurement of the next new frame."""
+        previous = self._frame
+        sent_at = self.clock()
+        applied = self.safety.send(command)
+        feedback = self.actuator.feedback()
+        self.applied_tensions = np.asarray(applied if feedback is None else feedback, float)
+        period = self.sample_period
+        wallclock = self.runtime == "wallclock"
+        due = previous.host_time + period if wallclock else sent_at
+        overrun = wallclock and sent_at > due
+        timeout = max(0.0, due + self.policy.frame_timeout * period - self.clock()) if wallclock else 0.0
+        frames = []
+        while True:
+            frames = self.tracker.wait_frames(previous.frame_number, timeout)
+            repeated = [f for f in frames if f.frame_number <= previous.frame_number]
+            self.counts["repeated_frames"] += len(repeated)
+            frames = [f for f in frames if f.frame_number > previous.frame_number]
+            if frames or not repeated:
+                break
+        self.counts["overruns"] += int(overrun)
+        self._overruns_in_row = self._overruns_in_row + 1 if overrun else 0
+        self.skipped_measurements = [f.measurement.copy() for f in frames[:-1]]
+        self.counts["skipped_frames"] += len(frames[:-1])
+        self._slot += 1 + max(0, len(frames) - 1)
+        now = self.clock()
+        if frames:
+            frame = frames[-1]
+            self._use(frame)
+            z = frame.measurement.copy()
+            missing = False
+        else:
+            # no new frame in time: a dropped frame for the loop (it predicts with the model)
+            self.counts["missing_frames"] += 1
+            z = np.full(len(self.measurement_names), np.nan)
+            missing = True
+            frame = previous
+        if not np.all(np.isfinite(z)):
+            self.safety.set_laser(False)
+            if wallclock and now - self._last_valid > self.policy.max_gap_s:
+                self.safety.safe_stop(f"no valid tracker frame for {now - self._last_valid:.2f} s")
+                raise EmergencyStop(
+                    f"tracking lost: no valid frame for more than `max_gap_s` = {self.policy.max_gap_s:g} s"
+                )
+        else:
+            self.safety.set_laser(True)
+        row = np.array(
+            [
+                now if not missing else np.nan,
+                float(frame.frame_number) if not missing else np.nan,
+                float(frame.timestamp) if not missing else np.nan,
+                1e3 * (now - frame.host_time) if not missing else np.nan,
+                1e3 * (sent_at - previous.host_time),
+                float(overrun),
+                float(len(frames) - 1 if frames else 0),
+                float(missing),
+            ]
+        )
+        self._rows.append(row)
+        self._sent.append(np.asarray(applied, float))
+        if self._writer is not None:
+            self._writer.append(self._slot * period, row, np.asarray(applied, float))
+        if self._overruns_in_row > self.policy.max_overruns:
+            reason = (
+                f"{self._overruns_in_row} overruns in a row (`max_overruns` = {self.policy.max_overruns})"
+            )
+            self.safety.safe_stop(reason)
+            raise EmergencyStop(f"the loop cannot keep up with the tracker: {reason}")
+        return z
+
+    # ------------------------------------------------------------------ figures
+    def log(self) -> Trajectory:
+        """The runtime log so far (one row per step; inputs: the commands sent to the actuators)."""
+        rows = np.array(self._rows).reshape(-1, len(RUNTIME_LOG_NAMES))
+        slots = np.cumsum(1 + np.nan_to_num(rows[:, 6])) * self.sample_period if len(rows) else np.zeros(0)
+        return Trajectory(
+            time=slots,
+            measurements=rows,
+            inputs=np.array(self._sent).reshape(-1, len(self.input_names)),
+            measurement_names=RUNTIME_LOG_NAMES,
+            input_names=self.input_names,
+            metadata={"kind": "runtime", "runtime": self.runtime},
+        )
+
+    def metrics(self) -> dict[str, Any]:
+        """Step jitter (ms), frames used twice, overruns, skipped / missing / repeated frames."""
+        rows = np.array(self._rows).reshape(-1, len(RUNTIME_LOG_NAMES))
+        used = np.array(self.frames_used)
+        out: dict[str, Any] = {"runtime": self.runtime, **self.counts}
+        out["frames_used_twice"] = int(used.size - np.unique(used).size)
+        host = rows[:, 0]
+        clean = (rows[1:, 5] == 0) & (rows[1:, 6] == 0) & (rows[1:, 7] == 0) & (rows[:-1, 7] == 0)
+        periods = np.diff(host)[clean] if len(rows) > 1 else np.zeros(0)
+        jitter = np.abs(periods - self.sample_period) * 1e3
+        out["jitter_ms_p50"] = float(np.percentile(jitter, 50)) if jitter.size else float("nan")
+        out["jitter_ms_p99"] = float(np.percentile(jitter, 99)) if jitter.size else float("nan")
+        age = rows[:, 3][np.isfinite(rows[:, 3])]
+        out["frame_age_ms_p99"] = float(np.percentile(age, 99)) if age.size else float("nan")
+        out["compute_ms_p99"] = float(np.percentile(rows[:, 4], 99)) if len(rows) else float("nan")
+        return out | {f"safety_{k}": v for k, v in self.safety.counts().items()}
+
+
+def run_on_rig(
+    rig: Any,
+    model: Any,
+    reference: Trajectory,
+    settings: TrackingSettings | None = None,
+    limits: SafetyLimits | None = None,
+    runtime: Literal["simulated", "wallclock"] = "wallclock",
+    policy: RuntimePolicy | None = None,
+    duration: float | None = None,
+    seed: int = 0,
+    log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
+    runtime_log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
+    progress: bool = False,
+) -> tuple[ClosedLoopResult, RigRuntime]:
+    """Track ``reference`` on ``rig`` with the model's MPC (:func:`~ssmpc.closed_loop.track`).
+
+    The safe command is sent on every way out: the end of the run, any exception, SIGINT / SIGTERM
+    (handlers send it at once), the watchdog (wall clock). ``limits`` default to the actuator's
+    bounds with the lower bound as the safe command and no rate or spike limit. Returns the
+    result (the runtime's figures merged into its metrics) and the runtime (its :meth:`log`).
+    """
+    actuator = rig.actuator
+    if limits is None:
+        lower = tuple(float(v) for v in actuator.input_lower)
+        limits = SafetyLimits(
+            lower,
+            tuple(float(v) for v in actuator.input_upper),
+            lower,
+            watchdog_s=4 * rig.sample_period,
+            send_timeout_s=0.5 * rig.sample_period,
+        )
+    safety = SafetyLayer(
+        actuator,
+        limits,
+        rig.sample_period,
+        emergency_stop=getattr(rig, "emergency_stop", None),
+        laser=getattr(rig, "laser", None),
+    )
+    plant = RigRuntime(rig, safety, runtime, policy, log_to=runtime_log_to)
+    reason = "end of run"
+    try:
+        with ExitStack() as stack:
+            stack.enter_context(stop_on_signals(safety))
+            plant.start()
+            if runtime == "wallclock":
+                stack.enter_context(Watchdog(safety))
+            result = track(
+                plant,
+                model,
+                reference,
+                settings,
+                duration=duration,
+                seed=seed,
+                latency_s=rig.latency_s,
+                progress=progress,
+                log_to=log_to,
+            )
+    except BaseException as error:
+        reason = f"{type(error).__name__}: {error}"
+        error.runtime = plant  # type: ignore[attr-defined]  # its figures and log survive the stop
+        raise
+    finally:
+        plant.stop(reason)
+    metrics = result.metrics | plant.metrics()
+    log = dataclasses.replace(result.log, metadata=result.log.metadata | {"runtime": plant.metrics()})
+    return ClosedLoopResult(log=log, metrics=metrics), plant

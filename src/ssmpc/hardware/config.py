@@ -1,0 +1,335 @@
+"""The rig's configuration file (TOML), validated before anything opens or moves.
+
+Tables: ``[rig]`` (rate, latency), ``[tracker]`` (NDI Aurora), ``[actuator]`` (CAN bus and one
+``[[actuator.motors]]`` per model input), ``[safety]`` (bounds, rate limit, spike guard, watchdog,
+safe command), ``[runtime]`` (the overrun / missing-frame policy) and ``[sil]`` (the
+software-in-the-loop testbed). Unknown tables or keys, wrong types, a missing ``tracker.port``
+and a mapping that does not match the model's inputs are errors naming the field, e.g.
+``ValueError: hw.toml: `actuator.motors[2].arbitration_id` must be int; received '0x143' (str)``.
+See ``examples/hardware_rig.toml`` and the README's "On your own manipulator".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "HardwareConfig",
+    "MotorMapping",
+    "load_hardware_config",
+    "parse_hardware_config",
+    "PAYLOAD_FORMATS",
+]
+
+#: struct formats a motor command may be packed as (value = offset + scale * command).
+PAYLOAD_FORMATS = ("<h", ">h", "<H", ">H", "<i", ">i", "<f", ">f")
+#: measurement channels the NDI adapter can make from a tool pose
+TRACKER_CHANNELS = ("tip_x", "tip_y", "tip_z", "tip2_x", "tip2_y", "tip2_z")
+
+_SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
+    "rig": {"sample_rate_hz": ((int, float), 40.0), "latency_s": ((int, float), 0.0), "name": (str, "rig")},
+    "tracker": {
+        "kind": (str, "aurora"),
+        "port": (str, None),
+        "tool": (int, 0),
+        "channels": (list, list(TRACKER_CHANNELS)),
+        "max_error_mm": ((int, float), 1.0),
+        "spacing_mm": ((int, float), 1.0),
+        "axis": (str, "z"),
+        "rest_pose": ((str, list), "first"),
+        "rest_frames": (int, 20),
+        "poll_hz": ((int, float), 200.0),
+    },
+    "actuator": {
+        "kind": (str, "can"),
+        "interface": (str, "socketcan"),
+        "channel": (str, "can0"),
+        "bitrate": (int, 1_000_000),
+        "motors": (list, None),
+        "enable_id": (int, None),
+        "enable_payload": (list, []),
+        "disable_payload": (list, []),
+    },
+    "safety": {
+        "lower": ((int, float, list), None),
+        "upper": ((int, float, list), None),
+        "safe_command": ((int, float, list), None),
+        "max_rate_n_s": ((int, float), math.inf),
+        "spike_n": ((int, float), math.inf),
+        "watchdog_s": ((int, float), None),
+        "send_timeout_s": ((int, float), None),
+    },
+    "runtime": {
+        "frame_timeout": ((int, float), 0.5),
+        "max_gap_s": ((int, float), 1.0),
+        "first_frame_s": ((int, float), 5.0),
+        "max_predict_s": ((int, float), 0.5),
+        "max_overruns": (int, 8),
+    },
+    "sil": {
+        "design": (str, "diamond_70A"),
+        "seed": (int, 0),
+        "sensor_noise_mm": ((int, float), None),
+        "command_phase": ((int, float), 0.5),
+    },
+}
+_MOTOR: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "input": (str, None),
+    "arbitration_id": (int, None),
+    "scale": ((int, float), 1.0),
+    "offset": ((int, float), 0.0),
+    "format": (str, "<h"),
+    "prefix": (list, []),
+    "extended_id": (bool, False),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class MotorMapping:
+    """One model input -> one CAN frame: ``prefix + pack(format, offset + scale * command)``."""
+
+    input: str
+    arbitration_id: int
+    scale: float = 1.0
+    offset: float = 0.0
+    format: str = "<h"
+    prefix: tuple[int, ...] = ()
+    extended_id: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class HardwareConfig:
+    """A validated rig configuration (the tables of the file; see the module notes)."""
+
+    rig: dict[str, Any]
+    tracker: dict[str, Any]
+    actuator: dict[str, Any]
+    safety: dict[str, Any]
+    runtime: dict[str, Any]
+    sil: dict[str, Any]
+    motors: tuple[MotorMapping, ...]
+    source: str = "<config>"
+
+    @property
+    def sample_period(self) -> float:
+        return 1.0 / float(self.rig["sample_rate_hz"])
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(m.input for m in self.motors)
+
+    def check_model(self, model: Any) -> None:
+        """The motors must map the model's inputs (same names, same order) and the tracker its channels."""
+        inputs = tuple(model.input_names_)
+        if self.motors and self.input_names != inputs:
+            raise ValueError(
+                f"{self.source}: `actuator.motors[].input` must list the model's inputs {list(inputs)} "
+                f"in order; received {list(self.input_names)}"
+            )
+        channels = tuple(self.tracker["channels"])
+        if self.tracker["kind"] != "sil" and channels != tuple(model.measurement_names_):
+            raise ValueError(
+                f"{self.source}: `tracker.channels` must be the model's channels "
+                f"{list(model.measurement_names_)}; received {list(channels)}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {k: dict(getattr(self, k)) for k in ("rig", "tracker", "actuator", "safety", "runtime", "sil")}
+        out["actuator"]["motors"] = [dataclasses.asdict(m) for m in self.motors]
+        return out
+
+
+def _check(where: str, key: str, value: Any, kinds: type | tuple[type, ...]) -> Any:
+    kinds = kinds if isinstance(kinds, tuple) else (kinds,)
+    if isinstance(value, bool) and bool not in kinds:
+        ok = False
+    else:
+        ok = isinstance(value, kinds)
+    if not ok:
+        names = " or ".join(k.__name__ for k in kinds)
+        raise TypeError(f"{where}: `{key}` must be {names}; received {value!r} ({type(value).__name__})")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{where}: `{key}` must be finite; received {value!r}")
+    return value
+
+
+def _table(source: str, name: str, values: Any, schema: dict[str, tuple[Any, Any]]) -> dict[str, Any]:
+    if not isinstance(values, dict):
+        raise TypeError(f"{source}: `{name}` must be a table; received {values!r}")
+    unknown = sorted(set(values) - set(schema))
+    if unknown:
+        raise ValueError(
+            f"{source}: unknown key(s) {unknown} in `[{name}]`; expected some of {sorted(schema)}"
+        )
+    out = {}
+    for key, (kinds, default) in schema.items():
+        if key in values:
+            out[key] = _check(source, f"{name}.{key}", values[key], kinds)
+        else:
+            out[key] = default
+    return out
+
+
+def _numbers(source: str, field: str, value: Any, n: int) -> list[float] | None:
+    if value is None:
+        return None
+    values = value if isinstance(value, list) else [value] * n
+    if len(values) != n or not all(
+        isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values
+    ):
+        raise ValueError(
+            f"{source}: `{field}` must be a number or {n} numbers (one per input); received {value!r}"
+        )
+    return [float(v) for v in values]
+
+
+def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> HardwareConfig:
+    """Validate the tables of a rig configuration (see the module notes)."""
+    unknown = sorted(set(values) - set(_SCHEMA))
+    if unknown:
+        raise ValueError(f"{source}: unknown table(s) {unknown}; expected some of {sorted(_SCHEMA)}")
+    tables = {name: _table(source, name, values.get(name, {}), schema) for name, schema in _SCHEMA.items()}
+    rig, tracker, actuator, safety = tables["rig"], tables["tracker"], tables["actuator"], tables["safety"]
+    if not rig["sample_rate_hz"] > 0:
+        raise ValueError(
+            f"{source}: `rig.sample_rate_hz` must be positive; received {rig['sample_rate_hz']!r}"
+        )
+    if not 0 <= rig["latency_s"] < 1:
+        raise ValueError(
+            f"{source}: `rig.latency_s` must be seconds in [0, 1); received {rig['latency_s']!r}"
+        )
+    kinds = ("aurora", "dummy", "sil")
+    if tracker["kind"] not in kinds:
+        raise ValueError(
+            f"{source}: `tracker.kind` must be one of {list(kinds)}; received {tracker['kind']!r}"
+        )
+    if tracker["kind"] == "aurora" and not tracker["port"]:
+        raise ValueError(f"{source}: `tracker.port` (the serial port, e.g. '/dev/ttyUSB0') is missing")
+    bad = [c for c in tracker["channels"] if c not in TRACKER_CHANNELS]
+    if bad or not tracker["channels"]:
+        raise ValueError(
+            f"{source}: `tracker.channels` must be some of {list(TRACKER_CHANNELS)}; "
+            f"received {tracker['channels']!r}"
+        )
+    rest = tracker["rest_pose"]
+    if not (
+        rest in ("first", "none")
+        or (
+            isinstance(rest, list)
+            and len(rest) == 3
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in rest)
+        )
+    ):
+        raise ValueError(
+            f"{source}: `tracker.rest_pose` must be 'first', 'none' or 3 numbers (mm); received {rest!r}"
+        )
+    if tracker["axis"] not in ("x", "y", "z"):
+        raise ValueError(f"{source}: `tracker.axis` must be 'x', 'y' or 'z'; received {tracker['axis']!r}")
+    for key in ("max_error_mm", "spacing_mm", "poll_hz"):
+        if not tracker[key] > 0:
+            raise ValueError(f"{source}: `tracker.{key}` must be positive; received {tracker[key]!r}")
+    if tracker["rest_frames"] < 1:
+        raise ValueError(f"{source}: `tracker.rest_frames` must be >= 1; received {tracker['rest_frames']!r}")
+    motors = _motors(source, actuator)
+    n = len(motors) if motors else None
+    for key in ("lower", "upper", "safe_command"):
+        if safety[key] is not None:
+            if n is None:
+                raise ValueError(f"{source}: `safety.{key}` needs `[[actuator.motors]]` to know the inputs")
+            safety[key] = _numbers(source, f"safety.{key}", safety[key], n)
+    if motors and (safety["lower"] is None or safety["upper"] is None):
+        missing = [k for k in ("lower", "upper") if safety[k] is None]
+        raise ValueError(f"{source}: `safety.{missing[0]}` (the command bound of every input) is missing")
+    for key in ("max_rate_n_s", "spike_n", "watchdog_s", "send_timeout_s"):
+        if safety[key] is not None and not safety[key] > 0:
+            raise ValueError(f"{source}: `safety.{key}` must be positive; received {safety[key]!r}")
+    for key, value in tables["runtime"].items():
+        if not (value > 0 or (key == "max_overruns" and value == 0)):
+            raise ValueError(f"{source}: `runtime.{key}` must be positive; received {value!r}")
+    phase = tables["sil"]["command_phase"]
+    if not 0 < phase < 1:
+        raise ValueError(f"{source}: `sil.command_phase` must be in (0, 1); received {phase!r}")
+    return HardwareConfig(**tables, motors=motors, source=source)
+
+
+def _motors(source: str, actuator: dict[str, Any]) -> tuple[MotorMapping, ...]:
+    if actuator["kind"] not in ("can", "sil"):
+        raise ValueError(f"{source}: `actuator.kind` must be 'can' or 'sil'; received {actuator['kind']!r}")
+    for key in ("enable_payload", "disable_payload"):
+        _bytes(source, f"actuator.{key}", actuator[key])
+    if actuator["enable_id"] is not None and not 0 <= actuator["enable_id"] <= 0x1FFFFFFF:
+        raise ValueError(
+            f"{source}: `actuator.enable_id` must be a CAN id; received {actuator['enable_id']!r}"
+        )
+    raw = actuator["motors"]
+    if raw is None:
+        if actuator["kind"] == "can":
+            raise ValueError(f"{source}: `[[actuator.motors]]` is missing: map every model input to a CAN id")
+        return ()
+    motors = []
+    for index, entry in enumerate(raw):
+        where = f"actuator.motors[{index}]"
+        table = _table(source, where, entry, _MOTOR)
+        for key in ("input", "arbitration_id"):
+            if table[key] is None:
+                raise ValueError(f"{source}: `{where}.{key}` is missing")
+        top = 0x1FFFFFFF if table["extended_id"] else 0x7FF
+        if not 0 <= table["arbitration_id"] <= top:
+            raise ValueError(
+                f"{source}: `{where}.arbitration_id` must be an integer in [0, {top:#x}]; "
+                f"received {table['arbitration_id']!r}"
+            )
+        if table["format"] not in PAYLOAD_FORMATS:
+            raise ValueError(
+                f"{source}: `{where}.format` must be one of {list(PAYLOAD_FORMATS)}; "
+                f"received {table['format']!r}"
+            )
+        prefix = _bytes(source, f"{where}.prefix", table["prefix"])
+        import struct
+
+        if len(prefix) + struct.calcsize(table["format"]) > 8:
+            raise ValueError(
+                f"{source}: `{where}`: prefix + value must fit 8 bytes; received {len(prefix)} + "
+                f"{struct.calcsize(table['format'])}"
+            )
+        if table["scale"] == 0:
+            raise ValueError(f"{source}: `{where}.scale` must not be 0")
+        motors.append(
+            MotorMapping(
+                **(
+                    table
+                    | {"prefix": prefix, "scale": float(table["scale"]), "offset": float(table["offset"])}
+                )
+            )
+        )
+    names = [m.input for m in motors]
+    if len(set(names)) != len(names):
+        raise ValueError(f"{source}: `actuator.motors[].input` must be unique; received {names}")
+    return tuple(motors)
+
+
+def _bytes(source: str, field: str, values: Any) -> tuple[int, ...]:
+    if (
+        not isinstance(values, list)
+        or not all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for v in values)
+        or len(values) > 8
+    ):
+        raise ValueError(f"{source}: `{field}` must be up to 8 bytes (integers 0-255); received {values!r}")
+    return tuple(values)
+
+
+def load_hardware_config(path: str | os.PathLike[str]) -> HardwareConfig:
+    """Read and validate a rig configuration file (TOML)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"`--config`: no rig configuration file at {path}")
+    try:
+        values = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"{path}: not valid TOML ({error})") from error
+    return parse_hardware_config(values, source=str(path))

@@ -1,0 +1,169 @@
+"""An NDI Aurora tracker on scikit-surgerynditracker (``pip install -e ".[hardware]"``).
+
+A polling thread calls ``get_frame()`` at ``tracker.poll_hz`` (faster than the tracker's rate) and
+keeps each *new* frame: a frame whose tracker frame number equals the previous one is a repeat
+(counted in ``repeated_frames``, never handed out); new frames are numbered 1, 2, ... in order
+of arrival and stamped with the host's monotonic time. The tool ``tracker.tool`` gives the
+channels: ``tip_*`` = the tool position (mm), ``tip2_*`` = ``spacing_mm`` behind it along the
+tool's ``axis`` (z for an Aurora 5-DOF coil), minus the rest pose as in the training data
+(``rest_pose = "first"``: the mean of the first ``rest_frames`` valid frames after ``activate``;
+3 numbers: that position; ``"none"``). A missing tool (NaN matrix), a quality figure (RMS error,
+mm) above ``max_error_mm`` or NaN -> a dropped frame (NaN measurement). ``kind = "dummy"``
+opens scikit-surgerynditracker's dummy tracker (no hardware, NaN poses).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from ssmpc.hardware.config import HardwareConfig
+from ssmpc.hardware.interface import TrackerFrame
+
+__all__ = ["NDIAuroraTracker"]
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+class NDIAuroraTracker:
+    """A :class:`~ssmpc.hardware.interface.Tracker` on an NDI device (see the module notes).
+
+    ``device``: an object with ``get_frame()`` (and optionally ``start_tracking``,
+    ``stop_tracking``, ``close``) like ``sksurgerynditracker.nditracker.NDITracker`` (tests pass
+    a replay of recorded poses); by default ``configure`` opens one from the ``[tracker]`` table.
+    """
+
+    def __init__(self, config: HardwareConfig, device: Any = None) -> None:
+        self.config = config
+        table = config.tracker
+        self.measurement_names = tuple(table["channels"])
+        self.tool = int(table["tool"])
+        self.max_error_mm = float(table["max_error_mm"])
+        self.spacing_mm = float(table["spacing_mm"])
+        self.axis = _AXES[table["axis"]]
+        self.poll_s = 1.0 / float(table["poll_hz"])
+        self.device = device
+        self._owns_device = device is None
+        self._frames: deque[TrackerFrame] = deque(maxlen=256)
+        self._ready = threading.Condition()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._last_raw: Any = None
+        self._count = 0
+        self.repeated_frames = 0
+        self.dropped_frames = 0
+        self.error: BaseException | None = None
+        self.rest = np.zeros(len(self.measurement_names))
+        self._index = [
+            ("tip_x", "tip_y", "tip_z", "tip2_x", "tip2_y", "tip2_z").index(c) for c in self.measurement_names
+        ]
+
+    # ------------------------------------------------------------------ lifecycle
+    def configure(self) -> None:
+        if self.device is not None:
+            return
+        try:
+            from sksurgerynditracker.nditracker import NDITracker
+        except ImportError as error:  # pragma: no cover - exercised only without the extra
+            raise ImportError(
+                'the Aurora tracker needs scikit-surgerynditracker: pip install -e ".[hardware]"'
+            ) from error
+        table = self.config.tracker
+        if table["kind"] == "dummy":
+            self.device = NDITracker({"tracker type": "dummy", "romfiles": []})
+            self.device._tool_descriptors.append({"description": "dummy", "port handle": None})
+        else:
+            self.device = NDITracker({"tracker type": "aurora", "serial port": table["port"]})
+
+    def activate(self) -> None:
+        if self.config.tracker["kind"] != "dummy" and hasattr(self.device, "start_tracking"):
+            self.device.start_tracking()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._poll, name="ssmpc-ndi-poll", daemon=True)
+        self._thread.start()
+        rest = self.config.tracker["rest_pose"]
+        if rest == "first":
+            self.rest = self._rest_from_frames(int(self.config.tracker["rest_frames"]))
+        elif isinstance(rest, list):
+            self.rest = np.tile(np.asarray(rest, float), 2)[self._index]
+
+    def _rest_from_frames(self, count: int, timeout: float = 5.0) -> np.ndarray:
+        deadline = time.monotonic() + timeout
+        rows: list[np.ndarray] = []
+        after = 0
+        while len(rows) < count:
+            frames = self.wait_frames(after, max(0.0, deadline - time.monotonic()))
+            if not frames:
+                raise RuntimeError(
+                    f"`tracker.rest_pose` = 'first': only {len(rows)} valid frames of {count} within "
+                    f"{timeout:g} s (is the tool `tracker.tool` = {self.tool} in the field?)"
+                )
+            after = frames[-1].frame_number
+            rows += [f.measurement for f in frames if f.valid]
+        return np.mean(rows[:count], axis=0)
+
+    def deactivate(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        if self.device is not None and self._owns_device:
+            if self.config.tracker["kind"] != "dummy" and hasattr(self.device, "stop_tracking"):
+                self.device.stop_tracking()
+            if hasattr(self.device, "close"):
+                self.device.close()
+            self.device = None
+
+    # ------------------------------------------------------------------ frames
+    def measurement_of(self, matrix: Any, quality: Any) -> np.ndarray:
+        """The channels of one tool pose (4x4, mm) minus the rest pose; NaN if missing or poor."""
+        matrix = np.asarray(matrix, float)
+        q = float(quality) if quality is not None else float("nan")
+        if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix[:3])) or not q <= self.max_error_mm:
+            return np.full(len(self.measurement_names), np.nan)
+        tip = matrix[:3, 3]
+        tip2 = tip - self.spacing_mm * matrix[:3, self.axis]
+        return np.concatenate([tip, tip2])[self._index] - self.rest
+
+    def _poll(self) -> None:
+        while not self._stop.is_set():
+            try:
+                _, stamps, numbers, tracking, quality = self.device.get_frame()
+                self._accept(stamps[self.tool], numbers[self.tool], tracking[self.tool], quality[self.tool])
+            except BaseException as error:  # a dead device: stop handing out frames (the loop stops)
+                self.error = error
+                with self._ready:
+                    self._ready.notify_all()
+                return
+            self._stop.wait(self.poll_s)
+
+    def _accept(self, stamp: Any, number: Any, matrix: Any, quality: Any) -> None:
+        if self._last_raw is not None and number == self._last_raw:
+            self.repeated_frames += 1
+            return
+        self._last_raw = number
+        measurement = self.measurement_of(matrix, quality)
+        self.dropped_frames += int(not np.all(np.isfinite(measurement)))
+        with self._ready:
+            self._count += 1
+            self._frames.append(
+                TrackerFrame(
+                    time.monotonic(), float(stamp), self._count, measurement, float(quality or np.nan)
+                )
+            )
+            self._ready.notify_all()
+
+    def wait_frames(self, after: int, timeout: float) -> list[TrackerFrame]:
+        deadline = time.monotonic() + timeout
+        with self._ready:
+            while not self._frames or self._frames[-1].frame_number <= after:
+                left = deadline - time.monotonic()
+                if self.error is not None:
+                    raise RuntimeError(f"the NDI tracker failed: {self.error}") from self.error
+                if left <= 0:
+                    return []
+                self._ready.wait(left)
+            return [f for f in self._frames if f.frame_number > after]
