@@ -62,7 +62,7 @@ class SlowController:
         return self.inner.step(*args, **kwargs)
 
 
-def _fit(design: str, seed: int, quiet: bool) -> Path:
+def _fit(design: str, seed: int, quiet: bool, data: str | None) -> Path:
     """Collect the design's data and fit the SSM as ``ssmpc reproduce`` does (MODEL_CONFIGS)."""
     from ssmpc.datasets import read_trajectories
     from ssmpc.models import save_model
@@ -71,10 +71,12 @@ def _fit(design: str, seed: int, quiet: bool) -> Path:
     from ssmpc.testbed.protocols import collect_all
 
     folder = Path(tempfile.mkdtemp(prefix="bench_sil_"))
-    collect_all(design, folder / "data", seed=seed, progress=not quiet)
-    decays, forced = (read_trajectories(folder / f"data/{name}.h5") for name in ("decays", "forced"))
+    source = Path(data) if data else folder / "data"
+    if data is None:
+        collect_all(design, source, seed=seed, progress=not quiet)
+    decays, forced = (read_trajectories(source / f"{name}.h5") for name in ("decays", "forced"))
     model, _ = fit_model("ssm", decays, forced, dict(MODEL_CONFIGS["ssm"]))
-    save_model(model, folder / "ssm.npz")
+    save_model(folder / "ssm.npz", model)
     return folder / "ssm.npz"
 
 
@@ -111,6 +113,7 @@ def _sil_run(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default=None, help="an SSM model file (default: collect and fit now)")
+    parser.add_argument("--data", default=None, help="a collect folder to fit on (default: collect now)")
     parser.add_argument("--design", default="diamond_70A")
     parser.add_argument("--reference", default="circle_4s")
     parser.add_argument("--duration", type=float, default=60.0)
@@ -119,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-tune", action="store_true", help="default settings instead of the tuned ones")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    model_path = Path(args.model) if args.model else _fit(args.design, args.seed, args.json)
+    model_path = Path(args.model) if args.model else _fit(args.design, args.seed, args.json, args.data)
     model = load_model(model_path)
     plant = TestbedPlant(args.design, seed=args.seed)
     reference = load_reference(args.reference, plant.design, seed=args.seed)

@@ -76,6 +76,13 @@ def _characterize(args: argparse.Namespace) -> int:
 def _collect(args: argparse.Namespace) -> int:
     from ssmpc.testbed.protocols import collect_all
 
+    if args.plant or args.config or args.runtime == "wallclock":
+        from ssmpc.cli.rig_commands import run_collect_on_rig
+
+        return run_collect_on_rig(args)  # decays and forced runs through a rig
+    if args.design is None:
+        raise ValueError("`--design` (a design name or file) is required without `--plant`; received none")
+
     result = collect_all(
         args.design,
         args.out,
@@ -115,7 +122,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     characterize.set_defaults(handler=_characterize)
 
     collect = subparsers.add_parser("collect", help="collect decays, forced runs and references of a design")
-    collect.add_argument("--design", required=True, help="built-in design name or path to a design .toml")
+    collect.add_argument("--design", default=None, help="built-in design name or path to a design .toml")
     collect.add_argument("--out", required=True, help="output directory")
     collect.add_argument("--seed", type=int, default=0)
     collect.add_argument("--quick", action="store_true", help="fewer, shorter runs (CI)")
@@ -129,4 +136,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     collect.add_argument("--plots", action="store_true", help="also write PNG plots and a rendered image")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bars (stderr)")
     collect.add_argument("--json", action="store_true", help="print a JSON summary")
+    from ssmpc.cli.rig_commands import add_rig_arguments
+
+    add_rig_arguments(collect, runtime_default=None)
     collect.set_defaults(handler=_collect)

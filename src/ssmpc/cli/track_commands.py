@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ssmpc.cli.common import CommandError, print_json
+from ssmpc.cli.rig_commands import add_rig_arguments, run_track_on_rig
 from ssmpc.closed_loop.loop import track
 from ssmpc.closed_loop.settings import TrackingSettings
 from ssmpc.datasets import IncrementalTrajectoryWriter, write_hdf5
@@ -62,6 +63,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"controller setting, one of {[f for f in TrackingSettings().to_dict()]}",
     )
     parser.add_argument("--out", metavar="LOG", default=None, help="write the step-by-step log (HDF5)")
+    add_rig_arguments(parser, runtime_default=None)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
     parser.set_defaults(handler=run_track)
@@ -89,6 +91,8 @@ def run_track(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).suffix.lower() not in (".h5", ".hdf5"):
         raise CommandError(f"`--out` must be an HDF5 log path ending in .h5 or .hdf5; received {args.out!r}")
     settings = parse_tracking_settings(args.settings)
+    if args.plant or args.config or args.runtime == "wallclock":
+        return run_track_on_rig(args, settings)  # a rig, or the testbed as software in the loop
     model = load_model(args.model)
     plant = TestbedPlant(args.design, seed=args.seed)
     if tuple(plant.measurement_names) != tuple(model.measurement_names_):

@@ -126,6 +126,7 @@ class RigRuntime:
         self._last_valid = -math.inf
         self._slot = 0
         self._overruns_in_row = 0
+        self._due = -math.inf  # host time of the latest frame used (or of the slot it went missing)
         self.counts = {"overruns": 0, "skipped_frames": 0, "missing_frames": 0, "repeated_frames": 0}
         self.frames_used: list[int] = []
 
@@ -157,6 +158,8 @@ class RigRuntime:
         """Start (once) and return the measurement of the next new valid frame."""
         if not self._active:
             self.start()
+        elif self.runtime == "simulated" and hasattr(self.rig, "restart"):
+            self.rig.restart(seed)  # a lock-step simulation starts again from rest (as the plain loop)
         deadline = self.clock() + (self.policy.first_frame_s if self.runtime == "wallclock" else 0.0)
         while True:
             after = self._frame.frame_number if self._frame is not None else 0
@@ -176,6 +179,7 @@ class RigRuntime:
 
     def _use(self, frame: Any) -> None:
         self._frame = frame
+        self._due = frame.host_time
         self.frames_used.append(int(frame.frame_number))
         if frame.valid:
             self._last_valid = frame.host_time
@@ -195,7 +199,9 @@ class RigRuntime:
         self.applied_tensions = np.asarray(applied if feedback is None else feedback, float)
         period = self.sample_period
         wallclock = self.runtime == "wallclock"
-        due = previous.host_time + period if wallclock else sent_at
+        # the next frame is due one period after the last one used (or after the last due time
+        # when frames went missing)
+        due = self._due + period if wallclock else sent_at
         overrun = wallclock and sent_at > due
         timeout = max(0.0, due + self.policy.frame_timeout * period - self.clock()) if wallclock else 0.0
         frames = []
@@ -212,6 +218,7 @@ class RigRuntime:
         self.counts["skipped_frames"] += len(frames[:-1])
         self._slot += 1 + max(0, len(frames) - 1)
         now = self.clock()
+        self._due = frames[-1].host_time if frames else due
         if frames:
             frame = frames[-1]
             self._use(frame)

@@ -154,9 +154,11 @@ class TestbedRig:
 
     # the lifecycle: configure resets the simulation; nothing else to open
     def configure(self, seed: int | None = None) -> None:
-        z = self.plant.reset(seed=seed)
-        self.frame_number = 0
-        self._publish(z)
+        self.restart(seed)
+
+    def restart(self, seed: int | None = None) -> None:
+        """Reset the simulation (a new frame; frame numbers keep counting up)."""
+        self._publish(self.plant.reset(seed=seed))
 
     def activate(self) -> None:
         if self._frame is None:

@@ -82,14 +82,18 @@ class NDIAuroraTracker:
     def activate(self) -> None:
         if self.config.tracker["kind"] != "dummy" and hasattr(self.device, "start_tracking"):
             self.device.start_tracking()
+        rest = self.config.tracker["rest_pose"]
+        if isinstance(rest, list):
+            self.rest = np.tile(np.asarray(rest, float), 2)[self._index]
         self._stop.clear()
         self._thread = threading.Thread(target=self._poll, name="ssmpc-ndi-poll", daemon=True)
         self._thread.start()
-        rest = self.config.tracker["rest_pose"]
         if rest == "first":
-            self.rest = self._rest_from_frames(int(self.config.tracker["rest_frames"]))
-        elif isinstance(rest, list):
-            self.rest = np.tile(np.asarray(rest, float), 2)[self._index]
+            count = int(self.config.tracker["rest_frames"])
+            rest_pose = self._rest_from_frames(count, float(self.config.runtime["first_frame_s"]))
+            with self._ready:  # the frames of the rest pose are not handed out
+                self.rest = rest_pose
+                self._frames.clear()
 
     def _rest_from_frames(self, count: int, timeout: float = 5.0) -> np.ndarray:
         deadline = time.monotonic() + timeout

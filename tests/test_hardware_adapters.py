@@ -1,0 +1,266 @@
+"""Rig configuration, the NDI and CAN adapters without hardware, and the SIL server (issue 15)."""
+
+from __future__ import annotations
+
+import copy
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssmpc.hardware.config import load_hardware_config, parse_hardware_config
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "hardware_rig.toml"
+
+
+@pytest.fixture(scope="module")
+def example() -> dict:
+    return tomllib.loads(EXAMPLE.read_text(encoding="utf-8"))
+
+
+class RealModel:
+    """The channels and inputs of a model fitted on the bundled real data."""
+
+    measurement_names_ = ("tip_x", "tip_y", "tip_z")
+    input_names_ = ("y_motor_cmd", "z_motor_cmd")
+
+
+def test_the_example_configuration_is_valid_and_matches_a_real_data_model(example) -> None:
+    config = load_hardware_config(EXAMPLE)
+    config.check_model(RealModel())
+    assert config.input_names == ("y_motor_cmd", "z_motor_cmd") and config.sample_period == 0.025
+    assert config.motors[0].arbitration_id == 0x141 and config.safety["lower"] == [-3.0, -3.0]
+
+
+@pytest.mark.parametrize(
+    "edit, error, match",
+    [
+        (
+            lambda c: c["tracker"].update(prot="/dev/ttyUSB0"),
+            ValueError,
+            r"unknown key\(s\) \['prot'\] in `\[tracker\]`",
+        ),
+        (lambda c: c.update(extra={}), ValueError, r"unknown table\(s\) \['extra'\]"),
+        (
+            lambda c: c["rig"].update(sample_rate_hz="40"),
+            TypeError,
+            r"`rig.sample_rate_hz` must be int or float; received '40'",
+        ),
+        (lambda c: c["tracker"].pop("port"), ValueError, r"`tracker.port` .* is missing"),
+        (
+            lambda c: c["actuator"]["motors"][1].update(arbitration_id=0x900),
+            ValueError,
+            r"`actuator.motors\[1\].arbitration_id` must be an integer in \[0, 0x7ff\]",
+        ),
+        (
+            lambda c: c["actuator"]["motors"][0].update(format="<q"),
+            ValueError,
+            r"`actuator.motors\[0\].format` must be one of",
+        ),
+        (
+            lambda c: c["actuator"]["motors"][0].update(input="z_motor_cmd"),
+            ValueError,
+            r"`actuator.motors\[\].input` must be unique",
+        ),
+        (
+            lambda c: c["safety"].update(lower=[0.0]),
+            ValueError,
+            r"`safety.lower` must be a number or 2 numbers",
+        ),
+        (lambda c: c["safety"].pop("upper"), ValueError, r"`safety.upper` .* is missing"),
+        (
+            lambda c: c["actuator"]["motors"][0].update(prefix=[300]),
+            ValueError,
+            r"`actuator.motors\[0\].prefix` must be up to 8 bytes",
+        ),
+        (lambda c: c["tracker"].update(rest_pose="last"), ValueError, r"`tracker.rest_pose` must be 'first'"),
+    ],
+)
+def test_bad_configurations_name_the_field(example, edit, error, match) -> None:
+    values = copy.deepcopy(example)
+    edit(values)
+    with pytest.raises(error, match=match):
+        parse_hardware_config(values, "hw.toml")
+
+
+def test_a_mapping_that_does_not_match_the_model_is_refused(example) -> None:
+    values = copy.deepcopy(example)
+    values["actuator"]["motors"] = values["actuator"]["motors"][::-1]
+    config = parse_hardware_config(values, "hw.toml")
+    with pytest.raises(ValueError, match=r"`actuator.motors\[\].input` must list the model's inputs"):
+        config.check_model(RealModel())
+    values = copy.deepcopy(example)
+    values["tracker"]["channels"] = ["tip_x", "tip_y"]
+    with pytest.raises(ValueError, match=r"`tracker.channels` must be the model's channels"):
+        parse_hardware_config(values, "hw.toml").check_model(RealModel())
+
+
+def test_the_track_command_refuses_a_bad_config_before_anything_moves(
+    tmp_path: Path, example, capsys
+) -> None:
+    from ssmpc.cli.main import main
+
+    text = EXAMPLE.read_text(encoding="utf-8").replace('port = "/dev/ttyUSB0"', "")
+    (tmp_path / "hw.toml").write_text(text, encoding="utf-8")
+    code = main(
+        [
+            "track",
+            "--model",
+            str(tmp_path / "missing.npz"),
+            "--reference",
+            "circle_2s",
+            "--plant",
+            "ssmpc.hardware.rigs:HardwareRig",
+            "--config",
+            str(tmp_path / "hw.toml"),
+        ]
+    )
+    assert code != 0
+    code = main(
+        [
+            "collect",
+            "--out",
+            str(tmp_path / "out"),
+            "--plant",
+            "ssmpc.hardware.rigs:HardwareRig",
+            "--config",
+            str(tmp_path / "hw.toml"),
+        ]
+    )
+    assert code != 0 and "`tracker.port`" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+    code = main(["collect", "--out", str(tmp_path / "out"), "--plant", "ssmpc.hardware.nowhere:Rig"])
+    assert code != 0 and "cannot import module" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------- CAN
+def test_can_actuator_sends_the_mapped_ids_and_payloads_on_a_virtual_bus(example) -> None:
+    can = pytest.importorskip("can", reason="python-can is in the [hardware] extra")
+    from ssmpc.hardware.can_bus import CANActuator
+
+    values = copy.deepcopy(example)
+    values["actuator"] |= {"interface": "virtual", "channel": "ssmpc-test"}
+    config = parse_hardware_config(values, "hw.toml")
+    listener = can.Bus(interface="virtual", channel="ssmpc-test")
+    actuator = CANActuator(config)
+    try:
+        actuator.configure()
+        actuator.activate()
+        applied = actuator.send(np.array([1.234, -2.0]))
+        actuator.safe_stop(np.array([0.0, 0.0]))
+        received = [listener.recv(1.0) for _ in range(6)]
+    finally:
+        actuator.deactivate()
+        listener.shutdown()
+    ids = [m.arbitration_id for m in received]
+    payloads = [bytes(m.data) for m in received]
+    assert ids == [0x100, 0x141, 0x142, 0x141, 0x142, 0x100]
+    assert payloads[0] == b"\x01" and payloads[-1] == b"\x00"  # enable, then disable after the safe command
+    assert payloads[1] == bytes([0xA1, 0x00]) + (123).to_bytes(2, "little", signed=True)  # 1.234 * 100 -> 123
+    assert payloads[2] == bytes([0xA1, 0x00]) + (-200).to_bytes(2, "little", signed=True)
+    assert payloads[3] == payloads[4] == bytes([0xA1, 0x00, 0x00, 0x00])
+    assert np.allclose(applied, [1.23, -2.0])  # the command the drives receive, after rounding
+    assert not any(m.is_extended_id for m in received)
+
+
+# ---------------------------------------------------------------------------------------------- NDI
+class ReplayDevice:
+    """get_frame() like scikit-surgerynditracker's, replaying real poses (one tool)."""
+
+    def __init__(self, positions: np.ndarray, repeat_every: int = 3, poor: tuple[int, ...] = (5,)) -> None:
+        self.positions, self.repeat_every, self.poor = positions, repeat_every, poor
+        self.calls, self.index = 0, 0
+
+    def get_frame(self):
+        self.calls += 1
+        if self.calls % self.repeat_every == 0 or self.index >= len(self.positions):
+            number = self.index  # the same frame again: the tracker has no new one yet
+        else:
+            self.index += 1
+            number = self.index
+        matrix = np.eye(4)
+        matrix[:3, 3] = self.positions[max(number - 1, 0)]
+        quality = 5.0 if number in self.poor else 0.2
+        return [1], [time.time()], [number], [matrix], [quality]
+
+
+def test_ndi_adapter_replays_real_poses_drops_poor_frames_and_skips_repeats(example, real_data) -> None:
+    from ssmpc.hardware.ndi import NDIAuroraTracker
+
+    decays, _ = real_data
+    positions = decays[0].channels(["tip_x", "tip_y", "tip_z"])[:40] + np.array([10.0, 20.0, -30.0])
+    values = copy.deepcopy(example)
+    values["tracker"] |= {"rest_pose": [10.0, 20.0, -30.0], "poll_hz": 1000.0}
+    tracker = NDIAuroraTracker(parse_hardware_config(values, "hw.toml"), device=ReplayDevice(positions))
+    tracker.configure()
+    tracker.activate()
+    try:
+        frames, after = [], 0
+        while len(frames) < 30:
+            new = tracker.wait_frames(after, 1.0)
+            assert new, "the replay stopped delivering frames"
+            frames += new
+            after = new[-1].frame_number
+    finally:
+        tracker.deactivate()
+    numbers = [f.frame_number for f in frames]
+    assert numbers == list(range(1, len(frames) + 1))  # each tracker frame once, repeats never handed out
+    assert tracker.repeated_frames >= 10
+    assert not frames[4].valid and tracker.dropped_frames == 1  # quality 5 mm > max_error_mm
+    got = np.array([f.measurement for f in frames if f.valid])
+    expected = np.delete(positions[: len(frames)], 4, axis=0) - np.array([10.0, 20.0, -30.0])
+    assert np.allclose(got, expected)  # the real poses back, rest pose subtracted
+
+
+def test_ndi_adapter_plumbing_on_the_dummy_tracker(example) -> None:
+    pytest.importorskip("sksurgerynditracker", reason="scikit-surgerynditracker is in the [hardware] extra")
+    from ssmpc.hardware.ndi import NDIAuroraTracker
+
+    values = copy.deepcopy(example)
+    values["tracker"] = {"kind": "dummy", "channels": ["tip_x", "tip_y", "tip_z"], "rest_pose": "none"}
+    tracker = NDIAuroraTracker(parse_hardware_config(values, "hw.toml"))
+    tracker.configure()
+    tracker.activate()
+    try:
+        frames = tracker.wait_frames(0, 1.0)
+        time.sleep(0.05)
+        assert tracker.wait_frames(frames[-1].frame_number, 0.05) == []  # the dummy repeats frame 0
+    finally:
+        tracker.deactivate()
+    assert len(frames) == 1 and not frames[0].valid  # the dummy's NaN pose is a dropped frame
+    assert tracker.repeated_frames >= 3
+    values["tracker"]["rest_pose"] = "first"
+    values["runtime"] = {"first_frame_s": 0.2}
+    tracker = NDIAuroraTracker(parse_hardware_config(values, "hw.toml"))
+    tracker.configure()
+    try:
+        with pytest.raises(RuntimeError, match="only 0 valid frames of 20 within 0.2 s"):
+            tracker.activate()  # no rest pose from a tracker that sees no tool
+    finally:
+        tracker.deactivate()
+
+
+# ---------------------------------------------------------------------------------------------- SIL
+def test_sil_server_streams_frames_at_the_tracker_rate_and_applies_the_safe_command() -> None:
+    from ssmpc.hardware.sil import SILRig
+
+    rig = SILRig(design="diamond_70A", seed=0)
+    rig.tracker.configure()
+    try:
+        first = rig.tracker.wait_frames(0, 5.0)[-1]
+        rig.actuator.send(np.full(4, 1.0))
+        time.sleep(0.5)
+        frames = rig.tracker.wait_frames(first.frame_number, 1.0)
+        rig.actuator.safe_stop(rig.input_lower)
+        sent = time.monotonic()
+        time.sleep(0.1)
+    finally:
+        rig.tracker.deactivate()
+    assert 16 <= len(frames) <= 24  # 0.5 s at 40 Hz
+    assert np.all(np.diff([f.frame_number for f in frames]) == 1)
+    assert frames[-1].true_measurement is not None and np.all(np.isfinite(frames[-1].true_measurement))
+    assert rig.server_events and rig.server_events[0][0] == "safe"
+    assert rig.server_events[0][1] - sent < rig.sample_period  # latched within one period
+    assert not rig.running
