@@ -22,10 +22,15 @@ from pathlib import Path
 from typing import Any
 from unittest import mock
 
+from ssmpc.cli.track_commands import parse_tracking_settings
 from ssmpc.closed_loop import DEFAULT_GRID, TrackingSettings, track, tune_controller, tuning_reference
 from ssmpc.closed_loop import loop as loop_module
-from ssmpc.closed_loop.runtime import run_on_rig
+from ssmpc.closed_loop.loop import tracking_metrics
+from ssmpc.closed_loop.runtime import RuntimePolicy, run_on_rig
 from ssmpc.closed_loop.tuning import TUNING_BASE
+from ssmpc.datasets import IncrementalTrajectoryWriter, read_hdf5
+from ssmpc.datasets.trajectory import TIP_CHANNELS
+from ssmpc.hardware.safety import EmergencyStop
 from ssmpc.hardware.sil import SILRig
 from ssmpc.models import load_model
 from ssmpc.testbed import TestbedPlant, load_reference
@@ -49,16 +54,18 @@ RUNTIME_KEYS = (
 
 
 class SlowController:
-    """A controller whose ``step`` sleeps ``delay_s`` first (a solver slowed on purpose)."""
+    """A controller whose ``step`` sleeps ``delay_s`` first, every ``every`` steps (slowed on purpose)."""
 
-    def __init__(self, inner: Any, delay_s: float) -> None:
-        self.inner, self.delay_s = inner, delay_s
+    def __init__(self, inner: Any, delay_s: float, every: int = 1) -> None:
+        self.inner, self.delay_s, self.every, self.calls = inner, delay_s, every, 0
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
 
     def step(self, *args: Any, **kwargs: Any) -> Any:
-        time.sleep(self.delay_s)
+        self.calls += 1
+        if self.calls % self.every == 0:
+            time.sleep(self.delay_s)
         return self.inner.step(*args, **kwargs)
 
 
@@ -81,32 +88,66 @@ def _fit(design: str, seed: int, quiet: bool, data: str | None) -> Path:
 
 
 def _sil_run(
-    args: argparse.Namespace, model: Any, reference: Any, settings: TrackingSettings, slow_ms: float
+    args: argparse.Namespace,
+    model: Any,
+    reference: Any,
+    settings: TrackingSettings,
+    slow_ms: float,
+    every: int,
 ) -> dict[str, Any]:
-    rig = SILRig(design=args.design, seed=args.seed)
+    """One SIL run; a run the policy stops is reported up to its stop (from its streamed log)."""
+    rig = SILRig(design=args.design, seed=args.seed, realtime_priority=args.realtime)
     build = loop_module.build_controller
 
     def slowed(*a: Any, **k: Any) -> Any:
-        return SlowController(build(*a, **k), slow_ms / 1e3)
+        return SlowController(build(*a, **k), slow_ms / 1e3, every)
+
+    log_path = Path(tempfile.mkdtemp(prefix="bench_sil_log_")) / "loop.h5"
+    writers: list[IncrementalTrajectoryWriter] = []
+
+    def log_to(names: tuple[str, ...], inputs: tuple[str, ...]) -> IncrementalTrajectoryWriter:
+        writers.append(IncrementalTrajectoryWriter(log_path, names, inputs))
+        return writers[-1]
 
     started = time.perf_counter()
+    stop = "end of run"
     with mock.patch.object(loop_module, "build_controller", slowed if slow_ms > 0 else build):
-        result, _ = run_on_rig(
-            rig,
-            model,
-            reference,
-            TrackingSettings(),
-            runtime="wallclock",
-            duration=args.duration,
-            seed=args.seed,
-        )
-    m = result.metrics
-    out = {"mean_error_mm": m["mean_error_mm"], "p95_error_mm": m["p95_error_mm"]}
-    out |= {k: m[k] for k in RUNTIME_KEYS} | {
-        "slow_solver_ms": slow_ms,
+        try:
+            result, runtime = run_on_rig(
+                rig,
+                model,
+                reference,
+                settings,
+                runtime="wallclock",
+                duration=args.duration,
+                seed=args.seed,
+                log_to=log_to,
+                policy=RuntimePolicy(realtime_priority=args.realtime),
+            )
+            m = result.metrics
+        except EmergencyStop as error:  # a policy stop: the figures up to it
+            stop, runtime = str(error), error.runtime  # type: ignore[attr-defined]
+            for writer in writers:
+                writer.close()
+            log = read_hdf5(log_path)[0]
+            names = list(model.measurement_names_)
+            tip = [names.index(c) for c in TIP_CHANNELS]
+            true = log.channels([f"true:{c}" for c in names])[:, tip]
+            ref = log.channels([f"ref:{c}" for c in names])[:, tip]
+            skip = min(len(true) // 2, int(round(float(reference.metadata["period_s"]) * 40)))
+            m = tracking_metrics(true, ref, skip) | runtime.metrics()
+            m |= {
+                k: float("nan")
+                for k in ("predicted_frames", "fallbacks", "deadline_misses", "solve_ms_median")
+            }
+            m["steps"] = len(true)
+    out = {"mean_error_mm": m["mean_error_mm"], "p95_error_mm": m["p95_error_mm"], "stop": stop}
+    out |= {k: m[k] for k in RUNTIME_KEYS} | {"slow_solver_ms": slow_ms, "slow_every": every}
+    out |= {
         "wall_s": time.perf_counter() - started,
+        "solve_ms_median": m["solve_ms_median"],
+        "steps": m["steps"],
     }
-    out["solve_ms_median"] = m["solve_ms_median"]
     return out
 
 
@@ -119,15 +160,37 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--slow-solver-ms", type=float, default=0.0, help="also run with a solver this slow")
+    parser.add_argument(
+        "--slow-every",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="slow every N-th step (one run per N; default 1)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="controller settings instead of tuning (e.g. the tuned ones of a previous run)",
+    )
     parser.add_argument("--no-tune", action="store_true", help="default settings instead of the tuned ones")
+    parser.add_argument(
+        "--realtime",
+        type=int,
+        default=0,
+        metavar="PRIORITY",
+        help="run the loop and the SIL server under SCHED_FIFO at this priority (1..99; 0: off)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     model_path = Path(args.model) if args.model else _fit(args.design, args.seed, args.json, args.data)
     model = load_model(model_path)
     plant = TestbedPlant(args.design, seed=args.seed)
     reference = load_reference(args.reference, plant.design, seed=args.seed)
-    if args.no_tune:
-        settings = TrackingSettings()
+    if args.no_tune or args.settings:
+        settings = parse_tracking_settings(args.settings)
     else:  # the shared tuning procedure, in simulated time; the same settings serve every run
         tuned = tune_controller(
             TestbedPlant(args.design, seed=args.seed + 1),
@@ -157,26 +220,29 @@ def main(argv: list[str] | None = None) -> int:
         "model": str(model_path),
         "simulated": {k: simulated[k] for k in ("mean_error_mm", "p95_error_mm", "solve_ms_median")},
         "settings": settings.to_dict(),
-        "sil": _sil_run(args, model, reference, settings, 0.0),
+        "realtime_priority": args.realtime,
+        "sil": _sil_run(args, model, reference, settings, 0.0, 1),
     }
     result["error_ratio_sil_over_simulated"] = result["sil"]["mean_error_mm"] / simulated["mean_error_mm"]
     if args.slow_solver_ms > 0:
-        result["sil_slow_solver"] = _sil_run(args, model, reference, settings, args.slow_solver_ms)
+        for every in args.slow_every:
+            key = "sil_slow_solver" if every == 1 else f"sil_slow_solver_every_{every}"
+            result[key] = _sil_run(args, model, reference, settings, args.slow_solver_ms, every)
     if args.json:
         json.dump(result, sys.stdout, indent=2, default=float)
         print()
         return 0
     print(f"{args.design}, {args.reference}, {args.duration:g} s at {result['rate_hz']:g} Hz")
     print(f"simulated time: mean error {simulated['mean_error_mm']:.3f} mm")
-    for key in ("sil", "sil_slow_solver"):
-        if key in result:
+    for key in [k for k in result if k.startswith("sil")]:
+        if isinstance(result[key], dict):
             r = result[key]
             print(
                 f"{key} (solver +{r['slow_solver_ms']:g} ms): mean error {r['mean_error_mm']:.3f} mm, "
                 "jitter p50 "
                 f"{r['jitter_ms_p50']:.3f} / p99 {r['jitter_ms_p99']:.3f} ms, frames used twice "
                 f"{r['frames_used_twice']}, overruns {r['overruns']}, skipped {r['skipped_frames']}, missing "
-                f"{r['missing_frames']}, predicted {r['predicted_frames']}, stop: {r['safety_stop_reason']}"
+                f"{r['missing_frames']}, predicted {r['predicted_frames']}, stop: {r['stop']}"
             )
     print(f"SIL / simulated error: {result['error_ratio_sil_over_simulated']:.3f}")
     return 0

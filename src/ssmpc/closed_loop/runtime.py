@@ -41,6 +41,7 @@ import numpy as np
 from ssmpc.closed_loop.loop import ClosedLoopResult, track
 from ssmpc.closed_loop.settings import TrackingSettings
 from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.hardware.realtime import check_priority, realtime_priority
 from ssmpc.hardware.safety import EmergencyStop, SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
 
 __all__ = ["RuntimePolicy", "RigRuntime", "run_on_rig", "RUNTIME_LOG_NAMES", "RUNTIMES"]
@@ -66,15 +67,19 @@ class RuntimePolicy:
 
     ``frame_timeout`` (fraction of a period) past a frame's due time it counts as missing;
     ``max_gap_s`` without a valid frame -> safe stop; ``first_frame_s``: how long to wait for
-    the first valid frame at the start; ``max_overruns``: overruns in a row before a safe stop.
+    the first valid frame at the start; ``max_overruns``: overruns in a row before a safe stop;
+    ``realtime_priority`` (1..99, 0 = off): run the loop under SCHED_FIFO
+    (:mod:`ssmpc.hardware.realtime`).
     """
 
     frame_timeout: float = 0.5
     max_gap_s: float = 1.0
     first_frame_s: float = 5.0
     max_overruns: int = 8
+    realtime_priority: int = 0
 
     def __post_init__(self) -> None:
+        check_priority(self.realtime_priority)
         if (
             isinstance(self.max_overruns, bool)
             or not isinstance(self.max_overruns, int)
@@ -324,7 +329,7 @@ def run_on_rig(
             tuple(float(v) for v in actuator.input_upper),
             lower,
             watchdog_s=4 * rig.sample_period,
-            send_timeout_s=0.5 * rig.sample_period,
+            send_timeout_s=0.8 * rig.sample_period,
         )
     safety = SafetyLayer(
         actuator,
@@ -338,6 +343,7 @@ def run_on_rig(
     try:
         with ExitStack() as stack:
             stack.enter_context(stop_on_signals(safety))
+            stack.enter_context(realtime_priority(plant.policy.realtime_priority))  # before any thread starts
             plant.start()
             if runtime == "wallclock":
                 stack.enter_context(Watchdog(safety))

@@ -70,12 +70,14 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
         "first_frame_s": ((int, float), 5.0),
         "max_predict_s": ((int, float), 0.5),
         "max_overruns": (int, 8),
+        "realtime_priority": (int, 0),
     },
     "sil": {
         "design": (str, "diamond_70A"),
         "seed": (int, 0),
         "sensor_noise_mm": ((int, float), None),
         "command_phase": ((int, float), 0.5),
+        "realtime_priority": (int, 0),
     },
 }
 _MOTOR: dict[str, tuple[type | tuple[type, ...], Any]] = {
@@ -249,7 +251,7 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
         if safety[key] is not None and not safety[key] > 0:
             raise ValueError(f"{source}: `safety.{key}` must be positive; received {safety[key]!r}")
     for key, value in tables["runtime"].items():
-        if not (value > 0 or (key == "max_overruns" and value == 0)):
+        if not (value > 0 or (key in ("max_overruns", "realtime_priority") and value == 0)):
             raise ValueError(f"{source}: `runtime.{key}` must be positive; received {value!r}")
     phase = tables["sil"]["command_phase"]
     if not 0 < phase < 1:

@@ -49,7 +49,7 @@ def load_rig_class(spec: str) -> Any:
 
 def safety_limits(config: HardwareConfig, actuator: Any, sample_period: float) -> SafetyLimits:
     """The ``[safety]`` table on the actuator's inputs (defaults: its bounds, the lower one as the
-    safe command, watchdog 4 periods, a send may take half a period)."""
+    safe command, watchdog 4 periods, a send may take 0.8 of a period)."""
     table = config.safety
     n = len(actuator.input_names)
     lower = table["lower"] or [float(v) for v in actuator.input_lower]
@@ -67,7 +67,7 @@ def safety_limits(config: HardwareConfig, actuator: Any, sample_period: float) -
         max_rate_n_s=float(table["max_rate_n_s"]),
         spike_n=float(table["spike_n"]),
         watchdog_s=float(table["watchdog_s"] or 4 * sample_period),
-        send_timeout_s=float(table["send_timeout_s"] or 0.5 * sample_period),
+        send_timeout_s=float(table["send_timeout_s"] or 0.8 * sample_period),
     )
 
 
@@ -77,7 +77,11 @@ def runtime_policy(config: HardwareConfig) -> Any:
 
     table = config.runtime
     policy = RuntimePolicy(
-        table["frame_timeout"], table["max_gap_s"], table["first_frame_s"], table["max_overruns"]
+        table["frame_timeout"],
+        table["max_gap_s"],
+        table["first_frame_s"],
+        table["max_overruns"],
+        table["realtime_priority"],
     )
     if table["max_predict_s"] >= policy.max_gap_s or not math.isfinite(table["max_predict_s"]):
         raise ValueError(

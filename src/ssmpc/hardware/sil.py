@@ -35,9 +35,27 @@ def _sleep_until(deadline: float) -> None:
         time.sleep(left - 0.002 if left > 0.003 else 0)
 
 
-def _serve(design: Any, seed: int, noise: float | None, phase: float, frames: Any, commands: Any) -> None:
+def _serve(
+    design: Any, seed: int, noise: float | None, phase: float, priority: int, frames: Any, commands: Any
+) -> None:
     from ssmpc.hardware.interface import TestbedRig
+    from ssmpc.hardware.realtime import realtime_priority
     from ssmpc.testbed import TestbedPlant
+
+    with realtime_priority(priority):
+        _serve_loop(TestbedRig, TestbedPlant, design, seed, noise, phase, frames, commands)
+
+
+def _serve_loop(
+    TestbedRig: Any,
+    TestbedPlant: Any,
+    design: Any,
+    seed: int,
+    noise: float | None,
+    phase: float,
+    frames: Any,
+    commands: Any,
+) -> None:
 
     rig = TestbedRig(TestbedPlant(design, seed=seed, sensor_noise_mm=noise))
     rig.configure(seed)
@@ -152,7 +170,8 @@ class SILRig:
     """The testbed served from another process at wall-clock rate (see the module notes).
 
     ``SILRig(config)`` takes a :class:`~ssmpc.hardware.config.HardwareConfig` (its ``[sil]``
-    table: ``design``, ``seed``, ``sensor_noise_mm``, ``command_phase``) or keywords.
+    table: ``design``, ``seed``, ``sensor_noise_mm``, ``command_phase``, ``realtime_priority``: the
+    server under SCHED_FIFO, see :mod:`ssmpc.hardware.realtime`) or keywords.
     """
 
     def __init__(
@@ -162,8 +181,14 @@ class SILRig:
         seed: int = 0,
         sensor_noise_mm: float | None = None,
         command_phase: float = 0.5,
+        realtime_priority: int = 0,
     ) -> None:
+        from ssmpc.hardware.realtime import check_priority
+
         sil = dict(getattr(config, "sil", None) or {})
+        self.realtime_priority = check_priority(
+            sil.get("realtime_priority", realtime_priority), "sil.realtime_priority"
+        )
         self.design = sil.get("design", design)
         self.seed = int(sil.get("seed", seed))
         self.sensor_noise_mm = sil.get("sensor_noise_mm", sensor_noise_mm)
@@ -196,7 +221,15 @@ class SILRig:
         self._frames_in = frames_in
         self._process = context.Process(
             target=_serve,
-            args=(self.design, self.seed, self.sensor_noise_mm, self.command_phase, frames_out, commands_in),
+            args=(
+                self.design,
+                self.seed,
+                self.sensor_noise_mm,
+                self.command_phase,
+                self.realtime_priority,
+                frames_out,
+                commands_in,
+            ),
             daemon=True,
             name="ssmpc-sil",
         )
