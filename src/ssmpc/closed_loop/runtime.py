@@ -283,13 +283,16 @@ class RigRuntime:
         )
 
     def metrics(self) -> dict[str, Any]:
-        """Step jitter (ms), frames used twice, overruns, skipped / missing / repeated frames."""
+        """Step jitter (ms: |period - dt| between undisturbed steps), frames used twice, overruns,
+        skipped / missing / repeated frames, the safety layer's counts."""
         rows = np.array(self._rows).reshape(-1, len(RUNTIME_LOG_NAMES))
         used = np.array(self.frames_used)
         out: dict[str, Any] = {"runtime": self.runtime, **self.counts}
         out["frames_used_twice"] = int(used.size - np.unique(used).size)
         host = rows[:, 0]
-        clean = (rows[1:, 5] == 0) & (rows[1:, 6] == 0) & (rows[1:, 7] == 0) & (rows[:-1, 7] == 0)
+        # steps undisturbed by an overrun, a skip or a missing frame (those are counted apart)
+        flagged = np.any(rows[:, 5:8] != 0, axis=1)
+        clean = ~flagged[1:] & ~flagged[:-1]
         periods = np.diff(host)[clean] if len(rows) > 1 else np.zeros(0)
         jitter = np.abs(periods - self.sample_period) * 1e3
         out["jitter_ms_p50"] = float(np.percentile(jitter, 50)) if jitter.size else float("nan")

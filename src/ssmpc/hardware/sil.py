@@ -27,12 +27,12 @@ __all__ = ["SILRig", "SILTracker", "SILActuator"]
 
 
 def _sleep_until(deadline: float) -> None:
-    """Sleep to 2 ms before ``deadline``, then spin (sleep granularity under load is ~1 ms)."""
+    """Sleep to 1 ms before ``deadline``, then spin (a sleep can wake up late by about that much)."""
     while True:
         left = deadline - time.monotonic()
         if left <= 0:
             return
-        time.sleep(left - 0.002 if left > 0.003 else 0)
+        time.sleep(left - 0.001 if left > 0.0015 else 0)
 
 
 def _serve(
