@@ -264,3 +264,14 @@ def test_sil_server_streams_frames_at_the_tracker_rate_and_applies_the_safe_comm
     assert rig.server_events and rig.server_events[0][0] == "safe"
     assert rig.server_events[0][1] - sent < rig.sample_period  # latched within one period
     assert not rig.running
+
+
+def test_the_readme_rig_configuration_is_valid() -> None:
+    import re
+
+    readme = (EXAMPLE.parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("## On your own manipulator", 1)[1].split("\n## ", 1)[0]
+    (block,) = re.findall(r"```toml\n(.*?)```", section, flags=re.S)
+    config = parse_hardware_config(tomllib.loads(block), "README.md")
+    config.check_model(RealModel())
+    assert config.runtime["max_overruns"] == 8

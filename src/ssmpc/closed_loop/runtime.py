@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Callable
 from contextlib import ExitStack
 from typing import Any, Literal
@@ -342,7 +343,7 @@ def run_on_rig(
         laser=getattr(rig, "laser", None),
     )
     plant = RigRuntime(rig, safety, runtime, policy, log_to=runtime_log_to)
-    reason = "end of run"
+    reason, failed = "end of run", False
     try:
         with ExitStack() as stack:
             stack.enter_context(stop_on_signals(safety))
@@ -362,11 +363,19 @@ def run_on_rig(
                 log_to=log_to,
             )
     except BaseException as error:
-        reason = f"{type(error).__name__}: {error}"
+        reason, failed = f"{type(error).__name__}: {error}", True
         error.runtime = plant  # type: ignore[attr-defined]  # its figures and log survive the stop
         raise
     finally:
-        plant.stop(reason)
+        try:
+            plant.stop(reason)
+        except Exception as stop_error:
+            if not failed:
+                raise
+            # do not hide the error that stopped the run; say loudly that the safe stop failed too
+            warnings.warn(
+                f"the safe stop after {reason} failed: {stop_error!r}", RuntimeWarning, stacklevel=2
+            )
     metrics = result.metrics | plant.metrics()
     log = dataclasses.replace(result.log, metadata=result.log.metadata | {"runtime": plant.metrics()})
     return ClosedLoopResult(log=log, metrics=metrics), plant

@@ -113,6 +113,8 @@ class CANActuator:
         return None
 
     def safe_stop(self, command: np.ndarray) -> None:
+        if self.bus is None:
+            return  # never opened: nothing was sent, nothing moves
         # never blocked by a send that hangs: take the lock if it comes quickly, else go ahead
         locked = self._lock.acquire(timeout=self.send_timeout_s)
         try:
