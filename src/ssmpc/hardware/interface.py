@@ -91,7 +91,11 @@ class Actuator(Protocol):
 
 
 class SimulatedPlant(Protocol):
-    """What only a simulated plant has: the noise-free tip now (for the true tracking error)."""
+    """What only a simulated plant has: the noise-free tip now (for the true tracking error).
+
+    The testbed's (``TestbedRig.simulated``, a :class:`~ssmpc.testbed.TestbedPlant`) also has the
+    tissue (``tissue_home_mm``, the MuJoCo ``model``/``data`` the laser and the Stewart platform use).
+    """
 
     def true_measurement(self) -> np.ndarray: ...
 
@@ -197,3 +201,8 @@ class TestbedRig:
 
     def true_measurement(self) -> np.ndarray:
         return np.asarray(self.plant.true_measurement(), float)
+
+    @property
+    def simulated(self) -> Any:
+        """The simulation itself (the :class:`SimulatedPlant` side: true tip, tissue, MuJoCo data)."""
+        return self.plant
