@@ -43,6 +43,7 @@ RUNTIME_KEYS = (
     "skipped_frames",
     "missing_frames",
     "repeated_frames",
+    "late_frames",
     "predicted_frames",
     "fallbacks",
     "deadline_misses",

@@ -133,6 +133,18 @@ def test_the_track_command_refuses_a_bad_config_before_anything_moves(
     assert not (tmp_path / "out").exists()
     code = main(["collect", "--out", str(tmp_path / "out"), "--plant", "ssmpc.hardware.nowhere:Rig"])
     assert code != 0 and "cannot import module" in capsys.readouterr().err
+    code = main(
+        [
+            "collect",
+            "--out",
+            str(tmp_path / "out"),
+            "--plant",
+            "ssmpc.hardware.sil:SILRig",
+            "--runtime",
+            "simulated",
+        ]
+    )
+    assert code != 0 and "wall-clock time only" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------------------------- CAN
@@ -275,3 +287,28 @@ def test_the_readme_rig_configuration_is_valid() -> None:
     config = parse_hardware_config(tomllib.loads(block), "README.md")
     config.check_model(RealModel())
     assert config.runtime["max_overruns"] == 8
+
+
+@pytest.mark.slow
+def test_sil_tracking_matches_simulated_time(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """SSM-MPC on diamond_70A through the SIL path: within 10 % of the same run in simulated time."""
+    from ssmpc.closed_loop import TrackingSettings, track
+    from ssmpc.closed_loop.runtime import run_on_rig
+    from ssmpc.datasets import read_trajectories
+    from ssmpc.hardware.sil import SILRig
+    from ssmpc.models.delay import fit_model
+    from ssmpc.testbed import TestbedPlant, load_reference
+    from ssmpc.testbed.protocols import collect_all
+
+    folder = tmp_path_factory.mktemp("sil")
+    collect_all("diamond_70A", folder, seed=0, quick=True, progress=False)
+    decays, forced = (read_trajectories(folder / f"{name}.h5") for name in ("decays", "forced"))
+    model, _ = fit_model("ssm", decays, forced, {"reference_encoder": "embedding"}, input_delay=1)
+    plant = TestbedPlant("diamond_70A", seed=0)
+    reference = load_reference("circle_4s", plant.design, seed=0)
+    settings = TrackingSettings(r_weight=0.3, cost="tip")
+    simulated = track(plant, model, reference, settings, duration=12.0, latency_s=plant.latency_s).metrics
+    result, _ = run_on_rig(SILRig(design="diamond_70A", seed=0), model, reference, settings, duration=12.0)
+    m = result.metrics
+    assert m["frames_used_twice"] == 0 and m["safety_stop_reason"] == "end of run"
+    assert abs(m["mean_error_mm"] / simulated["mean_error_mm"] - 1) < 0.10, (m["mean_error_mm"], simulated)

@@ -137,6 +137,7 @@ def test_wallclock_runtime_tracks_in_step_with_the_clock(model, reference) -> No
     assert 2.9 < time.monotonic() - started < 6.0
     m = result.metrics
     assert m["frames_used_twice"] == 0 and m["repeated_frames"] == 0
+    assert m["late_frames"] <= m["steps"] // 10  # a loaded machine may deliver a few late
     assert m["mean_error_mm"] < 1.5 * plain["mean_error_mm"] + 0.01, (m["mean_error_mm"], plain)
     assert len(rig.safe_stops) == 1 and m["safety_stop_reason"] == "end of run"
     log = runtime.log()

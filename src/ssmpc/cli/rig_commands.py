@@ -68,6 +68,11 @@ def build_rig(args: argparse.Namespace, model: Any | None = None) -> tuple[Any, 
         rig = rig_class(config)
     except (ValueError, TypeError, FileNotFoundError, ImportError) as error:
         raise CommandError(str(error)) from error
+    if getattr(rig, "wallclock_only", False) and args.runtime == "simulated":
+        raise CommandError(
+            f"`--runtime` simulated: {type(rig).__name__} runs in wall-clock time only; "
+            "use --runtime wallclock (or the testbed without --plant for simulated time)"
+        )
     if model is not None:
         tracker, actuator = rig.tracker, rig.actuator
         if tuple(tracker.measurement_names) != tuple(model.measurement_names_):

@@ -16,6 +16,8 @@ frame on the monotonic clock and the policy (:class:`RuntimePolicy`) handles wha
 * **missing frame** (none within ``frame_timeout`` of its due time) or a dropped one (NaN):
   the loop predicts the state with the model (``max_predict_s``), then holds; after ``max_gap_s``
   without a valid frame the run stops in the safe state (:class:`~ssmpc.hardware.safety.EmergencyStop`);
+* **late frame** (received more than ``LATE_FRAME`` = 0.2 period after it was due): used, counted
+  (``late_frames``);
 * **repeated frame** (a number not above the last one): ignored and counted (``repeated_frames``);
 * **a loop that cannot keep up**: more than ``max_overruns`` overruns in a row -> safe stop.
 
@@ -48,6 +50,9 @@ from ssmpc.hardware.safety import EmergencyStop, SafetyLayer, SafetyLimits, Watc
 __all__ = ["RuntimePolicy", "RigRuntime", "run_on_rig", "RUNTIME_LOG_NAMES", "RUNTIMES"]
 
 RUNTIMES = ("simulated", "wallclock")
+
+#: A frame received this many periods after its due time is counted as late (``late_frames``).
+LATE_FRAME = 0.2
 
 #: The channels of the runtime log (its inputs are the commands sent to the actuators).
 RUNTIME_LOG_NAMES = (
@@ -133,7 +138,13 @@ class RigRuntime:
         self._slot = 0
         self._overruns_in_row = 0
         self._due = -math.inf  # host time of the latest frame used (or of the slot it went missing)
-        self.counts = {"overruns": 0, "skipped_frames": 0, "missing_frames": 0, "repeated_frames": 0}
+        self.counts = {
+            "overruns": 0,
+            "skipped_frames": 0,
+            "missing_frames": 0,
+            "repeated_frames": 0,
+            "late_frames": 0,
+        }
         self.frames_used: list[int] = []
 
     # ------------------------------------------------------------------ lifecycle
@@ -224,6 +235,8 @@ class RigRuntime:
         self.counts["skipped_frames"] += len(frames[:-1])
         self._slot += 1 + max(0, len(frames) - 1)
         now = self.clock()
+        if wallclock and frames and frames[0].host_time - due > LATE_FRAME * period:
+            self.counts["late_frames"] += 1  # arrived late (but before it counted as missing)
         self._due = frames[-1].host_time if frames else due
         if frames:
             frame = frames[-1]

@@ -169,6 +169,8 @@ class SILActuator:
 class SILRig:
     """The testbed served from another process at wall-clock rate (see the module notes).
 
+    It runs in wall-clock time only (``wallclock_only``): its server does not wait for commands.
+
     ``SILRig(config)`` takes a :class:`~ssmpc.hardware.config.HardwareConfig` (its ``[sil]``
     table: ``design``, ``seed``, ``sensor_noise_mm``, ``command_phase``, ``realtime_priority``: the
     server under SCHED_FIFO, see :mod:`ssmpc.hardware.realtime`) or keywords.
@@ -207,6 +209,7 @@ class SILRig:
         self.latency_s = float(resolved.sensor.latency_s)
         self.tracker = SILTracker(self)
         self.actuator = SILActuator(self)
+        self.wallclock_only = True
         self.server_events: list[tuple[str, float]] = []
         self.running = False
         self._process: Any = None
