@@ -3,7 +3,8 @@
 :class:`ThreadedRig` runs any closed-loop plant (e.g. :class:`~ssmpc.closed_loop.ModelPlant`)
 behind the tracker / actuator interfaces at wall-clock rate, with the SIL's timing (the newest
 command is latched at ``command_phase`` of each period). Faults for the safety tests:
-``fail_after`` (``send`` raises after that many commands) and ``stall_after`` (``send`` hangs).
+``fail_after`` (``send`` raises after that many commands) and ``stall_after`` (``send`` hangs until
+the safe stop).
 Every ``safe_stop`` is recorded with its monotonic time in ``safe_stops`` (and appended to
 ``safe_stop_file`` when given, for tests that kill the process).
 """
@@ -124,6 +125,7 @@ class ThreadedRig:
         return None
 
     def safe_stop(self, command: np.ndarray) -> None:
+        self._release.set()  # a stalled send returns once the drive is reset to its safe state
         now = time.monotonic()
         self._command = np.asarray(command, float).copy()
         self.safe_stops.append(now)
