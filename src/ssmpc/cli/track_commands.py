@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ssmpc.cli.common import CommandError, print_json
+from ssmpc.cli.rig_commands import add_rig_arguments, run_track_on_rig
 from ssmpc.cli.tune_commands import check_model_fits_testbed
 from ssmpc.closed_loop.loop import track
 from ssmpc.closed_loop.settings import TrackingSettings
@@ -76,6 +77,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"controller setting, one of {[f for f in TrackingSettings().to_dict()]}",
     )
     parser.add_argument("--out", metavar="LOG", default=None, help="write the step-by-step log (HDF5)")
+    add_rig_arguments(parser, runtime_default=None)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
     parser.set_defaults(handler=run_track)
@@ -121,6 +123,8 @@ def run_track(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).suffix.lower() not in (".h5", ".hdf5"):
         raise CommandError(f"`--out` must be an HDF5 log path ending in .h5 or .hdf5; received {args.out!r}")
     settings = tracking_settings(args.settings_file, args.settings, args.model)
+    if args.plant or args.config or args.runtime == "wallclock":
+        return run_track_on_rig(args, settings)  # a rig, or the testbed as software in the loop
     model = load_model(args.model)
     plant = TestbedPlant(args.design, seed=args.seed + PLANT_SEED_OFFSET)
     check_model_fits_testbed(model, plant, args.model)
