@@ -222,3 +222,27 @@ def test_missing_frames_are_predicted_then_the_run_stops_after_max_gap(model, re
         )
     m = stopped.value.runtime.metrics()
     assert m["missing_frames"] >= 8 and len(rig.safe_stops) == 1
+
+
+def test_the_rti_preparation_runs_between_sending_a_command_and_waiting_for_the_next_frame(
+    model, reference, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """On a rig the preparation must not add to the frame-to-command latency: the runtime runs it
+    after each command is sent, before it waits for the next frame (and the loop does not run it
+    again after ``step``)."""
+    from ssmpc.control.controller import MPCController
+
+    events: list[str] = []
+    prepare, send = MPCController.prepare, SafetyLayer.send
+    monkeypatch.setattr(MPCController, "prepare", lambda self: events.append("prepare") or prepare(self))
+    monkeypatch.setattr(SafetyLayer, "send", lambda self, u: events.append("send") or send(self, u))
+    rig = TestbedRig(ModelPlant(model, DT, LOWER, UPPER))
+    wait = rig.tracker.wait_frames
+    monkeypatch.setattr(rig.tracker, "wait_frames", lambda *a, **k: events.append("wait") or wait(*a, **k))
+    settings = TrackingSettings(r_weight=1e-4)
+    result, runtime = run_on_rig(rig, model, reference, settings, runtime="simulated", duration=1.0)
+    cycles = "".join({"send": "s", "prepare": "p", "wait": "w"}[e] for e in events)
+    assert cycles.count("spw") >= result.metrics["steps"] - 2  # every step: send, prepare, then wait
+    assert "pp" not in cycles  # prepared once per step
+    assert runtime.idle_work is None  # released with the run
+    assert np.all(result.log.channels(["prepare_ms"])[2:, 0] > 0)

@@ -215,6 +215,10 @@ def run_closed_loop(
     log_applied = np.full((steps, n_u), np.nan)
     log_solve = np.full(steps, np.nan)
     log_prepare = np.zeros(steps)
+    # a plant that waits for its next frame in real time runs the RTI's preparation while it waits
+    idle_on_plant = bool(getattr(plant, "runs_idle_work", False))
+    if idle_on_plant:
+        plant.idle_work = controller.prepare
     log_status = np.full(steps, np.nan)
     log_dropped = np.zeros(steps)
     names = (
@@ -326,9 +330,12 @@ def run_closed_loop(
                 estimator.update(window, input_history, skipped)
         # the RTI's preparation phase, after the command is sent and before the next measurement:
         # the next step() is then only the feedback phase (MPCController.prepare; solve_ms excludes it)
-        started = _time.perf_counter()
-        controller.prepare()
-        log_prepare[k] = 1e3 * (_time.perf_counter() - started)
+        if idle_on_plant:  # the plant ran it between sending u and its next frame
+            log_prepare[k] = 1e3 * float(plant.last_idle_s)
+        else:
+            started = _time.perf_counter()
+            controller.prepare()
+            log_prepare[k] = 1e3 * (_time.perf_counter() - started)
         input_history = np.vstack([input_history[1:], u])
         if creep is not None:  # the command that has just taken effect (after the dead time)
             creep = model.creep_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=creep)
@@ -341,6 +348,8 @@ def run_closed_loop(
             row += [log_dropped[k : k + 1]]
             writer.append(log_time[k], np.concatenate(row + ([log_d[k]] if log_d is not None else [])), u)
 
+    if idle_on_plant:
+        plant.idle_work = None  # this controller's work ends with its run
     skip = period_samples if steps > 2 * period_samples else 0
     measured_tip = log_meas[:, tip_index]
     true_tip = log_true[:, tip_index] if true_measurement is not None else measured_tip

@@ -103,7 +103,15 @@ class RuntimePolicy:
 
 
 class RigRuntime:
-    """A rig as the closed loop's plant, in ``"simulated"`` or ``"wallclock"`` time (module notes)."""
+    """A rig as the closed loop's plant, in ``"simulated"`` or ``"wallclock"`` time (module notes).
+
+    ``idle_work`` (set by the closed loop to the controller's RTI preparation) runs right after a
+    command is sent, while the runtime waits for the next frame, so that the frame-to-command
+    latency is only the feedback phase; ``last_idle_s`` is how long it took.
+    """
+
+    #: the closed loop hands this plant its idle work instead of running it after ``step``
+    runs_idle_work = True
 
     def __init__(
         self,
@@ -128,6 +136,8 @@ class RigRuntime:
         self.latency_s = float(rig.latency_s)
         self.skipped_measurements: list[np.ndarray] = []
         self.applied_tensions: np.ndarray | None = None
+        self.idle_work: Callable[[], Any] | None = None
+        self.last_idle_s = 0.0
         self._log_to = log_to
         self._writer: Any = None
         self._rows: list[np.ndarray] = []
@@ -214,6 +224,10 @@ class RigRuntime:
         applied = self.safety.send(command)
         feedback = self.actuator.feedback()
         self.applied_tensions = np.asarray(applied if feedback is None else feedback, float)
+        if self.idle_work is not None:  # e.g. the RTI's preparation, while the next frame is on its way
+            started = time.perf_counter()
+            self.idle_work()
+            self.last_idle_s = time.perf_counter() - started
         period = self.sample_period
         wallclock = self.runtime == "wallclock"
         # the next frame is due one period after the last one used (or after the last due time
