@@ -21,10 +21,19 @@ import numpy as np
 from ssmpc.datasets.resample import frame_starts
 from ssmpc.datasets.trajectory import Trajectory
 
-__all__ = ["frame_noise_mm", "frame_noise_estimate_mm", "NOISE_DIFFERENCE_ORDER"]
+__all__ = [
+    "frame_noise_mm",
+    "frame_noise_estimate_mm",
+    "orientation_noise_rad",
+    "orientation_noise_estimate_rad",
+    "NOISE_DIFFERENCE_ORDER",
+    "REAL_QUATERNION_QUANTUM",
+]
 
 #: order of the differences: high enough that the bending motion hardly leaks in
 NOISE_DIFFERENCE_ORDER = 6
+#: rounding step of the quaternion columns in the real Aurora logs
+REAL_QUATERNION_QUANTUM = 1e-4
 #: median(|N(0, 1)|): turns a median absolute value into a standard deviation
 _MAD_TO_STD = 0.6745
 
@@ -70,3 +79,43 @@ def frame_noise_estimate_mm(records: Sequence[Trajectory], channels: int = 3) ->
         except ValueError as error:
             raise ValueError(f"record {i} ({record!r}): {error}") from error
     return np.nanmedian(np.array(estimates), axis=0)
+
+
+def orientation_noise_rad(quaternions: np.ndarray, quantum: float = 0.0) -> float:
+    """Orientation noise (rad, standard deviation per rotation axis) from quaternion frames (samples, 4).
+
+    Each component's white noise is estimated as :func:`frame_noise_mm` does (held repeats dropped,
+    sixth differences); a log rounded to ``quantum`` adds uniform rounding noise of variance
+    ``quantum**2 / 12``, which is subtracted. A small rotation ``dtheta`` moves a unit quaternion by
+    ``0.5 E dtheta`` with ``E`` (4, 3) orthonormal columns, so isotropic noise ``sigma`` per axis gives
+    component variances summing to ``0.75 sigma**2``: ``sigma = sqrt(4/3 * sum of variances)``.
+    """
+    q = np.asarray(quaternions, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise ValueError(f"`quaternions` must be (samples, 4); received shape {q.shape}")
+    if not (isinstance(quantum, int | float) and np.isfinite(quantum) and quantum >= 0):
+        raise ValueError(f"`quantum` must be a number >= 0; received {quantum!r}")
+    per_component = frame_noise_mm(q)
+    variance = np.clip(per_component**2 - quantum**2 / 12.0, 0.0, None)
+    return float(np.sqrt(4.0 / 3.0 * np.nansum(variance)))
+
+
+def orientation_noise_estimate_rad(
+    records: Sequence[Trajectory], columns: Sequence[str] = ("q1", "q2", "q3", "q4"), quantum: float = 0.0
+) -> float:
+    """Median over ``records`` of :func:`orientation_noise_rad` of their quaternion ``columns``."""
+    if not records:
+        raise ValueError("`records` must hold at least one trajectory; received none")
+    estimates = []
+    for i, record in enumerate(records):
+        missing = [c for c in columns if c not in record.measurement_names]
+        if missing:
+            raise ValueError(
+                f"record {i}: quaternion channels {missing} missing; expected {list(columns)}, "
+                f"received {list(record.measurement_names)} (read the real decays with channels='pose')"
+            )
+        try:
+            estimates.append(orientation_noise_rad(record.channels(list(columns)), quantum))
+        except ValueError as error:
+            raise ValueError(f"record {i} ({record!r}): {error}") from error
+    return float(np.median(estimates))

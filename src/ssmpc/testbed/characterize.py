@@ -15,13 +15,27 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.analysis import analyse_decay, frame_noise_estimate_mm, summarize_decays
+from ssmpc.analysis import (
+    analyse_decay,
+    frame_noise_estimate_mm,
+    orientation_noise_estimate_rad,
+    orientation_noise_rad,
+    summarize_decays,
+)
+from ssmpc.analysis.noise import REAL_QUATERNION_QUANTUM
 from ssmpc.datasets import read_real_npz, read_trajectories
 from ssmpc.testbed.design import Design, resolve_design
 from ssmpc.testbed.plant import TestbedPlant
 from ssmpc.testbed.protocols import ProtocolConfig, collect_decays
 
-__all__ = ["characterize_design", "characterize_real", "gravity_sag", "tip_range", "SUMMARY_KEYS"]
+__all__ = [
+    "characterize_design",
+    "characterize_real",
+    "gravity_sag",
+    "rest_orientation_noise_rad",
+    "tip_range",
+    "SUMMARY_KEYS",
+]
 
 SUMMARY_KEYS = ("first_mode_hz", "damping_ratio", "settling_time_s", "axial_range_mm")
 #: Decays released by the cables are analysed from 0.1 s after the release command: the lead
@@ -70,6 +84,39 @@ def tip_range(design: Design | str, hold_s: float = 1.2) -> dict[str, Any]:
     return {"tip_range_mm": diameter, "extreme_tip_mm": points.tolist()}
 
 
+def _matrix_to_quaternion(rotation: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation matrix (3, 3), w >= 0 (Shepperd's method)."""
+    R = np.asarray(rotation, dtype=float)
+    trace = np.trace(R)
+    if trace > 0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        q = np.empty(4)
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q = np.asarray(q, dtype=float)
+    return q if q[0] >= 0 else -q
+
+
+def rest_orientation_noise_rad(design: Design | str, seed: int = 0, frames: int = 200) -> float:
+    """Orientation noise (rad per axis) of the simulated tracker's frames at rest, estimated from
+    their quaternions by :func:`~ssmpc.analysis.orientation_noise_rad` (as on the real records)."""
+    design = resolve_design(design)
+    plant = TestbedPlant(design, seed=seed, dropout_probability=0.0)
+    plant.reset(seed=seed)
+    quaternions = []
+    for _ in range(int(frames)):
+        plant.step(plant.input_lower)
+        quaternions.append(_matrix_to_quaternion(plant.tracker.get_frame()[3][0][:3, :3]))
+    return orientation_noise_rad(np.array(quaternions))
+
+
 def characterize_design(
     design: Design | str, seed: int = 0, n_decays: int = 6, progress: bool = False
 ) -> dict[str, Any]:
@@ -99,6 +146,7 @@ def characterize_design(
     for key in SUMMARY_KEYS:
         out[f"{key}_range"] = summary[f"{key}_range"]
     out["frame_noise_mm"] = frame_noise_estimate_mm(decays).tolist()
+    out["orientation_noise_mrad"] = 1e3 * rest_orientation_noise_rad(design, seed)
     return out
 
 
@@ -120,4 +168,9 @@ def characterize_real(path: str | os.PathLike[str]) -> dict[str, Any]:
     # resampling them interpolates between frames, which smooths the noise
     frames = read_real_npz(text, resample=False) if text.lower().endswith(".npz") else decays
     out["frame_noise_mm"] = frame_noise_estimate_mm(frames).tolist()
+    if text.lower().endswith(".npz"):  # the logged quaternions are rounded to 1e-4
+        poses = read_real_npz(text, channels="pose", resample=False)
+        out["orientation_noise_mrad"] = 1e3 * orientation_noise_estimate_rad(
+            poses, quantum=REAL_QUATERNION_QUANTUM
+        )
     return out

@@ -253,6 +253,9 @@ class Sensor(_Section):
     rate_hz: float = _spec(40.0, 1.0, 1000.0)
     latency_s: float = _spec(0.03, 0.0, 1.0)
     noise_mm: float = _spec(0.02, 0.0, 100.0)
+    #: orientation noise per rotation axis (mrad); calibrated on the real decays' quaternion columns
+    #: (:func:`ssmpc.analysis.orientation_noise_estimate_rad`: 0.134 mrad)
+    orientation_noise_mrad: float = _spec(0.134, 0.0, 1000.0)
     dropout_probability: float = _spec(0.01, 0.0, 0.5)
 
 

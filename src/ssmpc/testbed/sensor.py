@@ -1,5 +1,11 @@
 """Simulated NDI Aurora tracker: ~40 Hz frames, latency, white noise, dropped frames.
 
+Like a real 6-DoF coil it measures a position and an orientation, each with its own white noise
+(``Sensor.noise_mm`` per axis, ``Sensor.orientation_noise_mrad`` per rotation axis, a small
+rotation applied in the coil frame); the second tip point is derived from the *measured* pose,
+``tip2 = tip - spacing * measured fibre axis``, so it shares the position noise and the fibre
+direction ``tip - tip2`` carries only the orientation noise.
+
 Frames are shaped like scikit-surgerynditracker's ``get_frame()``:
 ``(port_handles, timestamps, framenumbers, tracking, quality)`` with ``tracking`` a list of 4x4
 homogeneous matrices (mm) and NaN matrices for a missing tool, so a real tracker can replace it.
@@ -20,6 +26,16 @@ __all__ = ["AuroraTracker", "MEASUREMENT_NAMES"]
 MEASUREMENT_NAMES = ("tip_x", "tip_y", "tip_z", "tip2_x", "tip2_y", "tip2_z")
 
 
+def _small_rotation(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (rad), Rodrigues' formula."""
+    angle = float(np.linalg.norm(rotvec))
+    if angle == 0.0:
+        return np.eye(3)
+    k = rotvec / angle
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
+
+
 class AuroraTracker:
     """Turns the true tip pose history into delayed, noisy, occasionally dropped frames.
 
@@ -37,6 +53,7 @@ class AuroraTracker:
         feature_spacing_mm: float = 1.0,
         noise_mm: float | None = None,
         history_s: float = 1.0,
+        orientation_noise_rad: float | None = None,
     ) -> None:
         self.config = config
         self.rng = rng
@@ -44,6 +61,15 @@ class AuroraTracker:
         self.noise_mm = config.noise_mm if noise_mm is None else float(noise_mm)
         if not np.isfinite(self.noise_mm) or self.noise_mm < 0:
             raise ValueError(f"`sensor_noise_mm` must be a non-negative number; received {noise_mm!r}")
+        if orientation_noise_rad is None:
+            # a noise-free tracker (noise_mm=0 given) is noise-free in orientation too
+            default = 1e-3 * float(getattr(config, "orientation_noise_mrad", 0.0))
+            orientation_noise_rad = 0.0 if noise_mm is not None and float(noise_mm) == 0 else default
+        self.orientation_noise_rad = float(orientation_noise_rad)
+        if not np.isfinite(self.orientation_noise_rad) or self.orientation_noise_rad < 0:
+            raise ValueError(
+                f"`orientation_noise_rad` must be a non-negative number; received {orientation_noise_rad!r}"
+            )
         self._history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self._history_s = max(history_s, 4 * config.latency_s + 0.1)
         self.frame_number = 0
@@ -94,16 +120,17 @@ class AuroraTracker:
         """Make the frame at ``time``; returns the measurement (6,) (NaN if dropped)."""
         self.frame_number += 1
         position, rotation = self._true_pose(time - self.config.latency_s)
-        axis = rotation[:, 0]
         if self.rng.random() < self.config.dropout_probability:
             self._frame = ([10], [time], [self.frame_number], [np.full((4, 4), np.nan)], [np.nan])
             self.last_measurement = np.full(6, np.nan)
             return self.last_measurement.copy()
-        noise = self.rng.normal(0.0, self.noise_mm, 6) if self.noise_mm > 0 else np.zeros(6)
-        tip = position + noise[:3]
-        tip2 = position - self.spacing * axis + noise[3:]
+        noisy = self.noise_mm > 0 or self.orientation_noise_rad > 0
+        draws = self.rng.standard_normal(6) if noisy else np.zeros(6)
+        tip = position + self.noise_mm * draws[:3]
+        measured = rotation @ _small_rotation(self.orientation_noise_rad * draws[3:])
+        tip2 = tip - self.spacing * measured[:, 0]
         matrix = np.eye(4)
-        matrix[:3, :3] = rotation
+        matrix[:3, :3] = measured
         matrix[:3, 3] = tip
         self._frame = ([10], [time], [self.frame_number], [matrix], [1.0])
         self.last_measurement = np.concatenate([tip, tip2])
