@@ -361,8 +361,12 @@ def track(
     latency_s: float | None = None,
     progress: bool = False,
     log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
+    make_controller: Callable[..., Any] | None = None,
 ) -> ClosedLoopResult:
     """Build the MPC of ``model`` with ``settings`` and track ``reference`` on ``plant``.
+
+    ``make_controller(model, settings, dt, u_min, u_max, x_ref, x_rest, latency_s)`` replaces
+    :func:`build_controller` (e.g. the laser-spot task's :func:`ssmpc.spot.track_spot`).
 
     ``latency_s`` is the tracker latency the reference is delayed by (``None``: the plant's
     ``latency_s`` attribute, or 0); ``settings.compensate_latency=False`` disables it.
@@ -380,7 +384,10 @@ def track(
     duration = 3.0 * period if duration is None else float(duration)
     z0 = plant.reset(seed=seed)
     x_rest = model.encode(np.repeat(np.asarray(z0, float)[None], model.n_history_, axis=0))
-    controller = build_controller(model, settings, dt, plant.input_lower, plant.input_upper, x_ref, x_rest)
+    if make_controller is None:
+        controller = build_controller(model, settings, dt, plant.input_lower, plant.input_upper, x_ref, x_rest)
+    else:
+        controller = make_controller(model, settings, dt, plant.input_lower, plant.input_upper, x_ref, x_rest, delay)
     true_measurement = getattr(plant, "true_measurement", None)
     estimator = None
     if settings.estimator == "ekf":

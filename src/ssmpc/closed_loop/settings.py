@@ -53,8 +53,9 @@ class TrackingSettings:
     disturbance_noise_mm: float = 0.01
     #: what the state cost weighs: "state" (the tracked model coordinates, each over its variance
     #: along the reference; the paper) or "tip" (the decoded tip position error in mm, the same
-    #: quantity for every model: ``Q = J' J / var`` with ``J`` the decoder's Jacobian)
-    cost: Literal["state", "tip"] = "state"
+    #: quantity for every model: ``Q = J' J / var`` with ``J`` the decoder's Jacobian) or "spot"
+    #: (the laser spot's distance to the tumour point, :mod:`ssmpc.spot`; needs the laser-spot task)
+    cost: Literal["state", "tip", "spot"] = "state"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and not isinstance(self.horizon, bool) and self.horizon >= 1):
@@ -69,8 +70,8 @@ class TrackingSettings:
             raise ValueError(f"`mode` must be 'rti' or 'converged'; received {self.mode!r}")
         if not (isinstance(self.substeps, int) and self.substeps >= 1):
             raise ValueError(f"`substeps` must be an integer >= 1; received {self.substeps!r}")
-        if self.cost not in ("state", "tip"):
-            raise ValueError(f"`cost` must be 'state' or 'tip'; received {self.cost!r}")
+        if self.cost not in ("state", "tip", "spot"):
+            raise ValueError(f"`cost` must be 'state', 'tip' or 'spot'; received {self.cost!r}")
         if self.estimator not in ("encoder", "ekf"):
             raise ValueError(f"`estimator` must be 'encoder' or 'ekf'; received {self.estimator!r}")
         if not isinstance(self.disturbance, bool):
@@ -144,11 +145,20 @@ def build_controller(
     u_max: np.ndarray,
     x_ref: np.ndarray,
     x_rest: np.ndarray | None = None,
+    Q: np.ndarray | None = None,
 ) -> MPCController:
-    """The MPC controller of ``model`` with ``settings`` for a reference ``x_ref`` (model states)."""
+    """The MPC controller of ``model`` with ``settings`` for a reference ``x_ref`` (model states).
+
+    ``Q`` (n_state, n_state), when given, is the state weight before ``q_weight`` (``cost="spot"``
+    passes the spot's, :class:`ssmpc.spot.SpotCost`).
+    """
     u_min, u_max = np.asarray(u_min, float), np.asarray(u_max, float)
     span2 = (u_max - u_min) ** 2
-    if settings.cost == "tip":
+    if Q is not None:
+        Q = settings.q_weight * np.asarray(Q, float)
+    elif settings.cost == "spot":
+        raise ValueError("`cost`='spot' needs the laser-spot task's weights; run it with ssmpc.spot.track_spot")
+    elif settings.cost == "tip":
         Q = settings.q_weight * tip_weights(model, x_ref)
     else:
         Q = settings.q_weight * np.diag(state_weights(model, x_ref))

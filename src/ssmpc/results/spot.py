@@ -36,10 +36,16 @@ class LaserSpotPlant:
     miss).
     """
 
-    def __init__(self, plant: Any, motion_seed: int = 0, motion_config: Any = None) -> None:
+    def __init__(
+        self, plant: Any, motion_seed: int = 0, motion_config: Any = None, time_offset_s: float = 0.0
+    ) -> None:
 
         from ssmpc.testbed.tissue import StewartPlatform, TissueDriver, TumourMotion
 
+        if not (isinstance(time_offset_s, int | float) and np.isfinite(time_offset_s) and time_offset_s >= 0):
+            raise ValueError(f"`time_offset_s` must be a number of seconds >= 0; received {time_offset_s!r}")
+        #: motion time at the plant's time 0 (the tissue has been moving before the run starts)
+        self.time_offset_s = float(time_offset_s)
         self.plant = plant
         plant.reset(seed=0)
         # the driver moves the tissue about its current pose: the home pose reset() placed it at
@@ -59,7 +65,7 @@ class LaserSpotPlant:
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         z = self.plant.reset(seed=seed)
-        self.driver.update(0.0, check=False)
+        self.driver.update(self.time_offset_s, check=False)
         self._clear()
         return z
 
@@ -72,7 +78,7 @@ class LaserSpotPlant:
 
     def step(self, command: np.ndarray) -> np.ndarray:
         z = self.plant.step(command)
-        self.driver.update(float(self.plant.time), check=False)
+        self.driver.update(self.time_offset_s + float(self.plant.time), check=False)
         error, where = self.spot_error()
         self.spot_times.append(float(self.plant.time))
         self.spot_errors_mm.append(error)
@@ -85,9 +91,11 @@ class LaserSpotPlant:
 
         self.reset(seed=0)
         time = np.arange(int(round(duration / self.plant.sample_period)) + 1) * self.plant.sample_period
-        self.driver.check(duration)
-        reference = tip_reference_from_driver(self.driver, time, fibre_axis="rest", with_tip2=True)
-        return reference.replace(metadata=dict(reference.metadata, name="laser_spot"))
+        self.driver.check(self.time_offset_s + duration)
+        reference = tip_reference_from_driver(
+            self.driver, time + self.time_offset_s, fibre_axis="rest", with_tip2=True
+        )
+        return reference.replace(time=time, metadata=dict(reference.metadata, name="laser_spot"))
 
 
 def spot_metrics(errors_mm: np.ndarray, times: np.ndarray, skip_s: float = SPOT_SKIP_S) -> dict[str, float]:
@@ -118,17 +126,30 @@ def run_laser_spot(
     seed: int = 0,
     motion_seed: int = 0,
     latency_s: float | None = None,
+    mode: str = "known",
+    time_offset_s: float = 0.0,
 ) -> dict[str, Any]:
-    """Track the laser-spot tip reference for ``duration`` s; the spot error and the tip error.
+    """Track the laser-spot task for ``duration`` s; the spot error and the tip error.
+
+    With ``settings.cost="spot"`` the MPC weighs the predicted spot's distance to the tumour point
+    (:mod:`ssmpc.spot`), the tumour's horizon ``mode`` being ``"known"`` or ``"predicted"`` (from a
+    tissue coil); otherwise it tracks the tip reference of the constant-fibre-axis approximation
+    (``mode`` is then only recorded). ``time_offset_s`` is the motion time at the start (the tissue
+    has been moving, and the tissue coil observing it, that long).
 
     Returns JSON-ready figures: ``mean_error_mm``/``p95_error_mm``/``max_error_mm``/``hit_fraction``
     of the spot-to-tumour distance (after :data:`SPOT_SKIP_S`), the same for the tip left at rest
-    (``uncompensated``: no control, the tissue moving under a still beam), the closed loop's tip
-    tracking figures (``tip``) and the per-step series (``series``: time, spot error) for plots.
+    (``uncompensated``: no control, the tissue moving under a still beam), the spot error the
+    tracker measures (``measured_mean_error_mm``), the closed loop's tip tracking figures (``tip``)
+    and the per-step series (``series``: time, spot error, spot in the tissue frame) for plots.
     """
+    from ssmpc.spot.task import MODES, measured_spot_errors, spot_controller_factory
+
     if not (isinstance(duration, int | float) and np.isfinite(duration) and duration > SPOT_SKIP_S):
         raise ValueError(f"`duration` must be a number of seconds > {SPOT_SKIP_S}; received {duration!r}")
-    wrapped = LaserSpotPlant(plant, motion_seed=motion_seed)
+    if mode not in MODES:
+        raise ValueError(f"`mode` must be one of {MODES}; received {mode!r}")
+    wrapped = LaserSpotPlant(plant, motion_seed=motion_seed, time_offset_s=time_offset_s)
     dt = float(plant.sample_period)
     # the horizon looks ahead of the run: give the (non-periodic) reference room for it
     reference = wrapped.tip_reference(duration + (settings.horizon + 10) * dt + 1.0)
@@ -137,13 +158,26 @@ def run_laser_spot(
     times = np.arange(1, int(round(duration / dt)) + 1) * dt
     still = []
     for t in times:
-        wrapped.driver.update(float(t), check=False)
+        wrapped.driver.update(wrapped.time_offset_s + float(t), check=False)
         still.append(wrapped.spot_error()[0])
     uncompensated = spot_metrics(np.array(still), times)
-    result = track(wrapped, model, reference, settings, duration, seed, latency_s)
+    if latency_s is None:
+        latency_s = float(getattr(plant, "latency_s", 0.0))
+    make = spot_controller_factory(wrapped, mode, seed) if settings.cost == "spot" else None
+    result = track(wrapped, model, reference, settings, duration, seed, latency_s, make_controller=make)
     errors, when = np.array(wrapped.spot_errors_mm), np.array(wrapped.spot_times)
     metrics = spot_metrics(errors, when)
-    tip_keys = ("mean_error_mm", "p95_error_mm", "solve_ms_median", "deadline_misses", "bound_violations")
+    measured = measured_spot_errors(wrapped, result.log, latency_s)
+    metrics["measured_mean_error_mm"] = spot_metrics(measured, result.log.time)["mean_error_mm"]
+    tip_keys = (
+        "mean_error_mm",
+        "p95_error_mm",
+        "solve_ms_median",
+        "solve_ms_p99",
+        "deadline_misses",
+        "bound_violations",
+        "fallbacks",
+    )
     log = result.log
     tip_true = log.channels(["true:tip_x", "true:tip_y", "true:tip_z"])
     tip_ref = log.channels(["ref:tip_x", "ref:tip_y", "ref:tip_z"])
@@ -152,6 +186,8 @@ def run_laser_spot(
     return {
         **metrics,
         "uncompensated": uncompensated,
+        "cost": settings.cost,
+        "mode": mode,
         "tip": {k: result.metrics[k] for k in tip_keys}
         | {
             "mean_error_mm": float(np.nanmean(tip_error[kept])),
@@ -160,7 +196,13 @@ def run_laser_spot(
         "tumour_point_tissue_mm": np.asarray(wrapped.driver.tumour_point_mm, float).tolist(),
         "motion": wrapped.motion.config.to_dict(),
         "motion_seed": int(motion_seed),
+        "time_offset_s": wrapped.time_offset_s,
         "duration_s": float(duration),
         "skip_s": SPOT_SKIP_S,
-        "series": {"time_s": when.tolist(), "error_mm": errors.tolist(), "uncompensated_mm": still},
+        "series": {
+            "time_s": when.tolist(),
+            "error_mm": errors.tolist(),
+            "uncompensated_mm": still,
+            "spot_tissue_mm": np.array(wrapped.spot_tissue_mm).tolist(),
+        },
     }
