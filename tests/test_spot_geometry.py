@@ -54,6 +54,7 @@ def test_jacobian_matches_finite_differences(seed):
 
 def test_jacobian_matches_casadi():
     import casadi
+
     tip, tip2, position, rotation = _pose(3)
     a, b = casadi.SX.sym("a", 3), casadi.SX.sym("b", 3)
     n = rotation @ np.array(SURFACE.normal)

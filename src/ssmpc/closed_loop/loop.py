@@ -366,7 +366,7 @@ def track(
     """Build the MPC of ``model`` with ``settings`` and track ``reference`` on ``plant``.
 
     ``make_controller(model, settings, dt, u_min, u_max, x_ref, x_rest, latency_s)`` replaces
-    :func:`build_controller` (e.g. the laser-spot task's :func:`ssmpc.spot.track_spot`).
+    :func:`build_controller` (e.g. the laser-spot task's :func:`ssmpc.spot.task.spot_controller_factory`).
 
     ``latency_s`` is the tracker latency the reference is delayed by (``None``: the plant's
     ``latency_s`` attribute, or 0); ``settings.compensate_latency=False`` disables it.
@@ -384,10 +384,11 @@ def track(
     duration = 3.0 * period if duration is None else float(duration)
     z0 = plant.reset(seed=seed)
     x_rest = model.encode(np.repeat(np.asarray(z0, float)[None], model.n_history_, axis=0))
+    bounds = plant.input_lower, plant.input_upper
     if make_controller is None:
-        controller = build_controller(model, settings, dt, plant.input_lower, plant.input_upper, x_ref, x_rest)
+        controller = build_controller(model, settings, dt, *bounds, x_ref, x_rest)
     else:
-        controller = make_controller(model, settings, dt, plant.input_lower, plant.input_upper, x_ref, x_rest, delay)
+        controller = make_controller(model, settings, dt, *bounds, x_ref, x_rest, delay)
     true_measurement = getattr(plant, "true_measurement", None)
     estimator = None
     if settings.estimator == "ekf":

@@ -157,7 +157,9 @@ def build_controller(
     if Q is not None:
         Q = settings.q_weight * np.asarray(Q, float)
     elif settings.cost == "spot":
-        raise ValueError("`cost`='spot' needs the laser-spot task's weights; run it with ssmpc.spot.track_spot")
+        raise ValueError(
+            "`cost`='spot' needs the laser-spot task's weights; run it with ssmpc.results.spot.run_laser_spot"
+        )
     elif settings.cost == "tip":
         Q = settings.q_weight * tip_weights(model, x_ref)
     else:

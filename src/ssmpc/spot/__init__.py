@@ -2,7 +2,13 @@
 
 from ssmpc.spot.cost import SpotController, SpotCost
 from ssmpc.spot.geometry import SpotMissError, TissueSurface, spot_jacobian_state, spot_on_surface
-from ssmpc.spot.tumour import InsufficientHistory, KnownTumour, PeriodicPredictor, PredictedTumour, TissueSensor
+from ssmpc.spot.tumour import (
+    InsufficientHistory,
+    KnownTumour,
+    PeriodicPredictor,
+    PredictedTumour,
+    TissueSensor,
+)
 
 __all__ = [
     "InsufficientHistory",

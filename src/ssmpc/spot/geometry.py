@@ -35,7 +35,9 @@ class SpotMissError(ValueError):
 def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
     array = np.asarray(value, dtype=float)
     if array.shape != shape or not np.all(np.isfinite(array)):
-        raise ValueError(f"`{name}` must be finite with shape {shape}; received {np.asarray(value).tolist()!r}")
+        raise ValueError(
+            f"`{name}` must be finite with shape {shape}; received {np.asarray(value).tolist()!r}"
+        )
     return array
 
 
@@ -62,7 +64,8 @@ class TissueSurface:
             raise ValueError(f"`normal` must be a unit vector; received {normal.tolist()}")
         if not np.allclose(axes @ axes.T, np.eye(2), atol=1e-9) or np.max(np.abs(axes @ normal)) > 1e-9:
             raise ValueError(
-                f"`axes` must be two orthonormal vectors perpendicular to the normal; received {axes.tolist()}"
+                "`axes` must be two orthonormal vectors perpendicular to the normal; "
+                f"received {axes.tolist()}"
             )
         if np.any(extent <= 0):
             raise ValueError(f"`half_extent_mm` must be positive; received {extent.tolist()}")
@@ -85,7 +88,8 @@ class TissueSurface:
         uv = np.asarray(self.axes) @ offset
         if abs(height) > 1e-3 or np.any(np.abs(uv) > np.asarray(self.half_extent_mm)):
             raise SpotMissError(
-                f"`tumour_point_tissue_mm` must lie on the tissue face (within {list(self.half_extent_mm)} mm "
+                "`tumour_point_tissue_mm` must lie on the tissue face "
+                f"(within {list(self.half_extent_mm)} mm "
                 f"of its centre, on the plane); received {point.tolist()} ({height:.3g} mm off the plane)"
             )
         return uv
@@ -124,7 +128,8 @@ def spot_on_surface(
     norm_e = float(np.linalg.norm(e))
     if check and not (norm_e > 0 and ne < -GRAZING_COS * norm_e):
         raise SpotMissError(
-            f"the fibre ray misses the tissue face: cos(angle to its normal) = {-ne / max(norm_e, 1e-300):.3g}, "
+            "the fibre ray misses the tissue face: cos(angle to its normal) = "
+            f"{-ne / max(norm_e, 1e-300):.3g}, "
             f"expected > {GRAZING_COS} (pointing at the face)"
         )
     s = float(n @ (c - a)) / ne
@@ -136,7 +141,8 @@ def spot_on_surface(
     uv = AR @ (w - P - R @ np.asarray(surface.point_mm))
     if check and np.any(np.abs(uv) > np.asarray(surface.half_extent_mm)):
         raise SpotMissError(
-            f"the spot {uv.round(3).tolist()} mm is off the tissue face (half extent {list(surface.half_extent_mm)})"
+            f"the spot {uv.round(3).tolist()} mm is off the tissue face "
+            f"(half extent {list(surface.half_extent_mm)})"
         )
     J = AR @ Pi
     return uv, (1.0 + s) * J, -s * J
@@ -161,7 +167,9 @@ def spot_jacobian_state(
     names = list(model.measurement_names_)
     missing = [c for c in TIP_CHANNELS + TIP2_CHANNELS if c not in names]
     if missing:
-        raise ValueError(f"the model must decode the tip points {list(TIP_CHANNELS + TIP2_CHANNELS)}; missing {missing}")
+        raise ValueError(
+            f"the model must decode the tip points {list(TIP_CHANNELS + TIP2_CHANNELS)}; missing {missing}"
+        )
     tip = [names.index(c) for c in TIP_CHANNELS]
     tip2 = [names.index(c) for c in TIP2_CHANNELS]
     z = np.asarray(model.decode(np.asarray(x, float)), float)

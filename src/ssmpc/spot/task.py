@@ -1,4 +1,4 @@
-"""The laser-spot task with ``cost="spot"``: build the spot MPC for a :class:`~ssmpc.results.spot.LaserSpotPlant`.
+"""The laser-spot task with ``cost="spot"``: the spot MPC of a :class:`~ssmpc.results.spot.LaserSpotPlant`.
 
 :func:`spot_controller_factory` gives :func:`ssmpc.closed_loop.track` its ``make_controller``: the
 ordinary MPC of the model (:func:`~ssmpc.closed_loop.settings.build_controller`) with the spot's
@@ -54,7 +54,12 @@ def spot_controller_factory(wrapped: Any, mode: str = "known", seed: int = 0) ->
         surface = TissueSurface.from_design(wrapped.plant.design)
         rest_rotation = quat_to_matrix(np.asarray(driver.rest_quaternion, float))
         cost = SpotCost(
-            model, surface, driver.tumour_point_mm, np.mean(x_ref, axis=0), driver.rest_position_mm, rest_rotation
+            model,
+            surface,
+            driver.tumour_point_mm,
+            np.mean(x_ref, axis=0),
+            driver.rest_position_mm,
+            rest_rotation,
         )
         controller = build_controller(
             model, settings, dt, u_min, u_max, x_ref, x_rest, Q=cost.weights(tip_variance(model, x_ref))

@@ -44,10 +44,20 @@ class KnownTumour:
     """
 
     def __init__(
-        self, driver: Any, dt: float, horizon: int, delay_steps: int, latency_s: float, time_offset_s: float = 0.0
+        self,
+        driver: Any,
+        dt: float,
+        horizon: int,
+        delay_steps: int,
+        latency_s: float,
+        time_offset_s: float = 0.0,
     ) -> None:
         self.driver, self.dt, self.horizon_steps = driver, float(dt), int(horizon)
-        self.delay_steps, self.latency_s, self.time_offset_s = int(delay_steps), float(latency_s), float(time_offset_s)
+        self.delay_steps, self.latency_s, self.time_offset_s = (
+            int(delay_steps),
+            float(latency_s),
+            float(time_offset_s),
+        )
 
     def reset(self) -> None:
         """Nothing to forget."""
@@ -109,7 +119,9 @@ class PeriodicPredictor:
         if not (isinstance(harmonics, int) and harmonics >= 1):
             raise ValueError(f"`harmonics` must be an integer >= 1; received {harmonics!r}")
         if min_history_s > window_s:
-            raise ValueError(f"`min_history_s` must be <= `window_s` ({window_s}); received {min_history_s!r}")
+            raise ValueError(
+                f"`min_history_s` must be <= `window_s` ({window_s}); received {min_history_s!r}"
+            )
         self.window_s, self.min_history_s, self.harmonics, self.refit_s = (
             float(window_s),
             float(min_history_s),
@@ -128,7 +140,8 @@ class PeriodicPredictor:
         self.fallback_ = True
 
     def update(self, time: float, value: np.ndarray) -> None:
-        """Add a measurement taken at ``time`` (s, increasing); non-finite rows (dropped frames) are skipped."""
+        """Add a measurement taken at ``time`` (s, increasing); non-finite rows (dropped frames) are
+        skipped."""
         value = np.asarray(value, float)
         if not np.all(np.isfinite(value)) or not math.isfinite(time):
             return
@@ -190,7 +203,9 @@ class PeriodicPredictor:
             self._frequencies = self._choose_frequencies(t - origin, y)
             self._fitted_at = t[-1]
         if self._coefficients is None:
-            self._coefficients, *_ = np.linalg.lstsq(self._basis(t - origin, *self._frequencies), y, rcond=None)
+            self._coefficients, *_ = np.linalg.lstsq(
+                self._basis(t - origin, *self._frequencies), y, rcond=None
+            )
             self._origin = origin
         prediction = self._basis(times - self._origin, *self._frequencies) @ self._coefficients
         if not np.all(np.isfinite(prediction)):
