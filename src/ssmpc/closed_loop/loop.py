@@ -401,6 +401,8 @@ def track(
             disturbance=settings.disturbance,
             disturbance_noise_mm=settings.disturbance_noise_mm,
         )
+        if hasattr(controller, "attach_estimator"):  # e.g. the spot MPC reads the disturbance estimate
+            controller.attach_estimator(estimator)
     return run_closed_loop(
         plant,
         model,

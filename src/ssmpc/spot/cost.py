@@ -61,12 +61,22 @@ class SpotCost:
         W = self.jacobian.T @ self.jacobian / max(float(variance), 1e-12)
         return 0.5 * (W + W.T)
 
-    def residuals(self, x: np.ndarray, positions: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    def residuals(
+        self,
+        x: np.ndarray,
+        positions: np.ndarray,
+        rotations: np.ndarray,
+        disturbance: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Spot minus tumour ``uv`` (stages, 2) of states (stages, n) for tissue poses per stage.
 
-        Non-finite where the ray misses the face at a stage (grazing or behind the tip).
+        ``disturbance`` (channels,) is added to the decoded measurements (an output disturbance
+        estimate: the measured tip points are ``decode(x) + d``). Non-finite where the ray misses
+        the face at a stage (grazing or behind the tip).
         """
         z = np.asarray(self.model.decode(np.asarray(x, float)), float)
+        if disturbance is not None:
+            z = z + np.asarray(disturbance, float)
         out = np.full((z.shape[0], 2), np.nan)
         for i in range(z.shape[0]):
             try:
@@ -78,12 +88,18 @@ class SpotCost:
             out[i] = uv - self.target_uv
         return out
 
-    def targets(self, x_lin: np.ndarray, positions: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    def targets(
+        self,
+        x_lin: np.ndarray,
+        positions: np.ndarray,
+        rotations: np.ndarray,
+        disturbance: np.ndarray | None = None,
+    ) -> np.ndarray:
         """State targets (stages, n) linearising the spot error about ``x_lin`` (see the module notes).
 
         A stage whose spot cannot be evaluated keeps its linearisation point as target (no pull).
         """
-        r = self.residuals(x_lin, positions, rotations)
+        r = self.residuals(x_lin, positions, rotations, disturbance)
         r = np.where(np.isfinite(r) & (np.abs(r) < 1e3), r, 0.0)
         return np.asarray(x_lin, float) - r @ self._pinv.T
 
@@ -93,7 +109,11 @@ class SpotController:
 
     The closed loop calls ``step(x0, x_ref_horizon)`` as for any controller; ``x_ref_horizon`` is
     the tip reference's horizon (``base_reference[index]``, possibly shifted by an offset-free
-    disturbance estimate, a shift that is kept). The tissue poses over the horizon come from
+    disturbance estimate) and only serves the first linearisation. With an estimator attached
+    (:meth:`attach_estimator`, done by :func:`ssmpc.closed_loop.track`) that estimates an output
+    disturbance ``d``, the spot is evaluated at ``decode(x) + d``, the measured tip points, exactly
+    (the state shift ``-E d`` of the tip reference cannot represent a direction offset a model
+    with few states gets wrong). The tissue poses over the horizon come from
     ``tumour.horizon(step)`` (known or predicted, :mod:`ssmpc.spot.tumour`).
     """
 
@@ -110,7 +130,12 @@ class SpotController:
         self.tumour = tumour
         self.base_reference = np.asarray(base_reference, float)
         self.delay_steps = int(delay_steps)
+        self._estimator: Any = None
         self.reset()
+
+    def attach_estimator(self, estimator: Any) -> None:
+        """Read the output disturbance estimate (``estimator.disturbance_``) at every step."""
+        self._estimator = estimator
 
     @property
     def problem(self) -> Any:
@@ -128,12 +153,13 @@ class SpotController:
         self.steps_ += 1
         index = (k + self.delay_steps + np.arange(horizon + 1)) % self.base_reference.shape[0]
         x_ref_horizon = np.asarray(x_ref_horizon, float)
-        shift = x_ref_horizon - self.base_reference[index]
+        disturbance = getattr(self._estimator, "disturbance_", None)
+        shift = x_ref_horizon - self.base_reference[index] if disturbance is None else 0.0
         positions, rotations = self.tumour.horizon(k)
-        x_lin = self.base_reference[index] if self._x_lin is None else self._x_lin
+        x_lin = x_ref_horizon if self._x_lin is None else self._x_lin
         x_lin = np.array(x_lin, dtype=float)
         x_lin[0] = x0
-        targets = self.cost.targets(x_lin, positions, rotations) + shift
+        targets = self.cost.targets(x_lin, positions, rotations, disturbance) + shift
         result = self.controller.step(x0, targets)
         plan = np.asarray(result.x_plan, float)
         if np.all(np.isfinite(plan)):
