@@ -5,11 +5,14 @@
 * :class:`TissueSensor` — a second simulated Aurora coil on the tissue: the tissue pose ``latency_s``
   late, with the tracker's position and orientation noise and dropped frames.
 * :class:`PeriodicPredictor` — an online, causal predictor of a quasi-periodic signal: respiration
-  (``harmonics`` harmonics of the breathing frequency) + a heartbeat sinusoid, fitted by least
-  squares on the last ``window_s`` seconds of measurements; the two frequencies are chosen on a
-  grid (breathing period 2-8 s, heart rate 0.5-3 Hz, the physiological ranges of
-  :class:`~ssmpc.testbed.tissue.TumourMotionConfig`) by the smallest residual, refreshed every
-  ``refit_s``. **Fallback**: with less than ``min_history_s`` of history (or a failed fit) it
+  (``harmonics`` harmonics of the breathing frequency; 3, as Lujan's ``cos^{2n}`` with the typical
+  n = 2-3 has) + a heartbeat sinusoid, fitted by weighted
+  least squares on the last ``window_s`` seconds of measurements (weights halve every
+  ``half_life_s`` into the past: breaths vary in depth and length); the two frequencies are chosen
+  on a grid (breathing period 2-8 s, heart rate 0.5-3 Hz, the physiological ranges of
+  :class:`~ssmpc.testbed.tissue.TumourMotionConfig`) by the smallest residual once, then refined
+  locally every ``refit_s``. The prediction is anchored to the latest measurement: its residual
+  is added with a weight decaying as ``exp(-lead / anchor_s)``. **Fallback**: with less than ``min_history_s`` of history (or a failed fit) it
   holds the last measurement (zero-order hold); with no measurement at all it raises
   :class:`InsufficientHistory`. It never looks at the true future.
 * :class:`PredictedTumour` — the sensor feeding the predictor, giving the horizon's tissue poses.
@@ -106,14 +109,22 @@ class PeriodicPredictor:
 
     def __init__(
         self,
-        window_s: float = 12.0,
+        window_s: float = 8.0,
         min_history_s: float = 6.0,
-        harmonics: int = 4,
+        harmonics: int = 3,
         refit_s: float = 1.0,
         period_range_s: tuple[float, float] = (2.0, 8.0),
         heart_range_hz: tuple[float, float] = (0.5, 3.0),
+        half_life_s: float = 6.0,
+        anchor_s: float = 2.0,
     ) -> None:
-        for name, value in (("window_s", window_s), ("min_history_s", min_history_s), ("refit_s", refit_s)):
+        for name, value in (
+            ("window_s", window_s),
+            ("min_history_s", min_history_s),
+            ("refit_s", refit_s),
+            ("half_life_s", half_life_s),
+            ("anchor_s", anchor_s),
+        ):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"`{name}` must be a positive number of seconds; received {value!r}")
         if not (isinstance(harmonics, int) and harmonics >= 1):
@@ -129,6 +140,7 @@ class PeriodicPredictor:
             float(refit_s),
         )
         self.period_range_s, self.heart_range_hz = period_range_s, heart_range_hz
+        self.half_life_s, self.anchor_s = float(half_life_s), float(anchor_s)
         self.reset()
 
     def reset(self) -> None:
@@ -166,24 +178,37 @@ class PeriodicPredictor:
             columns += [np.cos(2 * math.pi * heart_hz * t), np.sin(2 * math.pi * heart_hz * t)]
         return np.column_stack(columns)
 
-    def _residual(self, t: np.ndarray, y: np.ndarray, breath_hz: float, heart_hz: float) -> float:
-        A = self._basis(t, breath_hz, heart_hz)
-        coefficients, *_ = np.linalg.lstsq(A, y, rcond=None)
-        return float(np.sum((A @ coefficients - y) ** 2))
+    def _weights(self, t: np.ndarray) -> np.ndarray:
+        return np.sqrt(0.5 ** ((t[-1] - t) / self.half_life_s))[:, None]
+
+    def _fit(
+        self, t: np.ndarray, y: np.ndarray, breath_hz: float, heart_hz: float, weighted: bool = True
+    ) -> tuple[np.ndarray, float]:
+        w = self._weights(t) if weighted else np.ones((t.size, 1))
+        A = self._basis(t, breath_hz, heart_hz) * w
+        coefficients, *_ = np.linalg.lstsq(A, y * w, rcond=None)
+        return coefficients, float(np.sum((A @ coefficients - y * w) ** 2))
 
     def _choose_frequencies(self, t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-        span = t[-1] - t[0]
-        longest = min(self.period_range_s[1], span / 1.2)
-        periods = np.linspace(self.period_range_s[0], max(longest, self.period_range_s[0]), 61)
-        breath = min((self._residual(t, y, 1.0 / p, 0.0), 1.0 / p) for p in periods)[1]
-        hearts = np.linspace(self.heart_range_hz[0], self.heart_range_hz[1], 126)
-        heart = min((self._residual(t, y, breath, f), f) for f in hearts)[1]
-        # refine both on a finer local grid
-        fine_b = breath * np.linspace(0.97, 1.03, 13)
-        breath = min((self._residual(t, y, b, heart), b) for b in fine_b)[1]
-        fine_h = heart + np.linspace(-0.01, 0.01, 11)
-        heart = min((self._residual(t, y, breath, f), f) for f in fine_h if f > 0)[1]
-        return breath, heart
+        # every 4th sample is plenty to tell frequencies apart (the fit itself uses all)
+        t, y = t[::-4][::-1], y[::-4][::-1]
+        if self._frequencies is None:
+            span = t[-1] - t[0]
+            longest = min(self.period_range_s[1], span / 1.2)
+            periods = np.linspace(self.period_range_s[0], max(longest, self.period_range_s[0]), 41)
+            hearts = np.linspace(self.heart_range_hz[0], self.heart_range_hz[1], 51)
+            heart = 0.0
+            for _ in range(2):  # alternate: each search sees the other component fitted
+                breath = min((self._fit(t, y, 1.0 / p, heart, False)[1], 1.0 / p) for p in periods)[1]
+                heart = min((self._fit(t, y, breath, f, False)[1], f) for f in hearts)[1]
+            steps_b, steps_h = np.linspace(0.96, 1.04, 9), np.linspace(-0.03, 0.03, 7)
+        else:
+            breath, heart = self._frequencies
+            steps_b, steps_h = np.linspace(0.98, 1.02, 5), np.linspace(-0.01, 0.01, 5)
+        breath = min((self._fit(t, y, breath * s, heart, False)[1], breath * s) for s in steps_b)[1]
+        hearts = [heart + s for s in steps_h if heart + s > 0]
+        heart = min((self._fit(t, y, breath, f, False)[1], f) for f in hearts)[1]
+        return float(breath), float(heart)
 
     def predict(self, times: np.ndarray) -> np.ndarray:
         """Predicted channels (len(times), channels) at ``times``; see the fallback in the module notes."""
@@ -203,11 +228,13 @@ class PeriodicPredictor:
             self._frequencies = self._choose_frequencies(t - origin, y)
             self._fitted_at = t[-1]
         if self._coefficients is None:
-            self._coefficients, *_ = np.linalg.lstsq(
-                self._basis(t - origin, *self._frequencies), y, rcond=None
-            )
+            self._coefficients, _ = self._fit(t - origin, y, *self._frequencies)
             self._origin = origin
+            now = self._basis(np.zeros(1), *self._frequencies) @ self._coefficients
+            self._anchor = last - now[0]
+        lead = np.clip(times - self._origin, 0.0, None)[:, None]
         prediction = self._basis(times - self._origin, *self._frequencies) @ self._coefficients
+        prediction = prediction + self._anchor * np.exp(-lead / self.anchor_s)
         if not np.all(np.isfinite(prediction)):
             self.fallback_ = True
             return np.repeat(last[None], times.size, axis=0)
