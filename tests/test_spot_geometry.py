@@ -106,3 +106,15 @@ def test_surface_of_a_design_matches_the_testbed_ray():
         position, quaternion = driver.tissue_pose(t)
         uv, _, _ = spot_on_surface(z[:3], z[3:], position, quat_to_matrix(quaternion), surface)
         np.testing.assert_allclose(uv, np.array(surface.axes) @ cast.tissue_mm, atol=1e-6)
+
+
+def test_batch_spot_matches_the_single_one_and_marks_misses():
+    from ssmpc.spot.geometry import spot_uv_batch
+
+    poses = [_pose(seed) for seed in range(4)]
+    tips, tip2s, positions, rotations = (np.array(column) for column in zip(*poses, strict=True))
+    tip2s[3] = 2 * tips[3] - tip2s[3]  # the last ray points away from the face
+    uv = spot_uv_batch(tips, tip2s, positions, rotations, SURFACE)
+    for i in range(3):
+        np.testing.assert_allclose(uv[i], spot_on_surface(*poses[i], SURFACE)[0], atol=1e-10)
+    assert np.all(np.isnan(uv[3]))

@@ -206,3 +206,42 @@ def run_laser_spot(
             "spot_tissue_mm": np.array(wrapped.spot_tissue_mm).tolist(),
         },
     }
+
+
+def run_spot_task(
+    design: Any,
+    model: SurrogateModel,
+    duration: float,
+    seed: int = 0,
+    tuning_duration: float = 6.0,
+    grid: Any = None,
+    modes: tuple[str, ...] = ("known", "predicted"),
+) -> dict[str, Any]:
+    """The laser-spot task with ``cost="spot"``: tune by the shared procedure, then evaluate each mode.
+
+    Tuning: :func:`ssmpc.spot.tuning.tune_spot_controller` on the tuning motion (never evaluated),
+    known motion. Evaluation: motion seed ``seed``, each of ``modes``, from motion time
+    :data:`~ssmpc.spot.tuning.SPOT_TIME_OFFSET_S`. Returns ``{"settings", "tuning", <mode>: figures}``
+    (figures as :func:`run_laser_spot`, with ``series``).
+    """
+    from ssmpc.spot.tuning import SPOT_GRID, SPOT_TIME_OFFSET_S, tune_spot_controller
+    from ssmpc.testbed import TestbedPlant
+
+    tuned = tune_spot_controller(
+        lambda: TestbedPlant(design, seed=seed), model, tuning_duration, seed, grid or SPOT_GRID
+    )
+    out: dict[str, Any] = {"settings": tuned.best.to_dict(), "tuning": tuned.to_dict()}
+    for mode in modes:
+        plant = TestbedPlant(design, seed=seed)
+        out[mode] = run_laser_spot(
+            plant,
+            model,
+            tuned.best,
+            duration,
+            seed=seed,
+            motion_seed=seed,
+            latency_s=plant.design.sensor.latency_s,
+            mode=mode,
+            time_offset_s=SPOT_TIME_OFFSET_S,
+        )
+    return out

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.spot.geometry import TissueSurface, spot_jacobian_state, spot_on_surface
+from ssmpc.spot.geometry import TissueSurface, spot_jacobian_state, spot_uv_batch
 
 __all__ = ["SpotCost", "SpotController"]
 
@@ -77,16 +77,9 @@ class SpotCost:
         z = np.asarray(self.model.decode(np.asarray(x, float)), float)
         if disturbance is not None:
             z = z + np.asarray(disturbance, float)
-        out = np.full((z.shape[0], 2), np.nan)
-        for i in range(z.shape[0]):
-            try:
-                uv, _, _ = spot_on_surface(
-                    z[i, self._tip], z[i, self._tip2], positions[i], rotations[i], self.surface, check=False
-                )
-            except (FloatingPointError, ZeroDivisionError):
-                continue
-            out[i] = uv - self.target_uv
-        return out
+        with np.errstate(all="ignore"):
+            uv = spot_uv_batch(z[:, self._tip], z[:, self._tip2], positions, rotations, self.surface)
+        return uv - self.target_uv
 
     def targets(
         self,

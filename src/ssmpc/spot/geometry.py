@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SpotMissError", "TissueSurface", "spot_on_surface", "spot_jacobian_state"]
+__all__ = ["SpotMissError", "TissueSurface", "spot_on_surface", "spot_uv_batch", "spot_jacobian_state"]
 
 #: |cos| of the angle between the ray and the plane below which the ray counts as grazing
 GRAZING_COS = 0.05
@@ -146,6 +146,35 @@ def spot_on_surface(
         )
     J = AR @ Pi
     return uv, (1.0 + s) * J, -s * J
+
+
+def spot_uv_batch(
+    tip_mm: np.ndarray,
+    tip2_mm: np.ndarray,
+    tissue_position_mm: np.ndarray,
+    tissue_rotation: np.ndarray,
+    surface: TissueSurface,
+) -> np.ndarray:
+    """:func:`spot_on_surface`'s ``uv`` for many stages at once (stages, 2), no Jacobians, no checks.
+
+    Inputs are (stages, 3) and rotations (stages, 3, 3). A stage whose ray is grazing or points
+    away from the face (``n.e >= -GRAZING_COS |e|``) or meets it behind the tip is NaN.
+    """
+    a, b = np.asarray(tip_mm, float), np.asarray(tip2_mm, float)
+    P, R = np.asarray(tissue_position_mm, float), np.asarray(tissue_rotation, float)
+    n = R @ np.asarray(surface.normal)
+    p0 = R @ np.asarray(surface.point_mm)
+    e = a - b
+    ne = np.einsum("ij,ij->i", n, e)
+    norm_e = np.linalg.norm(e, axis=1)
+    valid = ne < -GRAZING_COS * norm_e
+    s = np.einsum("ij,ij->i", n, P + p0 - a) / np.where(valid, ne, -1.0)
+    valid &= s > 0
+    w = a + s[:, None] * e
+    local = np.einsum("ikj,ik->ij", R, w - P - p0)  # R' (w - c)
+    uv = local @ np.asarray(surface.axes).T
+    uv[~valid] = np.nan
+    return uv
 
 
 def spot_jacobian_state(

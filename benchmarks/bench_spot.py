@@ -1,0 +1,90 @@
+"""Laser-spot benchmark: spot error with ``cost="spot"`` per design, controller and tumour mode.
+
+Loads the fitted models of a ``ssmpc reproduce --out DIR`` run (``DIR/artifacts/<design>/<controller>.npz``),
+tunes each controller's spot MPC by the shared procedure (:mod:`ssmpc.spot.tuning`, tuning motion,
+known motion) and evaluates it with the tumour motion ``known`` and ``predicted`` (tissue coil ->
+periodic predictor), on the reproduce's spot seed. Prints mean / p95 spot error, the uncompensated
+figure, and the MPC step time (median, p99 of the controller step: targets, predictor and SQP).
+
+    python benchmarks/bench_spot.py --from DIR [--designs NAME ...] [--controllers SSM-MPC ...]
+        [--duration 12] [--tuning-duration 6] [--seed 0] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+from ssmpc.models.io import load_model
+from ssmpc.results.comparison import CONTROLLERS
+from ssmpc.results.reproduce import SPOT_SEED_OFFSET
+from ssmpc.results.spot import run_spot_task
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--from", dest="source", required=True, help="a `ssmpc reproduce --out` directory")
+    parser.add_argument("--designs", nargs="*", default=None)
+    parser.add_argument("--controllers", nargs="*", default=list(CONTROLLERS))
+    parser.add_argument("--duration", type=float, default=12.0)
+    parser.add_argument("--tuning-duration", type=float, default=6.0)
+    parser.add_argument("--seed", type=int, default=0, help="the reproduce's base seed")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    artifacts = Path(args.source) / "artifacts"
+    designs = args.designs or sorted(p.name for p in artifacts.iterdir() if p.is_dir())
+    unknown = [c for c in args.controllers if c not in CONTROLLERS]
+    if unknown:
+        parser.error(f"--controllers must be some of {list(CONTROLLERS)}; received {unknown}")
+    rows = []
+    for design in designs:
+        design_file = Path(args.source) / "data" / design / "design.toml"
+        design_ref = str(design_file) if design_file.exists() else design
+        for controller in args.controllers:
+            model_file = artifacts / design / f"{controller}.npz"
+            if not model_file.exists():
+                parser.error(f"no fitted model {model_file}; run `ssmpc reproduce --out {args.source}` first")
+            started = time.perf_counter()
+            out = run_spot_task(
+                design_ref,
+                load_model(model_file),
+                args.duration,
+                seed=args.seed + SPOT_SEED_OFFSET,
+                tuning_duration=args.tuning_duration,
+            )
+            row = {"design": design, "controller": controller, "settings": out["settings"]}
+            for mode in ("known", "predicted"):
+                figures = out[mode]
+                row[mode] = {
+                    "mean_error_mm": figures["mean_error_mm"],
+                    "p95_error_mm": figures["p95_error_mm"],
+                    "hit_fraction": figures["hit_fraction"],
+                    "solve_ms_median": figures["tip"]["solve_ms_median"],
+                    "solve_ms_p99": figures["tip"]["solve_ms_p99"],
+                    "deadline_misses": figures["tip"]["deadline_misses"],
+                    "bound_violations": figures["tip"]["bound_violations"],
+                }
+                row["uncompensated_mean_error_mm"] = figures["uncompensated"]["mean_error_mm"]
+                row["uncompensated_p95_error_mm"] = figures["uncompensated"]["p95_error_mm"]
+            row["wall_s"] = time.perf_counter() - started
+            rows.append(row)
+            if not args.json:
+                k, p = row["known"], row["predicted"]
+                print(
+                    f"{design:16s} {controller:8s} known {k['mean_error_mm']:.3f}/{k['p95_error_mm']:.3f} mm  "
+                    f"predicted {p['mean_error_mm']:.3f}/{p['p95_error_mm']:.3f} mm  "
+                    f"uncompensated {row['uncompensated_mean_error_mm']:.3f} mm  "
+                    f"step {k['solve_ms_median']:.2f}/{k['solve_ms_p99']:.2f} ms (median/p99)",
+                    flush=True,
+                )
+    result = {"machine": platform.machine(), "python": platform.python_version(), "results": rows}
+    if args.json:
+        print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
