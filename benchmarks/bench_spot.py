@@ -74,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
             if not args.json:
                 k, p = row["known"], row["predicted"]
                 print(
-                    f"{design:16s} {controller:8s} known {k['mean_error_mm']:.3f}/{k['p95_error_mm']:.3f} mm  "
+                    f"{design:16s} {controller:8s} "
+                    f"known {k['mean_error_mm']:.3f}/{k['p95_error_mm']:.3f} mm  "
                     f"predicted {p['mean_error_mm']:.3f}/{p['p95_error_mm']:.3f} mm  "
                     f"uncompensated {row['uncompensated_mean_error_mm']:.3f} mm  "
                     f"step {k['solve_ms_median']:.2f}/{k['solve_ms_p99']:.2f} ms (median/p99)",

@@ -116,12 +116,14 @@ def test_report_references_only_valid_pngs(tmp_path) -> None:
     paths = write_report(results, tmp_path, render=False)
     html = paths["html"].read_text(encoding="utf-8")
     images = referenced_images(html)
-    # bars, Fig. 3 tracking, error over time, Fig. 3 prediction is skipped (no model files), spot
+    # bars, Fig. 3 tracking, error over time, Fig. 3 prediction is skipped (no model files), spot,
+    # the design's spot paths
     assert images == [
         "figures/comparison.png",
         "figures/fig3_tracking.png",
         "figures/tracking_error.png",
         "figures/laser_spot.png",
+        "figures/laser_spot_diamond_70A.png",
     ]
     for source in images:
         data = (tmp_path / source).read_bytes()

@@ -21,6 +21,7 @@ __all__ = [
     "CONTROLLER_COLOURS",
     "plot_error_bars",
     "plot_spot_errors",
+    "plot_spot_paths",
     "plot_tracking_path",
     "plot_tracking_error",
     "save_png",
@@ -136,3 +137,41 @@ def plot_spot_errors(series: Mapping[str, Mapping[str, Sequence[float]]], ax: An
     ax.set_ylabel("spot-to-tumour error (mm)")
     ax.legend(fontsize="small")
     return fig, ax
+
+
+def plot_spot_paths(
+    series: Mapping[str, Mapping[str, Any]], tumour_uv_mm: Sequence[float], axes: Any = None
+) -> tuple[Any, Any]:
+    """Spot path on the tissue face (tissue frame y, z) per controller around the tumour point (left)
+    and the spot error over time (right); ``series[label]`` as written by the reproduce."""
+    if axes is None:
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(10.0, 3.8), layout="constrained")
+        axes = (fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2))
+    else:
+        fig = axes[0].figure
+    left, right = axes
+    baseline_drawn = False
+    for label, values in series.items():
+        colour = CONTROLLER_COLOURS.get(label.split(" ")[0])
+        style = "--" if "predicted" in label else "-"
+        where = np.asarray(values.get("spot_tissue_mm", []), float)
+        if where.ndim == 2 and where.shape[1] == 3:
+            left.plot(where[:, 1], where[:, 2], style, color=colour, lw=0.7, label=label)
+        t = np.asarray(values["time_s"], float)
+        if not baseline_drawn and "uncompensated_mm" in values:
+            right.plot(
+                t, np.asarray(values["uncompensated_mm"], float), color="0.6", lw=1.0, label="no compensation"
+            )
+            baseline_drawn = True
+        right.plot(t, np.asarray(values["error_mm"], float), style, color=colour, lw=0.8, label=label)
+    left.plot([tumour_uv_mm[0]], [tumour_uv_mm[1]], "k+", ms=10, label="tumour point")
+    left.set_xlabel("tissue y (mm)")
+    left.set_ylabel("tissue z (mm)")
+    left.set_aspect("equal", adjustable="datalim")
+    left.legend(fontsize="x-small")
+    right.set_xlabel("time (s)")
+    right.set_ylabel("spot-to-tumour error (mm)")
+    right.legend(fontsize="x-small")
+    return fig, axes

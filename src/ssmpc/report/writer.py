@@ -51,6 +51,7 @@ def write_figures(
         CONTROLLER_COLOURS,
         plot_error_bars,
         plot_spot_errors,
+        plot_spot_paths,
         plot_tracking_error,
         plot_tracking_path,
         save_png,
@@ -130,8 +131,25 @@ def write_figures(
             series[controller] = json.loads(Path(path).read_text(encoding="utf-8"))
     if series:
         fig, ax = plot_spot_errors(series)
-        ax.set_title(f"laser spot on the moving tumour point, {default}")
+        ax.set_title(f"laser spot on the moving tumour point, {default} (known motion)")
         written["laser_spot"] = save_png(fig, folder / "laser_spot.png")
+    # per design: spot paths on the tissue face and spot error over time, both tumour modes
+    for design, controllers in results.get("laser_spot", {}).items():
+        paths, tumour = {}, None
+        for controller, v in controllers.items():
+            for mode, path in (
+                ("known", v.get("series_file")),
+                ("predicted", v.get("predicted", {}).get("series_file")),
+            ):
+                if _exists(path):
+                    paths[f"{controller} {mode}"] = json.loads(Path(path).read_text(encoding="utf-8"))
+            tumour = tumour or v.get("tumour_point_tissue_mm")
+        if paths:
+            fig, _ = plot_spot_paths(paths, (tumour or [0.0, 0.0, 0.0])[1:])
+            fig.suptitle(
+                f"laser spot on the tissue face and its error, {design} (solid: known, dashed: predicted)"
+            )
+            written[f"laser_spot_{design}"] = save_png(fig, folder / f"laser_spot_{design}.png")
     # a picture of the manipulator and the laser spot
     if default and render:
         written.update(_manipulator_picture(results, default, folder))
@@ -246,12 +264,25 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
         base = _finite(next(iter(controllers.values()))["uncompensated_mean_error_mm"])
         best = min(controllers, key=lambda c: _finite(controllers[c]["mean_error_mm"]))
         better = [c for c, v in controllers.items() if _finite(v["mean_error_mm"]) < base]
+        cost = next(iter(controllers.values())).get("cost", "tip")
         text = (
             f"Laser-spot task on {design} (tumour point on tissue moved by the Stewart platform, respiration "
-            f"+ heartbeat): the spot stays {_mm(base)} mm from the tumour on average without compensation; "
+            f"+ heartbeat; MPC cost '{cost}'): the spot stays {_mm(base)} mm from the tumour on average "
+            "without compensation; with the tumour motion known "
             + ", ".join(f"{c} {_mm(v['mean_error_mm'])} mm" for c, v in controllers.items())
             + f"; best {best}."
         )
+        predicted = {c: v["predicted"]["mean_error_mm"] for c, v in controllers.items() if v.get("predicted")}
+        if predicted:
+            best_predicted = min(predicted, key=lambda c: _finite(predicted[c]))
+            text += (
+                " Predicted from the tissue coil (no look-ahead): "
+                + ", ".join(f"{c} {_mm(m)} mm" for c, m in predicted.items())
+                + f"; best {best_predicted}."
+            )
+            worse_predicted = sorted(c for c, m in predicted.items() if not _finite(m) < base)
+            if worse_predicted:
+                text += f" Worse than no compensation with predicted motion: {', '.join(worse_predicted)}."
         if len(better) < len(controllers):
             worse = sorted(set(controllers) - set(better))
             text += (
@@ -377,6 +408,11 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
     blocks.append(("h2", "The manipulator and the laser spot"))
     img("manipulator", "The simulated manipulator at rest, the tissue and the laser beam (green).")
     img("laser_spot", "Spot-to-tumour error with the tissue moved by the Stewart platform.")
+    for name in sorted(n for n in figures if n.startswith("laser_spot_")):
+        img(
+            name,
+            f"Laser spot path in the tissue frame and spot error over time, {name[len('laser_spot_') :]}.",
+        )
     if "manipulator" not in figures:
         blocks.append(("p", "The manipulator picture could not be rendered on this machine."))
     blocks.append(("h2", "Per-reference tracking"))
@@ -422,10 +458,15 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
         [
             d,
             c,
+            v.get("cost", "tip"),
             _mm(v["mean_error_mm"]),
             _mm(v["p95_error_mm"]),
+            _mm(v.get("predicted", {}).get("mean_error_mm")),
+            _mm(v.get("predicted", {}).get("p95_error_mm")),
             _mm(v["uncompensated_mean_error_mm"]),
-            _mm(v["tip_mean_error_mm"]),
+            _mm(v.get("uncompensated_p95_error_mm")),
+            _mm(v.get("solve_ms_median"), 2),
+            _mm(v.get("solve_ms_p99"), 2),
             f"{v['hit_fraction']:.2f}",
         ]
         for d, cs in results.get("laser_spot", {}).items()
@@ -437,10 +478,15 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
             [
                 "design",
                 "controller",
-                "spot mean (mm)",
-                "spot p95 (mm)",
-                "no compensation (mm)",
-                "tip error (mm)",
+                "cost",
+                "known: mean (mm)",
+                "known: p95 (mm)",
+                "predicted: mean (mm)",
+                "predicted: p95 (mm)",
+                "no compensation: mean (mm)",
+                "no compensation: p95 (mm)",
+                "step median (ms)",
+                "step p99 (ms)",
                 "hit fraction",
             ],
             rows,

@@ -180,13 +180,26 @@ def assemble_results(
                 **_spread(tracking[name][controller]),
             }
             spot = entry["laser_spot"]
+            predicted = spot.get("predicted", {})
             laser[name][controller] = {
                 k: spot[k] for k in ("mean_error_mm", "p95_error_mm", "max_error_mm", "hit_fraction")
             } | {
+                "mode": spot.get("mode", "known"),
+                "cost": spot.get("cost", "tip"),
                 "uncompensated_mean_error_mm": spot["uncompensated"]["mean_error_mm"],
+                "uncompensated_p95_error_mm": spot["uncompensated"]["p95_error_mm"],
                 "tip_mean_error_mm": spot["tip"]["mean_error_mm"],
+                "solve_ms_median": spot["tip"]["solve_ms_median"],
+                "solve_ms_p99": spot["tip"].get("solve_ms_p99"),
                 "duration_s": spot["duration_s"],
                 "series_file": spot.get("series_file"),
+                "settings": spot.get("settings"),
+                "tumour_point_tissue_mm": spot.get("tumour_point_tissue_mm"),
+                "predicted": {
+                    k: predicted[k]
+                    for k in ("mean_error_mm", "p95_error_mm", "max_error_mm", "hit_fraction", "series_file")
+                    if k in predicted
+                },
             }
             models[name][controller] = {
                 "model": entry["model"],

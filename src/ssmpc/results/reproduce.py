@@ -350,8 +350,7 @@ def _run_control(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
     from ssmpc.closed_loop import TrackingSettings
     from ssmpc.models import load_model
     from ssmpc.results.comparison import compare_controllers
-    from ssmpc.results.spot import run_laser_spot
-    from ssmpc.testbed import TestbedPlant
+    from ssmpc.results.spot import run_spot_task
 
     design = params["design"]
     label = _design_label(design)
@@ -371,21 +370,23 @@ def _run_control(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
     )
     entry = out["controllers"][controller]
     model = load_model(entry["files"]["model"])
-    plant = TestbedPlant(design, seed=params["spot_seed"])
     started = time.perf_counter()
-    spot = run_laser_spot(
-        plant,
+    # the spot task: cost="spot", tuned by the shared spot procedure on its own tuning motion
+    task = run_spot_task(
+        design,
         model,
-        TrackingSettings.from_dict(entry["settings"]),
         params["spot_duration_s"],
         seed=params["spot_seed"],
-        motion_seed=params["spot_seed"],
-        latency_s=plant.design.sensor.latency_s,
+        tuning_duration=params["tuning_duration_s"],
     )
-    spot["run_s"] = time.perf_counter() - started
-    series_file = Path(out_dir) / "artifacts" / label / f"{controller}_laser_spot.json"
-    write_json(series_file, spot.pop("series"))
-    spot["series_file"] = str(series_file)
+    spot = dict(task.pop("known"))  # the known-motion figures at the top level
+    spot["predicted"] = task.pop("predicted")
+    spot |= {"settings": task["settings"], "tuning": task["tuning"], "run_s": time.perf_counter() - started}
+    TrackingSettings.from_dict(spot["settings"])  # validated
+    for mode, figures in (("known", spot), ("predicted", spot["predicted"])):
+        series_file = Path(out_dir) / "artifacts" / label / f"{controller}_laser_spot_{mode}.json"
+        write_json(series_file, figures.pop("series"))
+        figures["series_file"] = str(series_file)
     entry["laser_spot"] = spot
     entry["design"] = out["design"]
     return entry

@@ -20,7 +20,10 @@ All lengths are mm, times s unless the key says ms; NaN is written as null.
     reference: ``solve_ms_median``, ``solve_ms_p99``, ``deadline_misses``, ``steps``, ``deadline_ms``.
 ``laser_spot[design][controller]`` : spot-to-tumour distance on the tissue moved by the Stewart
     platform: ``mean_error_mm``, ``p95_error_mm``, ``max_error_mm``, ``hit_fraction``,
-    ``uncompensated_mean_error_mm`` (tip held at rest), ``tip_mean_error_mm`` (tip vs its reference).
+    ``uncompensated_mean_error_mm`` / ``uncompensated_p95_error_mm`` (tip held at rest),
+    ``tip_mean_error_mm`` (tip vs its reference), with ``cost="spot"`` and the tumour motion known
+    (``mode``); ``predicted`` holds the same figures with the tumour predicted from a tissue coil;
+    ``settings`` the spot tuning's choice, ``solve_ms_median`` / ``solve_ms_p99`` the MPC step.
 ``models[design][controller]`` : model summary, chosen input delay, tuned settings, tuning table,
     fit / tune seconds.
 ``goals`` : list of ``{"goal", "target_mm", "measured_mm", "met"}`` (the issue's goals).

@@ -12,8 +12,9 @@
   on a grid (breathing period 2-8 s, heart rate 0.5-3 Hz, the physiological ranges of
   :class:`~ssmpc.testbed.tissue.TumourMotionConfig`) by the smallest residual once, then refined
   locally every ``refit_s``. The prediction is anchored to the latest measurement: its residual
-  is added with a weight decaying as ``exp(-lead / anchor_s)``. **Fallback**: with less than ``min_history_s`` of history (or a failed fit) it
-  holds the last measurement (zero-order hold); with no measurement at all it raises
+  is added with a weight decaying as ``exp(-lead / anchor_s)``. **Fallback**: with less than
+  ``min_history_s`` of history (or a failed fit) it holds the last measurement (zero-order
+  hold); with no measurement at all it raises
   :class:`InsufficientHistory`. It never looks at the true future.
 * :class:`PredictedTumour` — the sensor feeding the predictor, giving the horizon's tissue poses.
 

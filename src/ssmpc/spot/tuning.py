@@ -65,4 +65,6 @@ def tune_spot_controller(
         if best is None or score < best[0]:
             best = (score, settings)
     assert best is not None  # settings_grid never returns an empty list
-    return TuningResult(best=best[1], table=table, reference=f"laser_spot_motion_seed_{motion_seed}", objective=OBJECTIVE)
+    return TuningResult(
+        best=best[1], table=table, reference=f"laser_spot_motion_seed_{motion_seed}", objective=OBJECTIVE
+    )
