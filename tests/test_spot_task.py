@@ -100,7 +100,7 @@ def test_spot_mpc_keeps_the_predicted_spot_on_the_moving_tumour(model):
         np.linalg.norm(spot_on_surface(z[0, :3], z[0, 3:], positions[k], rotations[k], SURFACE)[0] - cost.target_uv)
         for k in range(len(z))
     ]
-    assert np.mean(errors[40:]) < 0.25 * np.mean(still[40:])  # most of the tissue motion removed
+    assert np.mean(errors[40:]) < 0.05 * np.mean(still[40:])  # the tissue motion removed from the spot
     assert result.metrics["bound_violations"] == 0 and result.metrics["fallbacks"] == 0
 
 
