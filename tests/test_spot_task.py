@@ -150,3 +150,28 @@ def test_predictor_fallback_and_prediction():
         predictor.update(t[10], signal[10])
     with pytest.raises(ValueError, match="window_s"):
         PeriodicPredictor(window_s=-1.0)
+
+
+class _BlindSensor:
+    """A tissue coil that never delivers a frame (every one dropped)."""
+
+    class sensor:
+        latency_s = 0.03
+
+    def measure(self, t: float) -> np.ndarray:
+        return np.full(6, np.nan)
+
+    def to_pose(self, channels: np.ndarray):
+        return channels[..., :3], np.repeat(FACING[None], len(channels), axis=0)
+
+
+def test_predicted_mode_without_any_tissue_frame_holds_the_last_plan(model):
+    """No tissue frame at all: the predictor raises InsufficientHistory, the loop counts a failed
+    solve and holds the previous plan / the rest tension, never an out-of-bounds command."""
+    from ssmpc.spot import KnownTumour, PredictedTumour
+
+    known = KnownTumour(MovingTissue(10), DT, 10, 0, 0.0)
+    result, _ = _run(model, PredictedTumour(known, _BlindSensor()), steps=40)
+    u = result.log.inputs
+    assert result.metrics["fallbacks"] == 40
+    assert np.all(np.isfinite(u)) and np.all(u >= LOWER - 1e-9) and np.all(u <= UPPER + 1e-9)
