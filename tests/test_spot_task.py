@@ -55,7 +55,9 @@ def model() -> PolynomialTestModel:
 
 
 def _spot_controller(model, settings, source, x_ref):
-    cost = SpotCost(model, SURFACE, [-1.0, 0.0, 0.0], np.zeros(model.n_state_), np.array([80.0, 0, 0]), FACING)
+    cost = SpotCost(
+        model, SURFACE, [-1.0, 0.0, 0.0], np.zeros(model.n_state_), np.array([80.0, 0, 0]), FACING
+    )
     controller = build_controller(model, settings, DT, LOWER, UPPER, x_ref, Q=cost.weights(1.0))
     return SpotController(controller, cost, source, x_ref, delay_steps=0), cost
 
@@ -93,11 +95,15 @@ def test_spot_mpc_keeps_the_predicted_spot_on_the_moving_tumour(model):
     z = result.log.channels([f"meas:{c}" for c in model.measurement_names_])
     positions, rotations = source.pose(result.log.time)
     errors = [
-        np.linalg.norm(spot_on_surface(z[k, :3], z[k, 3:], positions[k], rotations[k], SURFACE)[0] - cost.target_uv)
+        np.linalg.norm(
+            spot_on_surface(z[k, :3], z[k, 3:], positions[k], rotations[k], SURFACE)[0] - cost.target_uv
+        )
         for k in range(len(z))
     ]
     still = [
-        np.linalg.norm(spot_on_surface(z[0, :3], z[0, 3:], positions[k], rotations[k], SURFACE)[0] - cost.target_uv)
+        np.linalg.norm(
+            spot_on_surface(z[0, :3], z[0, 3:], positions[k], rotations[k], SURFACE)[0] - cost.target_uv
+        )
         for k in range(len(z))
     ]
     assert np.mean(errors[40:]) < 0.05 * np.mean(still[40:])  # the tissue motion removed from the spot
