@@ -3,25 +3,31 @@
 The tissue (mocap body ``tissue`` of the plant's MuJoCo model) follows a respiration + heartbeat
 :class:`~ssmpc.testbed.tissue.TumourMotion` played by a :class:`~ssmpc.testbed.tissue.StewartPlatform`,
 about the tissue's home pose in front of the resting tip. The tumour point is where the fibre axis
-hits the tissue at rest. The controller tracks the tip reference of
-:func:`~ssmpc.testbed.spot_task.tip_reference_from_driver` (fibre axis: its direction at rest) with
-the ordinary closed loop (:func:`ssmpc.closed_loop.track`); :class:`LaserSpotPlant` wraps the plant
-so that after every step the tissue is moved to its pose at the plant's time and the laser spot is
-cast on the plant's MuJoCo model (:func:`ssmpc.testbed.laser.laser_spot`), giving the
-spot-to-tumour error in the tissue frame at every step.
+hits the tissue at rest. With ``cost="spot"`` (the reproduce's choice, :func:`run_spot_task`) the MPC
+weighs the spot its model predicts against the tumour point (:mod:`ssmpc.spot`), the tumour's
+horizon known or predicted from a tissue coil; with the other costs it tracks the tip reference of
+:func:`~ssmpc.testbed.spot_task.tip_reference_from_driver` (constant fibre axis: its direction at
+rest). Both run in the ordinary closed loop (:func:`ssmpc.closed_loop.track`);
+:class:`LaserSpotPlant` wraps the plant so that after every step the tissue is moved to its pose
+at the plant's time and the laser spot is cast on the plant's MuJoCo model
+(:func:`ssmpc.testbed.laser.laser_spot`), giving the spot-to-tumour error in the tissue frame at
+every step.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from ssmpc.closed_loop import TrackingSettings, track
+from ssmpc.closed_loop.tuning import TUNING_BASE, TuningResult, settings_grid
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["LaserSpotPlant", "run_laser_spot", "spot_metrics"]
+__all__ = ["LaserSpotPlant", "run_laser_spot", "run_spot_task", "spot_metrics", "tune_spot_controller"]
 
 #: Seconds after the start that the spot metrics leave out (the loop starts at rest).
 SPOT_SKIP_S = 1.0
@@ -219,12 +225,12 @@ def run_spot_task(
 ) -> dict[str, Any]:
     """The laser-spot task with ``cost="spot"``: tune by the shared procedure, then evaluate each mode.
 
-    Tuning: :func:`ssmpc.spot.tuning.tune_spot_controller` on the tuning motion (never evaluated),
+    Tuning: :func:`tune_spot_controller` on the tuning motion (never evaluated),
     known motion. Evaluation: motion seed ``seed``, each of ``modes``, from motion time
     :data:`~ssmpc.spot.tuning.SPOT_TIME_OFFSET_S`. Returns ``{"settings", "tuning", <mode>: figures}``
     (figures as :func:`run_laser_spot`, with ``series``).
     """
-    from ssmpc.spot.tuning import SPOT_GRID, SPOT_TIME_OFFSET_S, tune_spot_controller
+    from ssmpc.spot.tuning import SPOT_GRID, SPOT_TIME_OFFSET_S
     from ssmpc.testbed import TestbedPlant
 
     tuned = tune_spot_controller(
@@ -245,3 +251,48 @@ def run_spot_task(
             time_offset_s=SPOT_TIME_OFFSET_S,
         )
     return out
+
+
+def tune_spot_controller(
+    make_plant: Callable[[], Any],
+    model: Any,
+    duration: float = 6.0,
+    seed: int = 0,
+    grid: Mapping[str, Sequence[Any]] | None = None,
+    base: TrackingSettings | None = None,
+    motion_seed: int | None = None,
+) -> TuningResult:
+    """Run every setting of ``grid`` on the tuning motion; keep the best by the measured spot error
+    (the procedure of :mod:`ssmpc.spot.tuning`, the same for every controller)."""
+    from ssmpc.spot.tuning import OBJECTIVE, SPOT_GRID, SPOT_TIME_OFFSET_S, SPOT_TUNING_MOTION_SEED
+
+    grid = SPOT_GRID if grid is None else grid
+    motion_seed = SPOT_TUNING_MOTION_SEED if motion_seed is None else motion_seed
+    table = []
+    best: tuple[float, TrackingSettings] | None = None
+    for settings in settings_grid(grid, base or TUNING_BASE):
+        try:
+            figures = run_laser_spot(
+                make_plant(),
+                model,
+                settings,
+                duration,
+                seed=seed,
+                motion_seed=motion_seed,
+                mode="known",
+                time_offset_s=SPOT_TIME_OFFSET_S,
+            )
+            score = float(figures[OBJECTIVE])
+        except (ValueError, FloatingPointError, ArithmeticError) as error:
+            figures, score = {"error": str(error)}, math.inf
+        if not math.isfinite(score):
+            score = math.inf
+        row = {"settings": settings.to_dict(), "score": score}
+        row |= {k: figures[k] for k in ("mean_error_mm", "p95_error_mm") if k in figures}
+        table.append(row)
+        if best is None or score < best[0]:
+            best = (score, settings)
+    assert best is not None  # settings_grid never returns an empty list
+    return TuningResult(
+        best=best[1], table=table, reference=f"laser_spot_motion_seed_{motion_seed}", objective=OBJECTIVE
+    )
