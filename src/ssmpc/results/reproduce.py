@@ -371,13 +371,15 @@ def _run_control(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
     entry = out["controllers"][controller]
     model = load_model(entry["files"]["model"])
     started = time.perf_counter()
-    # the spot task: cost="spot", tuned by the shared spot procedure on its own tuning motion
+    # the spot task: cost="spot", tuned by the shared procedure (the run's grid with the spot cost)
+    # on its own tuning motion
     task = run_spot_task(
         design,
         model,
         params["spot_duration_s"],
         seed=params["spot_seed"],
         tuning_duration=params["tuning_duration_s"],
+        grid={k: tuple(v) for k, v in params["grid"].items()} | {"cost": ("spot",)},
     )
     spot = dict(task.pop("known"))  # the known-motion figures at the top level
     spot["predicted"] = task.pop("predicted")
