@@ -78,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
                     f"known {k['mean_error_mm']:.3f}/{k['p95_error_mm']:.3f} mm  "
                     f"predicted {p['mean_error_mm']:.3f}/{p['p95_error_mm']:.3f} mm  "
                     f"uncompensated {row['uncompensated_mean_error_mm']:.3f} mm  "
-                    f"step {k['solve_ms_median']:.2f}/{k['solve_ms_p99']:.2f} ms (median/p99)",
+                    f"step known {k['solve_ms_median']:.2f}/{k['solve_ms_p99']:.2f}, "
+                    f"predicted {p['solve_ms_median']:.2f}/{p['solve_ms_p99']:.2f} ms (median/p99)",
                     flush=True,
                 )
     result = {"machine": platform.machine(), "python": platform.python_version(), "results": rows}
