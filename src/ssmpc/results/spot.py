@@ -3,25 +3,31 @@
 The tissue (mocap body ``tissue`` of the plant's MuJoCo model) follows a respiration + heartbeat
 :class:`~ssmpc.testbed.tissue.TumourMotion` played by a :class:`~ssmpc.testbed.tissue.StewartPlatform`,
 about the tissue's home pose in front of the resting tip. The tumour point is where the fibre axis
-hits the tissue at rest. The controller tracks the tip reference of
-:func:`~ssmpc.testbed.spot_task.tip_reference_from_driver` (fibre axis: its direction at rest) with
-the ordinary closed loop (:func:`ssmpc.closed_loop.track`); :class:`LaserSpotPlant` wraps the plant
-so that after every step the tissue is moved to its pose at the plant's time and the laser spot is
-cast on the plant's MuJoCo model (:func:`ssmpc.testbed.laser.laser_spot`), giving the
-spot-to-tumour error in the tissue frame at every step.
+hits the tissue at rest. With ``cost="spot"`` (the reproduce's choice, :func:`run_spot_task`) the MPC
+weighs the spot its model predicts against the tumour point (:mod:`ssmpc.spot`), the tumour's
+horizon known or predicted from a tissue coil; with the other costs it tracks the tip reference of
+:func:`~ssmpc.testbed.spot_task.tip_reference_from_driver` (constant fibre axis: its direction at
+rest). Both run in the ordinary closed loop (:func:`ssmpc.closed_loop.track`);
+:class:`LaserSpotPlant` wraps the plant so that after every step the tissue is moved to its pose
+at the plant's time and the laser spot is cast on the plant's MuJoCo model
+(:func:`ssmpc.testbed.laser.laser_spot`), giving the spot-to-tumour error in the tissue frame at
+every step.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from ssmpc.closed_loop import TrackingSettings, track
+from ssmpc.closed_loop.tuning import TUNING_BASE, TuningResult, settings_grid
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["LaserSpotPlant", "run_laser_spot", "spot_metrics"]
+__all__ = ["LaserSpotPlant", "run_laser_spot", "run_spot_task", "spot_metrics", "tune_spot_controller"]
 
 #: Seconds after the start that the spot metrics leave out (the loop starts at rest).
 SPOT_SKIP_S = 1.0
@@ -36,10 +42,16 @@ class LaserSpotPlant:
     miss).
     """
 
-    def __init__(self, plant: Any, motion_seed: int = 0, motion_config: Any = None) -> None:
+    def __init__(
+        self, plant: Any, motion_seed: int = 0, motion_config: Any = None, time_offset_s: float = 0.0
+    ) -> None:
 
         from ssmpc.testbed.tissue import StewartPlatform, TissueDriver, TumourMotion
 
+        if not (isinstance(time_offset_s, int | float) and np.isfinite(time_offset_s) and time_offset_s >= 0):
+            raise ValueError(f"`time_offset_s` must be a number of seconds >= 0; received {time_offset_s!r}")
+        #: motion time at the plant's time 0 (the tissue has been moving before the run starts)
+        self.time_offset_s = float(time_offset_s)
         self.plant = plant
         plant.reset(seed=0)
         # the driver moves the tissue about its current pose: the home pose reset() placed it at
@@ -59,7 +71,7 @@ class LaserSpotPlant:
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         z = self.plant.reset(seed=seed)
-        self.driver.update(0.0, check=False)
+        self.driver.update(self.time_offset_s, check=False)
         self._clear()
         return z
 
@@ -72,7 +84,7 @@ class LaserSpotPlant:
 
     def step(self, command: np.ndarray) -> np.ndarray:
         z = self.plant.step(command)
-        self.driver.update(float(self.plant.time), check=False)
+        self.driver.update(self.time_offset_s + float(self.plant.time), check=False)
         error, where = self.spot_error()
         self.spot_times.append(float(self.plant.time))
         self.spot_errors_mm.append(error)
@@ -85,9 +97,11 @@ class LaserSpotPlant:
 
         self.reset(seed=0)
         time = np.arange(int(round(duration / self.plant.sample_period)) + 1) * self.plant.sample_period
-        self.driver.check(duration)
-        reference = tip_reference_from_driver(self.driver, time, fibre_axis="rest", with_tip2=True)
-        return reference.replace(metadata=dict(reference.metadata, name="laser_spot"))
+        self.driver.check(self.time_offset_s + duration)
+        reference = tip_reference_from_driver(
+            self.driver, time + self.time_offset_s, fibre_axis="rest", with_tip2=True
+        )
+        return reference.replace(time=time, metadata=dict(reference.metadata, name="laser_spot"))
 
 
 def spot_metrics(errors_mm: np.ndarray, times: np.ndarray, skip_s: float = SPOT_SKIP_S) -> dict[str, float]:
@@ -118,17 +132,30 @@ def run_laser_spot(
     seed: int = 0,
     motion_seed: int = 0,
     latency_s: float | None = None,
+    mode: str = "known",
+    time_offset_s: float = 0.0,
 ) -> dict[str, Any]:
-    """Track the laser-spot tip reference for ``duration`` s; the spot error and the tip error.
+    """Track the laser-spot task for ``duration`` s; the spot error and the tip error.
+
+    With ``settings.cost="spot"`` the MPC weighs the predicted spot's distance to the tumour point
+    (:mod:`ssmpc.spot`), the tumour's horizon ``mode`` being ``"known"`` or ``"predicted"`` (from a
+    tissue coil); otherwise it tracks the tip reference of the constant-fibre-axis approximation
+    (``mode`` is then only recorded). ``time_offset_s`` is the motion time at the start (the tissue
+    has been moving, and the tissue coil observing it, that long).
 
     Returns JSON-ready figures: ``mean_error_mm``/``p95_error_mm``/``max_error_mm``/``hit_fraction``
     of the spot-to-tumour distance (after :data:`SPOT_SKIP_S`), the same for the tip left at rest
-    (``uncompensated``: no control, the tissue moving under a still beam), the closed loop's tip
-    tracking figures (``tip``) and the per-step series (``series``: time, spot error) for plots.
+    (``uncompensated``: no control, the tissue moving under a still beam), the spot error the
+    tracker measures (``measured_mean_error_mm``), the closed loop's tip tracking figures (``tip``)
+    and the per-step series (``series``: time, spot error, spot in the tissue frame) for plots.
     """
+    from ssmpc.spot.task import MODES, measured_spot_errors, spot_controller_factory
+
     if not (isinstance(duration, int | float) and np.isfinite(duration) and duration > SPOT_SKIP_S):
         raise ValueError(f"`duration` must be a number of seconds > {SPOT_SKIP_S}; received {duration!r}")
-    wrapped = LaserSpotPlant(plant, motion_seed=motion_seed)
+    if mode not in MODES:
+        raise ValueError(f"`mode` must be one of {MODES}; received {mode!r}")
+    wrapped = LaserSpotPlant(plant, motion_seed=motion_seed, time_offset_s=time_offset_s)
     dt = float(plant.sample_period)
     # the horizon looks ahead of the run: give the (non-periodic) reference room for it
     reference = wrapped.tip_reference(duration + (settings.horizon + 10) * dt + 1.0)
@@ -137,13 +164,26 @@ def run_laser_spot(
     times = np.arange(1, int(round(duration / dt)) + 1) * dt
     still = []
     for t in times:
-        wrapped.driver.update(float(t), check=False)
+        wrapped.driver.update(wrapped.time_offset_s + float(t), check=False)
         still.append(wrapped.spot_error()[0])
     uncompensated = spot_metrics(np.array(still), times)
-    result = track(wrapped, model, reference, settings, duration, seed, latency_s)
+    if latency_s is None:
+        latency_s = float(getattr(plant, "latency_s", 0.0))
+    make = spot_controller_factory(wrapped, mode, seed) if settings.cost == "spot" else None
+    result = track(wrapped, model, reference, settings, duration, seed, latency_s, make_controller=make)
     errors, when = np.array(wrapped.spot_errors_mm), np.array(wrapped.spot_times)
     metrics = spot_metrics(errors, when)
-    tip_keys = ("mean_error_mm", "p95_error_mm", "solve_ms_median", "deadline_misses", "bound_violations")
+    measured = measured_spot_errors(wrapped, result.log, latency_s)
+    metrics["measured_mean_error_mm"] = spot_metrics(measured, result.log.time)["mean_error_mm"]
+    tip_keys = (
+        "mean_error_mm",
+        "p95_error_mm",
+        "solve_ms_median",
+        "solve_ms_p99",
+        "deadline_misses",
+        "bound_violations",
+        "fallbacks",
+    )
     log = result.log
     tip_true = log.channels(["true:tip_x", "true:tip_y", "true:tip_z"])
     tip_ref = log.channels(["ref:tip_x", "ref:tip_y", "ref:tip_z"])
@@ -152,6 +192,8 @@ def run_laser_spot(
     return {
         **metrics,
         "uncompensated": uncompensated,
+        "cost": settings.cost,
+        "mode": mode,
         "tip": {k: result.metrics[k] for k in tip_keys}
         | {
             "mean_error_mm": float(np.nanmean(tip_error[kept])),
@@ -160,7 +202,97 @@ def run_laser_spot(
         "tumour_point_tissue_mm": np.asarray(wrapped.driver.tumour_point_mm, float).tolist(),
         "motion": wrapped.motion.config.to_dict(),
         "motion_seed": int(motion_seed),
+        "time_offset_s": wrapped.time_offset_s,
         "duration_s": float(duration),
         "skip_s": SPOT_SKIP_S,
-        "series": {"time_s": when.tolist(), "error_mm": errors.tolist(), "uncompensated_mm": still},
+        "series": {
+            "time_s": when.tolist(),
+            "error_mm": errors.tolist(),
+            "uncompensated_mm": still,
+            "spot_tissue_mm": np.array(wrapped.spot_tissue_mm).tolist(),
+        },
     }
+
+
+def run_spot_task(
+    design: Any,
+    model: SurrogateModel,
+    duration: float,
+    seed: int = 0,
+    tuning_duration: float = 6.0,
+    grid: Any = None,
+    modes: tuple[str, ...] = ("known", "predicted"),
+) -> dict[str, Any]:
+    """The laser-spot task with ``cost="spot"``: tune by the shared procedure, then evaluate each mode.
+
+    Tuning: :func:`tune_spot_controller` on the tuning motion (never evaluated),
+    known motion. Evaluation: motion seed ``seed``, each of ``modes``, from motion time
+    :data:`~ssmpc.spot.tuning.SPOT_TIME_OFFSET_S`. Returns ``{"settings", "tuning", <mode>: figures}``
+    (figures as :func:`run_laser_spot`, with ``series``).
+    """
+    from ssmpc.spot.tuning import SPOT_GRID, SPOT_TIME_OFFSET_S
+    from ssmpc.testbed import TestbedPlant
+
+    tuned = tune_spot_controller(
+        lambda: TestbedPlant(design, seed=seed), model, tuning_duration, seed, grid or SPOT_GRID
+    )
+    out: dict[str, Any] = {"settings": tuned.best.to_dict(), "tuning": tuned.to_dict()}
+    for mode in modes:
+        plant = TestbedPlant(design, seed=seed)
+        out[mode] = run_laser_spot(
+            plant,
+            model,
+            tuned.best,
+            duration,
+            seed=seed,
+            motion_seed=seed,
+            latency_s=plant.design.sensor.latency_s,
+            mode=mode,
+            time_offset_s=SPOT_TIME_OFFSET_S,
+        )
+    return out
+
+
+def tune_spot_controller(
+    make_plant: Callable[[], Any],
+    model: Any,
+    duration: float = 6.0,
+    seed: int = 0,
+    grid: Mapping[str, Sequence[Any]] | None = None,
+    base: TrackingSettings | None = None,
+    motion_seed: int | None = None,
+) -> TuningResult:
+    """Run every setting of ``grid`` on the tuning motion; keep the best by the measured spot error
+    (the procedure of :mod:`ssmpc.spot.tuning`, the same for every controller)."""
+    from ssmpc.spot.tuning import OBJECTIVE, SPOT_GRID, SPOT_TIME_OFFSET_S, SPOT_TUNING_MOTION_SEED
+
+    grid = SPOT_GRID if grid is None else grid
+    motion_seed = SPOT_TUNING_MOTION_SEED if motion_seed is None else motion_seed
+    table = []
+    best: tuple[float, TrackingSettings] | None = None
+    for settings in settings_grid(grid, base or TUNING_BASE):
+        try:
+            figures = run_laser_spot(
+                make_plant(),
+                model,
+                settings,
+                duration,
+                seed=seed,
+                motion_seed=motion_seed,
+                mode="known",
+                time_offset_s=SPOT_TIME_OFFSET_S,
+            )
+            score = float(figures[OBJECTIVE])
+        except (ValueError, FloatingPointError, ArithmeticError) as error:
+            figures, score = {"error": str(error)}, math.inf
+        if not math.isfinite(score):
+            score = math.inf
+        row = {"settings": settings.to_dict(), "score": score}
+        row |= {k: figures[k] for k in ("mean_error_mm", "p95_error_mm") if k in figures}
+        table.append(row)
+        if best is None or score < best[0]:
+            best = (score, settings)
+    assert best is not None  # settings_grid never returns an empty list
+    return TuningResult(
+        best=best[1], table=table, reference=f"laser_spot_motion_seed_{motion_seed}", objective=OBJECTIVE
+    )
