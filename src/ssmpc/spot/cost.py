@@ -140,6 +140,10 @@ class SpotController:
         self.steps_ = 0
         self._x_lin: np.ndarray | None = None
 
+    def prepare(self) -> bool:
+        """The wrapped controller's RTI preparation (the spot targets enter at the feedback)."""
+        return bool(self.controller.prepare())
+
     def step(self, x0: np.ndarray, x_ref_horizon: np.ndarray) -> Any:
         horizon = self.problem.horizon
         k = self.steps_
