@@ -352,11 +352,17 @@ def seed_blocks(seeds: Mapping[str, Any]) -> list[Block]:
     """The seed section: every controller's mean with its 95 % interval, and the paired differences."""
     blocks: list[Block] = [("h2", f"Over {len(seeds['seeds'])} seeds")]
     rows = [
-        [design, controller, _interval(v["mean_error_mm"]), _interval(v["laser_spot_mm"])]
+        [
+            design,
+            controller,
+            _interval(v["mean_error_mm"]),
+            _interval(v["laser_spot_mm"]),
+            _interval(v.get("laser_spot_predicted_mm", {})),
+        ]
         for design, summary in seeds["designs"].items()
         for controller, v in summary["controllers"].items()
     ]
-    header = ["design", "controller", "mean error (mm) [95 %]", "laser spot (mm) [95 %]"]
+    header = ["design", "controller", "tip error (mm) [95 %]", "spot, known (mm) [95 %]", "spot, predicted"]
     blocks.append(("table", header, rows))
     rows = [
         [design, name, _interval(d["mean_error_mm"]), d["verdict"]]

@@ -32,7 +32,8 @@ All lengths are mm, times s unless the key says ms; NaN is written as null.
     ``settings``, ``minus_ssm_mpc_mm``.
 ``seeds`` (only with ``seeds`` > 1, :mod:`ssmpc.results.seeds`) : ``seeds`` (the list), ``level``
     (0.95) and ``designs[design]`` with ``controllers[c]`` (``mean_error_mm``, ``references[ref]``,
-    ``laser_spot_mm``: each ``{"mean", "low", "high", "n", "values"}`` over the seeds) and
+    ``laser_spot_mm``, ``laser_spot_predicted_mm``: each ``{"mean", "low", "high", "n", "values"}``
+    over the seeds) and
     ``differences["SSM-MPC - LK-MPC" | "SSM-MPC - CC-MPC"]`` (paired by seed: ``mean_error_mm``,
     ``references[ref]``, ``verdict`` in words).
 ``goals`` : list of ``{"goal", "target_mm", "measured_mm", "met"}`` (the issue's goals).

@@ -80,10 +80,15 @@ def _series(
     return values
 
 
-def _spot_series(records: Mapping[int, Mapping[str, Any]], controller: str) -> list[float]:
+def _spot_series(
+    records: Mapping[int, Mapping[str, Any]], controller: str, mode: str = "known"
+) -> list[float]:
+    """Per seed: the mean spot error with the tumour motion known (the record's top level) or
+    predicted (its ``predicted`` entry); NaN where absent."""
     values = []
     for entries in records.values():
-        value = entries.get(controller, {}).get("laser_spot", {}).get("mean_error_mm")
+        spot = entries.get(controller, {}).get("laser_spot", {})
+        value = (spot if mode == "known" else spot.get("predicted", {})).get("mean_error_mm")
         values.append(float("nan") if value is None else float(value))
     return values
 
@@ -93,7 +98,8 @@ def seed_summary(per_seed: Mapping[int, Mapping[str, Mapping[str, Mapping[str, A
     ``laser_spot``).
 
     Returns per design: ``controllers[c]`` with ``mean_error_mm`` (the mean over the references, as
-    an interval over seeds), ``references[ref]`` and ``laser_spot_mm`` intervals; ``differences``
+    an interval over seeds), ``references[ref]``, ``laser_spot_mm`` (tumour motion known) and
+    ``laser_spot_predicted_mm`` (predicted) intervals; ``differences``
     with the paired SSM - LK and SSM - CC intervals (overall and per reference) and their verdicts.
     """
     seeds = sorted(per_seed)
@@ -111,6 +117,7 @@ def seed_summary(per_seed: Mapping[int, Mapping[str, Mapping[str, Mapping[str, A
                 "mean_error_mm": interval(_series(records, controller)),
                 "references": {ref: interval(_series(records, controller, ref)) for ref in references},
                 "laser_spot_mm": interval(_spot_series(records, controller)),
+                "laser_spot_predicted_mm": interval(_spot_series(records, controller, "predicted")),
             }
         for first, second in PAIRS:
             if first not in controllers or second not in controllers:
