@@ -31,7 +31,7 @@ class LinearModel(SurrogateModel):
     def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, z0: np.ndarray, dt: float = 0.025):
         self.A, self.B, self.C, self.z0, self.dt = A, B, C, z0, dt
 
-    def fit(self, decays, forced=()):  # noqa: ANN001, ANN201
+    def _fit(self, decays, forced=()):  # noqa: ANN001, ANN201
         raise TypeError("this test model is built from known matrices (set_fitted), not fitted")
 
     def set_fitted(self) -> LinearModel:
@@ -39,6 +39,7 @@ class LinearModel(SurrogateModel):
         self.n_history_, self.dt_ = 1, self.dt
         self.measurement_names_ = ("tip_x", "tip_y", "tip_z")[: self.C.shape[0]]
         self.input_names_ = tuple(f"u{i}" for i in range(self.B.shape[1]))
+        self.input_rest_ = np.zeros(self.B.shape[1])
         return self
 
     def transition(self, x, u):  # noqa: ANN001, ANN201
@@ -230,7 +231,9 @@ def test_noise_settings_validated(name, value):
 
 
 def test_u_rest_setting_reaches_the_problem():
+    """An explicit u_rest wins; by default the MPC pulls towards the model's fitted rest input."""
     model = oscillator()
+    model.input_rest_ = np.array([0.7])
     x_ref = np.zeros((5, 2)) + np.array([1.0, 0.0])
     x_ref[0, 0] = 0.0
     with warnings.catch_warnings():
@@ -238,7 +241,7 @@ def test_u_rest_setting_reaches_the_problem():
         c = build_controller(model, TrackingSettings(u_rest=1.5), 0.025, [-5.0], [5.0], x_ref, np.zeros(2))
         d = build_controller(model, TrackingSettings(), 0.025, [-5.0], [5.0], x_ref, np.zeros(2))
     np.testing.assert_allclose(c.problem.u_rest, [1.5])
-    np.testing.assert_allclose(d.problem.u_rest, [-5.0])
+    np.testing.assert_allclose(d.problem.u_rest, [0.7])
 
 
 def test_prediction_restart_waits_for_a_complete_window():

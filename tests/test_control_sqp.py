@@ -318,7 +318,7 @@ class Duffing(PolynomialTestModel):
 
     def fit(self, decays=(), forced=()):  # type: ignore[override]
         self.w, self.z, self.k3, self.b = 2 * np.pi * 3.3, 0.09, 40.0, 30.0
-        self.u_rest_ = np.array([0.5])
+        self.input_rest_ = np.array([0.5])
         self.measurement_names_, self.input_names_ = ("tip_x", "tip_y", "tip_z"), ("cable",)
         self.n_state_, self.n_input_, self.n_history_, self.dt_ = 2, 1, 1, DT
         return self

@@ -26,8 +26,9 @@ class Duffing(SurrogateModel):
     def __init__(self, omega: float = 2 * np.pi * 3.3, zeta: float = 0.09, k3: float = 50.0, b: float = 1.0):
         self.omega, self.zeta, self.k3, self.b = omega, zeta, k3, b
 
-    def fit(self, decays, forced=()):
+    def _fit(self, decays, forced=()):
         self.n_state_, self.n_input_, self.n_history_, self.dt_ = 2, 1, 1, 0.025
+        self.input_rest_ = np.zeros(1)
         self.measurement_names_, self.input_names_ = ("tip_x", "tip_y", "tip_z"), ("u",)
         return self
 
@@ -185,7 +186,8 @@ class _DelayProbe:
     def get_config(self) -> dict[str, Any]:
         return {"lag": self.lag, "order": self.order}
 
-    def fit(self, decays: list, forced: list) -> _DelayProbe:
+    def fit(self, decays: list, forced: list, input_delay: int = 0) -> _DelayProbe:
+        self.input_delay_ = input_delay
         self.lag_ = 0.1 if self.lag == "cv" else self.lag
         self.order_ = 3 if self.order == "cv" else self.order
         return self

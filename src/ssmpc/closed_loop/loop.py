@@ -181,17 +181,13 @@ def run_closed_loop(
     if not np.all(np.isfinite(np.asarray(z, float))):
         raise ValueError(f"the plant's first measurement (at reset) must be finite; received {z}")
     window = np.repeat(np.asarray(z, float)[None], model.n_history_, axis=0)
-    u = np.clip(np.asarray(getattr(model, "input_offset_", lower), float), lower, upper)
+    u = np.clip(np.asarray(model.input_rest_, float), lower, upper)
     # Dead time: the last `delay` commands have been sent but do not show in the measurement yet.
     delay = int(model.input_delay_)
     input_history = np.repeat(u[None], INPUT_HISTORY + delay, axis=0)
-    # slow input states (the SSM's creep filters, time constants up to minutes) are carried
+    # the model's memory states (the SSM's creep filters, time constants up to minutes) are carried
     # forward one effective input at a time: the remembered second of commands is too short
-    carries_creep = getattr(model, "n_creep_", 0) > 0
-    creep = model.creep_states(input_history[:INPUT_HISTORY]) if carries_creep else None
-
-    def creep_kwargs(states: np.ndarray | None) -> dict[str, np.ndarray]:
-        return {} if states is None else {"creep": states}
+    memory = model.memory_states(input_history[:INPUT_HISTORY]) if model.n_memory_ else None
 
     discrete = controller.problem.discrete
     controller.reset()
@@ -258,7 +254,7 @@ def run_closed_loop(
             elif dropped_run > 0 and x_estimate is not None:
                 x = x_estimate  # too long without frames: hold the last estimate
             else:
-                x = model.encode(window, inputs=input_history[:INPUT_HISTORY], **creep_kwargs(creep))
+                x = model.encode_with_memory(window, input_history[:INPUT_HISTORY], memory)
             x_estimate = x
         elif k == 0:
             x = estimator.state_
@@ -307,8 +303,8 @@ def run_closed_loop(
             log_true[k] = true_measurement()
         z = plant.step(u)
         input_history = np.vstack([input_history[1:], u])
-        if creep is not None:  # the command that has just taken effect (after the dead time)
-            creep = model.creep_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=creep)
+        if memory is not None:  # the command that has just taken effect (after the dead time)
+            memory = model.memory_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=memory)
         applied = getattr(plant, "applied_tensions", None)
         if applied is not None:
             log_applied[k] = applied

@@ -50,7 +50,7 @@ class ModelPlant:
         self._rng = np.random.default_rng(seed)
         self.x = self._x0.copy()
         rest = np.clip(
-            np.asarray(getattr(self.model, "input_offset_", self.input_lower), float),
+            np.asarray(self.model.input_rest_, float),
             self.input_lower,
             self.input_upper,
         )

@@ -39,7 +39,7 @@ class TrackingSettings:
     mode: Literal["rti", "converged"] = "rti"
     compensate_latency: bool = True
     #: tension (N, one value or one per input) the input cost ``r_weight`` pulls towards;
-    #: None: the model's rest input (``input_offset_``) or the lower bound
+    #: None: the model's fitted rest input (``input_rest_``)
     u_rest: float | tuple[float, ...] | None = None
     #: state estimate: "encoder" (the model's encoder on the raw window) or "ekf" (an extended
     #: Kalman filter on the model, see :mod:`ssmpc.closed_loop.estimation`)
@@ -153,7 +153,7 @@ def build_controller(
     else:
         Q = settings.q_weight * np.diag(state_weights(model, x_ref))
     if settings.u_rest is None:
-        u_rest = np.asarray(getattr(model, "input_offset_", u_min), float)
+        u_rest = np.asarray(model.input_rest_, float)
     else:
         u_rest = np.broadcast_to(np.asarray(settings.u_rest, float), u_min.shape).copy()
     u_rest = np.clip(u_rest, u_min, u_max)

@@ -104,7 +104,7 @@ class PolynomialTestModel(_TestModelBase):
         self.u_rest = u_rest
         self.dt = dt
 
-    def fit(
+    def _fit(
         self, decays: Sequence[Trajectory] = (), forced: Sequence[Trajectory] = ()
     ) -> PolynomialTestModel:
         """Build the dynamics from the hyper-parameters (the data are ignored)."""
@@ -122,7 +122,7 @@ class PolynomialTestModel(_TestModelBase):
             np.array([[g, 0.0, -g, 0.0], [0.0, g, 0.0, -g], [0.2 * g, 0.2 * g, 0.2 * g, 0.2 * g]])
             * np.array([1.0, 1.0, self.slow_rate / 10.0])[:, None]
         )
-        self.u_rest_ = np.full(4, float(self.u_rest))
+        self.input_rest_ = np.full(4, float(self.u_rest))
         self._build_coefficients()
         self._input_jacobians: dict[tuple[int, ...], np.ndarray] = {}  # read-only views of B_ per batch
         self._ones: dict[tuple[int, ...], np.ndarray] = {}
@@ -141,7 +141,7 @@ class PolynomialTestModel(_TestModelBase):
                 P3[i, a, a, i] = -c
         self.P2_, self.P3_ = P2, P3
         self.W_ = np.hstack([self.A_, P2.reshape(n, n * n), P3.reshape(n, n**3), self.B_]).T.copy()
-        self.b0_ = -self.B_ @ self.u_rest_
+        self.b0_ = -self.B_ @ self.input_rest_
         T1 = np.einsum("ijb->bij", P2) + np.einsum("ibj->bij", P2)
         T2 = np.einsum("ijab->abij", P3) + np.einsum("iajb->abij", P3) + np.einsum("iabj->abij", P3)
         self.T_ = np.vstack([T1.reshape(n, n * n), T2.reshape(n * n, n * n)])
@@ -252,7 +252,7 @@ class LinearTestModel(_TestModelBase):
         self.dt = dt
         self.seed = seed
 
-    def fit(self, decays: Sequence[Trajectory] = (), forced: Sequence[Trajectory] = ()) -> LinearTestModel:
+    def _fit(self, decays: Sequence[Trajectory] = (), forced: Sequence[Trajectory] = ()) -> LinearTestModel:
         """Build A and B from the hyper-parameters (the data are ignored)."""
         if not (isinstance(self.n_state, int) and self.n_state >= 1):
             raise ValueError(f"`n_state` must be an integer >= 1; received {self.n_state!r}")
@@ -271,12 +271,12 @@ class LinearTestModel(_TestModelBase):
         blk[:n, :n], blk[:n, n:] = Ac * self.dt, Bc * self.dt
         E = scipy.linalg.expm(blk)
         self.A_, self.B_ = E[:n, :n], E[:n, n:]
-        self.u_rest_ = np.full(4, float(self.u_rest))
+        self.input_rest_ = np.full(4, float(self.u_rest))
         self._set_common(n, self.dt)
         return self
 
     def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return np.asarray(x, float) @ self.A_.T + (np.asarray(u, float) - self.u_rest_) @ self.B_.T
+        return np.asarray(x, float) @ self.A_.T + (np.asarray(u, float) - self.input_rest_) @ self.B_.T
 
     def transition_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         batch = np.broadcast_shapes(np.shape(x)[:-1], np.shape(u)[:-1])
@@ -287,7 +287,7 @@ class LinearTestModel(_TestModelBase):
     def transition_symbolic(self, x: Any, u: Any) -> Any:
         import casadi as ca
 
-        return ca.mtimes(ca.DM(self.A_), x) + ca.mtimes(ca.DM(self.B_), u - ca.DM(self.u_rest_))
+        return ca.mtimes(ca.DM(self.A_), x) + ca.mtimes(ca.DM(self.B_), u - ca.DM(self.input_rest_))
 
     def get_config(self) -> dict[str, Any]:
         return {

@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, Self
 
 import numpy as np
 
 from ssmpc.datasets.trajectory import Trajectory
 
-__all__ = ["SurrogateModel", "NotFittedError"]
+__all__ = ["SurrogateModel", "NotFittedError", "delay_inputs"]
 
 
 class NotFittedError(RuntimeError):
@@ -37,22 +37,51 @@ class NotFittedError(RuntimeError):
 class SurrogateModel(abc.ABC):
     """Base class: hyper-parameters in ``__init__``, fitted attributes end in ``_``.
 
-    Fitted attributes every model sets: ``measurement_names_``, ``input_names_``,
-    ``n_state_``, ``n_input_``, ``n_history_`` (measurements the encoder needs), ``dt_``
-    (sample period of the training data, s).
+    Fitted attributes every model sets in :meth:`fit` (and restores in :meth:`load_fitted`):
+    ``measurement_names_``, ``input_names_``, ``n_state_``, ``n_input_``, ``n_history_``
+    (measurements the encoder needs), ``dt_`` (sample period of the training data, s),
+    ``input_rest_`` ((n_input_,) the input at rest, N: what an MPC's input cost pulls towards and
+    what a loop holds before its first command) and ``input_delay_`` (dead time, samples).
+
+    Input memory the caller must carry (states too slow for a short input history, e.g. an SSM's
+    creep filters): :attr:`n_memory_` of them, advanced by :meth:`memory_states` and handed to
+    :meth:`encode_with_memory`. Models without such states keep the defaults (none).
+
+    Subclasses implement :meth:`_fit`; the public :meth:`fit` applies the dead time around it.
     """
 
     #: Name used in model files and on the command line ("ssm", "koopman", "cc").
     kind: ClassVar[str]
     time_domain: ClassVar[Literal["continuous", "discrete"]]
     #: Input dead time in samples: the input applied at sample k acts from sample k + input_delay_.
-    #: Set by :func:`ssmpc.models.delay.fit_with_input_delay`; 0 for a model fitted directly.
+    #: Set by :meth:`fit` (its ``input_delay``); 0 for a model fitted without one.
     input_delay_: int = 0
+    #: The input at rest (n_input_,), set by :meth:`fit`.
+    input_rest_: np.ndarray
 
     # ---------------------------------------------------------------- fitting
+    def fit(
+        self, decays: Sequence[Trajectory] = (), forced: Sequence[Trajectory] = (), input_delay: int = 0
+    ) -> Self:
+        """Learn from free decays (autonomous dynamics) and forced runs (input effect).
+
+        ``input_delay`` (samples): the forced runs' inputs are taken to act that many samples late
+        (see :mod:`ssmpc.models.delay`); recorded as ``input_delay_`` and applied by :meth:`predict`.
+        """
+        if not (isinstance(input_delay, int | np.integer) and not isinstance(input_delay, bool)):
+            raise ValueError(f"`input_delay` must be an integer >= 0; received {input_delay!r}")
+        if input_delay < 0:
+            raise ValueError(f"`input_delay` must be an integer >= 0; received {input_delay!r}")
+        if input_delay:
+            forced = [delay_inputs(t, int(input_delay)) for t in forced]
+        self.input_delay_ = 0
+        self._fit(decays, forced)
+        self.input_delay_ = int(input_delay)
+        return self
+
     @abc.abstractmethod
-    def fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory] = ()) -> SurrogateModel:
-        """Learn from free decays (autonomous dynamics) and forced runs (input effect)."""
+    def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> Any:
+        """Learn from decays and forced runs whose inputs already carry the dead time."""
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "n_state_"):
@@ -96,6 +125,27 @@ class SurrogateModel(abc.ABC):
         measurement; a model whose state holds input dynamics (an actuator lag) uses them, the
         others ignore them.
         """
+
+    # ------------------------------------------------------------ input memory
+    @property
+    def n_memory_(self) -> int:
+        """Number of input-memory states the caller carries (0: the encoder needs no memory)."""
+        return 0
+
+    def memory_states(self, inputs: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+        """The memory states (``n_memory_``,) after the inputs (samples, n_input_), oldest first,
+        starting from ``initial`` (the states one call earlier) or at rest. Empty by default."""
+        return np.zeros(0)
+
+    def encode_with_memory(
+        self, window: np.ndarray, inputs: np.ndarray | None, memory: np.ndarray | None
+    ) -> np.ndarray:
+        """:meth:`encode` with the carried memory states (None or empty: none carried)."""
+        if memory is not None and np.size(memory) and not self.n_memory_:
+            raise ValueError(
+                f"{type(self).__name__} carries no memory states; received `memory` of shape {np.shape(memory)}"
+            )
+        return self.encode(window, inputs)
 
     def tracking_mask(self) -> np.ndarray:
         """(n_state,) 1 for the state coordinates a tracking cost should weigh, 0 for the others.
@@ -143,8 +193,6 @@ class SurrogateModel(abc.ABC):
         same time stamps (the first ``n_history_ - 1`` samples copy the measurements). The
         model's input dead time (``input_delay_`` samples) is applied to the inputs first.
         """
-        from ssmpc.models.delay import delay_inputs
-
         return self._predict(delay_inputs(trajectory, self.input_delay_), horizon)
 
     def _predict(self, trajectory: Trajectory, horizon: float | None) -> Trajectory:
@@ -183,7 +231,21 @@ class SurrogateModel(abc.ABC):
             "n_input": int(self.n_input_),
             "n_history": int(self.n_history_),
             "input_delay": int(self.input_delay_),
+            "input_rest": [float(v) for v in np.ravel(self.input_rest_)],
             "dt": float(self.dt_),
             "measurement_names": list(self.measurement_names_),
             "input_names": list(self.input_names_),
         }
+
+
+def delay_inputs(trajectory: Trajectory, steps: int) -> Trajectory:
+    """The trajectory with inputs delayed by ``steps`` samples (the first input held before)."""
+    if not (isinstance(steps, int | np.integer) and steps >= 0):
+        raise ValueError(f"`steps` must be an integer >= 0; received {steps!r}")
+    if steps == 0 or trajectory.inputs is None:
+        return trajectory
+    inputs = trajectory.inputs
+    shifted = np.vstack(
+        [np.repeat(inputs[:1], min(steps, len(inputs)), axis=0), inputs[: len(inputs) - steps]]
+    )
+    return trajectory.replace(inputs=shifted[: len(inputs)])

@@ -92,7 +92,7 @@ def _prepared(model: SurrogateModel, trajectory: Trajectory, index: int) -> Traj
     t = trajectory.select(model.measurement_names_)
     if model.n_input_:
         if t.inputs is None:
-            rest = np.asarray(getattr(model, "u_rest_", np.zeros(model.n_input_)), float)
+            rest = np.asarray(model.input_rest_, float)
             t = t.replace(inputs=np.tile(rest, (t.n_samples, 1)), input_names=tuple(model.input_names_))
         else:
             absent = [n for n in model.input_names_ if n not in t.input_names]

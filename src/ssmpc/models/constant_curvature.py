@@ -350,7 +350,7 @@ class ConstantCurvatureModel(SurrogateModel):
         return bend_from_cable_lengths(lengths, self.cable_radius)[0]
 
     # -------------------------------------------------------------------- fit
-    def fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory] = ()) -> ConstantCurvatureModel:
+    def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> ConstantCurvatureModel:
         """Identify the per-plane dynamics from decays and forced runs (inverse kinematics first)."""
         self._validate()
         dt, input_names, u_rest, segments = prepare_training_data(decays, forced, split_at_nan=False)
@@ -378,7 +378,7 @@ class ConstantCurvatureModel(SurrogateModel):
         G = np.array([mapping[n] for n in input_names], dtype=float).reshape(len(input_names), 2).T
         self.measurement_names_, self.input_names_ = names, tuple(input_names)
         self.channel_index_ = [POINT_CHANNELS.index(n) for n in names]
-        self.frame_, self.dt_, self.input_matrix_, self.u_rest_ = frame, dt, G, u_rest
+        self.frame_, self.dt_, self.input_matrix_, self.input_rest_ = frame, dt, G, u_rest
         self.n_state_, self.n_input_, self.n_history_ = 4, len(input_names), 2
         axis_segments = []
         for y, u, is_forced in segments:
@@ -608,6 +608,11 @@ class ConstantCurvatureModel(SurrogateModel):
         return info
 
     # -------------------------------------------------------------------- files
+    @property
+    def u_rest_(self) -> np.ndarray:
+        """The rest input under its former name (``input_rest_``)."""
+        return self.input_rest_
+
     def fitted_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         self._check_fitted()
         values = {
@@ -622,7 +627,7 @@ class ConstantCurvatureModel(SurrogateModel):
             "gain": self.gain_,
             "offset": self.offset_,
             "input_matrix": self.input_matrix_,
-            "u_rest": self.u_rest_,
+            "u_rest": self.input_rest_,
             "fit_rmse_rad": self.fit_rmse_rad_,
         }
         return values, arrays
@@ -644,5 +649,5 @@ class ConstantCurvatureModel(SurrogateModel):
                 raise ValueError(f"array `{name}` must have shape (2,); received {array.shape}")
             setattr(self, f"{name}_", array)
         self.input_matrix_ = np.asarray(arrays["input_matrix"], float).reshape(2, len(self.input_names_))
-        self.u_rest_ = np.asarray(arrays["u_rest"], float).reshape(len(self.input_names_))
+        self.input_rest_ = np.asarray(arrays["u_rest"], float).reshape(len(self.input_names_))
         self.n_state_, self.n_input_, self.n_history_ = 4, len(self.input_names_), 2

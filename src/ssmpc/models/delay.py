@@ -4,7 +4,7 @@ A tracker that reports 30 ms late and lead screws that lag the command make the 
 answer a tension command a few samples late. A polynomial or linear model without memory of past
 inputs cannot represent a dead time, so it is added outside the model: the model is fitted on
 forced runs whose inputs are shifted by ``d`` samples (the input applied at sample ``k`` is taken
-to act from ``k + d``), ``model.input_delay_ = d`` records it, predictions shift their inputs the
+to act from ``k + d``; ``model.fit(..., input_delay=d)``), ``input_delay_`` records it, predictions shift their inputs the
 same way, and the closed loop predicts the state ``d`` samples ahead with the inputs already
 sent before it plans (see :mod:`ssmpc.closed_loop.loop`). ``d`` is chosen by the held-out
 open-loop prediction error of the forced runs, the same procedure for every model kind.
@@ -18,22 +18,11 @@ from typing import Any
 import numpy as np
 
 from ssmpc.datasets.trajectory import Trajectory
-from ssmpc.models.base import SurrogateModel
+from ssmpc.models.base import SurrogateModel, delay_inputs
 
 __all__ = ["delay_inputs", "fit_with_input_delay", "select_input_delay"]
 
 
-def delay_inputs(trajectory: Trajectory, steps: int) -> Trajectory:
-    """The trajectory with inputs delayed by ``steps`` samples (the first input held before)."""
-    if not (isinstance(steps, int | np.integer) and steps >= 0):
-        raise ValueError(f"`steps` must be an integer >= 0; received {steps!r}")
-    if steps == 0 or trajectory.inputs is None:
-        return trajectory
-    inputs = trajectory.inputs
-    shifted = np.vstack(
-        [np.repeat(inputs[:1], min(steps, len(inputs)), axis=0), inputs[: len(inputs) - steps]]
-    )
-    return trajectory.replace(inputs=shifted[: len(inputs)])
 
 
 def fit_with_input_delay(
@@ -43,9 +32,7 @@ def fit_with_input_delay(
     steps: int,
 ) -> SurrogateModel:
     """Fit ``model`` with its forced runs' inputs delayed by ``steps`` samples; records the delay."""
-    model.fit(list(decays), [delay_inputs(t, steps) for t in forced])
-    model.input_delay_ = int(steps)
-    return model
+    return model.fit(list(decays), list(forced), input_delay=int(steps))
 
 
 def select_input_delay(

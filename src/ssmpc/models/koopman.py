@@ -278,7 +278,7 @@ class KoopmanModel(SurrogateModel):
         return n_basis
 
     # -------------------------------------------------------------------- fit
-    def fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory] = ()) -> KoopmanModel:
+    def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> KoopmanModel:
         """Least-squares Koopman fit on the decays (input at rest) and forced runs."""
         self._validate()
         dt, input_names, u_rest, segments = prepare_training_data(decays, forced)
@@ -329,7 +329,7 @@ class KoopmanModel(SurrogateModel):
         self._store_lifting(pipeline, n_delayed, n_basis)
         self.A_, self.B_ = A, B
         self.C_ = np.hstack([np.eye(n_out), np.zeros((n_out, p - n_out))])
-        self.u_rest_, self.u_scale_ = u_rest, u_scale
+        self.input_rest_, self.u_scale_ = u_rest, u_scale
         self.measurement_names_ = tuple(every[0].measurement_names)
         self.input_names_ = tuple(input_names)
         self.n_state_, self.n_input_, self.n_history_ = p, m, self.delays + 1
@@ -426,7 +426,7 @@ class KoopmanModel(SurrogateModel):
 
     # ---------------------------------------------------------------- dynamics
     def _scaled_input(self, u: np.ndarray) -> np.ndarray:
-        return (_batch(u, self.n_input_, "u") - self.u_rest_) / self.u_scale_
+        return (_batch(u, self.n_input_, "u") - self.input_rest_) / self.u_scale_
 
     def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         self._check_fitted()
@@ -448,7 +448,7 @@ class KoopmanModel(SurrogateModel):
 
         self._check_fitted()
         A, B = casadi.DM(self.A_), casadi.DM(self.B_ / self.u_scale_)
-        return casadi.mtimes(A, x) + casadi.mtimes(B, u - casadi.DM(self.u_rest_))
+        return casadi.mtimes(A, x) + casadi.mtimes(B, u - casadi.DM(self.input_rest_))
 
     # ------------------------------------------------------------------ figures
     def _one_step_error(self, segments: list[tuple[np.ndarray, np.ndarray]]) -> float:
@@ -476,6 +476,11 @@ class KoopmanModel(SurrogateModel):
         return info
 
     # -------------------------------------------------------------------- files
+    @property
+    def u_rest_(self) -> np.ndarray:
+        """The rest input under its former name (``input_rest_``)."""
+        return self.input_rest_
+
     def fitted_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         self._check_fitted()
         values = {
@@ -489,7 +494,7 @@ class KoopmanModel(SurrogateModel):
         arrays = {
             "A": self.A_,
             "B": self.B_,
-            "u_rest": self.u_rest_,
+            "u_rest": self.input_rest_,
             "u_scale": self.u_scale_,
             "lift_centre": self.lift_centre_,
             "lift_weights": self.lift_weights_,
@@ -505,7 +510,7 @@ class KoopmanModel(SurrogateModel):
         self.rbf_offset_ = float(values["rbf_offset"])
         self.training_fit_ = float(values["training_fit"])
         self.A_, self.B_ = np.asarray(arrays["A"], float), np.asarray(arrays["B"], float)
-        self.u_rest_, self.u_scale_ = (
+        self.input_rest_, self.u_scale_ = (
             np.asarray(arrays["u_rest"], float),
             np.asarray(arrays["u_scale"], float),
         )

@@ -51,8 +51,8 @@ def predict_trajectory(
     z = trajectory.measurements
     if trajectory.inputs is not None:
         inputs = trajectory.inputs
-    else:  # a free decay without recorded inputs: hold the model's rest input (zeros if it has none)
-        rest = np.asarray(getattr(model, "input_offset_", np.zeros(model.n_input_)), dtype=float)
+    else:  # a free decay without recorded inputs: hold the model's rest input
+        rest = np.asarray(model.input_rest_, dtype=float)
         inputs = np.broadcast_to(rest, (trajectory.n_samples, model.n_input_))
     restart = trajectory.n_samples if horizon is None else max(1, int(round(horizon / dt)))
     predicted = np.array(z, dtype=float)

@@ -441,7 +441,7 @@ class SSMModel(SurrogateModel):
             _check_positive("alpha_grid", value)
 
     # ----------------------------------------------------------------- fitting
-    def fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory] = ()) -> SSMModel:
+    def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> SSMModel:
         """Learn the chart and reduced dynamics from ``decays``, the control matrix from ``forced``."""
         self._validate_config()
         for name, group in (("decays", decays), ("forced", forced)):
@@ -479,7 +479,7 @@ class SSMModel(SurrogateModel):
             ends = [np.nanmean(t.measurements[-int(self.equilibrium_samples) :], axis=0) for t in decays]
             self.equilibrium_ = np.nanmean(np.stack(ends), axis=0)
         with_inputs = [t.inputs for t in decays if t.inputs is not None]
-        self.input_offset_ = (
+        self.input_rest_ = (
             np.mean(np.vstack(with_inputs), axis=0) if with_inputs else np.zeros(self.n_input_)
         )
         # 2. embedding and chart
@@ -840,7 +840,7 @@ class SSMModel(SurrogateModel):
             return str(self.input_features)
         if not (forced and self.n_input_) or self.control_fit == "derivative":
             return "linear"  # with the derivative fit "auto" is the paper's linear C_r u
-        du = np.vstack([t.inputs - self.input_offset_ for t in forced]) / self.input_scale_
+        du = np.vstack([t.inputs - self.input_rest_ for t in forced]) / self.input_scale_
         signed = np.all(np.max(du, axis=0) >= _SIGNED_FRACTION) and np.all(
             -np.min(du, axis=0) >= _SIGNED_FRACTION
         )
@@ -849,7 +849,7 @@ class SSMModel(SurrogateModel):
     def _input_scale(self, forced: list[Trajectory]) -> np.ndarray:
         if not (forced and self.n_input_):
             return np.ones(self.n_input_)
-        du = np.vstack([t.inputs - self.input_offset_ for t in forced])
+        du = np.vstack([t.inputs - self.input_rest_ for t in forced])
         scale = np.max(np.abs(du), axis=0)
         return np.where(scale > 0, scale, 1.0)
 
@@ -860,7 +860,7 @@ class SSMModel(SurrogateModel):
         the measurements relative to the equilibrium (aligned)."""
         out = []
         for t, x in zip(forced, forced_x, strict=True):
-            us = (t.inputs[self.delays :] - self.input_offset_) / self.input_scale_
+            us = (t.inputs[self.delays :] - self.input_rest_) / self.input_scale_
             block = self._block(x, keep_index=True)
             if block is None:
                 continue
@@ -1049,6 +1049,30 @@ class SSMModel(SurrogateModel):
         return self._n_creep
 
     @property
+    def n_memory_(self) -> int:
+        """The creep states are the memory a caller carries (see :meth:`creep_states`)."""
+        return self.n_creep_
+
+    def memory_states(self, inputs: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`creep_states`."""
+        return self.creep_states(inputs, initial=initial)
+
+    def encode_with_memory(
+        self, window: np.ndarray, inputs: np.ndarray | None, memory: np.ndarray | None
+    ) -> np.ndarray:
+        """:meth:`encode` with the carried creep states."""
+        return self.encode(window, inputs, creep=None if memory is None or not np.size(memory) else memory)
+
+    @property
+    def input_offset_(self) -> np.ndarray:
+        """The rest input under its former name (kept for model files and older callers)."""
+        return self.input_rest_
+
+    @input_offset_.setter
+    def input_offset_(self, value: np.ndarray) -> None:
+        self.input_rest_ = value
+
+    @property
     def _creep_rates(self) -> np.ndarray:
         """(n_creep,) 1 / tau of every creep state."""
         return np.repeat(1.0 / np.asarray(self.creep_time_constants_, dtype=float), self._n_features)
@@ -1091,7 +1115,7 @@ class SSMModel(SurrogateModel):
                 f"`u` must end with {self.n_input_} inputs {list(self.input_names_)}; "
                 f"received shape {u.shape}"
             )
-        return (u - self.input_offset_) / self.input_scale_
+        return (u - self.input_rest_) / self.input_scale_
 
     def _states(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(scaled chart coordinates, lag states, creep states) of full states (..., n_state_)."""
@@ -1184,7 +1208,7 @@ class SSMModel(SurrogateModel):
         us = None
         if m:
             us = casadi.vertcat(
-                *[(u[j] - float(self.input_offset_[j])) / float(self.input_scale_[j]) for j in range(m)]
+                *[(u[j] - float(self.input_rest_[j])) / float(self.input_scale_[j]) for j in range(m)]
             )
             drive = casadi.vertcat(*[x[nc + j] for j in range(m)]) if nl else us
             dxs = dxs + casadi.mtimes(casadi.DM(self.control_coefficients_[:, :F]), features(drive))
@@ -1314,7 +1338,7 @@ class SSMModel(SurrogateModel):
         inputs = (
             trajectory.inputs
             if trajectory.inputs is not None
-            else np.broadcast_to(self.input_offset_, (trajectory.n_samples, self.n_input_))
+            else np.broadcast_to(self.input_rest_, (trajectory.n_samples, self.n_input_))
         )
         us = self._inputs(inputs)
         driven = []  # input-driven states at the start of each step: (T, n_lag + n_creep)
