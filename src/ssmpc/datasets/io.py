@@ -14,7 +14,8 @@ Formats
 * **CSV** (``.csv``): a header row; column ``time``; an optional ``trajectory`` column
   (integer id) splitting the file into several trajectories; input columns are named
   ``input:NAME``; every other column is a measurement channel.
-* **Real NPZ** (``.npz``): the layout of the bundled real data (``ssmpc/data/sorolaser_real``) (see its README), read by
+* **Real NPZ** (``.npz``): the layout of the bundled real data (``ssmpc/data/sorolaser_real``, see
+  its README), read by
   :func:`ssmpc.datasets.real.read_real_npz`.
 
 Writers are atomic: they write a temporary file beside the target and rename it.

@@ -143,7 +143,8 @@ class SurrogateModel(abc.ABC):
         """:meth:`encode` with the carried memory states (None or empty: none carried)."""
         if memory is not None and np.size(memory) and not self.n_memory_:
             raise ValueError(
-                f"{type(self).__name__} carries no memory states; received `memory` of shape {np.shape(memory)}"
+                f"{type(self).__name__} carries no memory states; "
+                f"received `memory` of shape {np.shape(memory)}"
             )
         return self.encode(window, inputs)
 

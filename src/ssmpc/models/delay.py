@@ -4,10 +4,11 @@ A tracker that reports 30 ms late and lead screws that lag the command make the 
 answer a tension command a few samples late. A polynomial or linear model without memory of past
 inputs cannot represent a dead time, so it is added outside the model: the model is fitted on
 forced runs whose inputs are shifted by ``d`` samples (the input applied at sample ``k`` is taken
-to act from ``k + d``; ``model.fit(..., input_delay=d)``), ``input_delay_`` records it, predictions shift their inputs the
-same way, and the closed loop predicts the state ``d`` samples ahead with the inputs already
-sent before it plans (see :mod:`ssmpc.closed_loop.loop`). ``d`` is chosen by the held-out
-open-loop prediction error of the forced runs, the same procedure for every model kind.
+to act from ``k + d``: ``model.fit(..., input_delay=d)``), ``input_delay_`` records it,
+predictions shift their inputs the same way, and the closed loop predicts the state ``d`` samples
+ahead with the inputs already sent before it plans (see :mod:`ssmpc.closed_loop.loop`). ``d`` is
+chosen by the held-out open-loop prediction error of the forced runs, the same procedure for every
+model kind.
 """
 
 from __future__ import annotations
