@@ -14,7 +14,7 @@ from ssmpc.datasets import Trajectory, write_trajectories
 from ssmpc.report import discussion, render_markdown, write_report
 from ssmpc.report.figures import plot_error_bars, plot_spot_errors, plot_tracking_error, plot_tracking_path
 from ssmpc.results.assemble import evaluate_goals
-from ssmpc.results.schema import REQUIRED_KEYS, SCHEMA_VERSION, check_results
+from ssmpc.results.schema import PAPER, REQUIRED_KEYS, SCHEMA_VERSION, check_results
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 TIP = ("tip_x", "tip_y", "tip_z")
@@ -78,7 +78,13 @@ def fake_results(tmp_path: Path, errors: dict[str, float]) -> dict:
         }
     return {
         "schema_version": SCHEMA_VERSION,
-        "config": {"designs": [design], "references": ["circle_2s"], "seed": 0, "protocol_quick": True},
+        "config": {
+            "designs": [design],
+            "references": ["circle_2s"],
+            "seed": 0,
+            "protocol_quick": True,
+            "paper": PAPER,  # results carry the paper's figures; the report renders what it is given
+        },
         "software": {"python": "3", "numpy": "2", "scipy": "1", "mujoco": "4", "ssmpc": "0.1.0"},
         "tracking": {design: tracking},
         "overall": {design: overall},
@@ -195,3 +201,32 @@ def test_markdown_tables_have_one_column_per_header() -> None:
     text = render_markdown([("table", ["a", "b"], [["1", "2"], ["3", "4"]])])
     lines = text.strip().splitlines()
     assert lines == ["| a | b |", "|---|---|", "| 1 | 2 |", "| 3 | 4 |"]
+
+
+def test_prediction_figure_is_drawn_from_the_series_the_results_wrote(tmp_path) -> None:
+    """The report plots the held-out prediction the results computed; it loads no model."""
+    from ssmpc.models.comparison import PredictionComparison
+    from ssmpc.results.assemble import write_prediction_series
+
+    results = fake_results(tmp_path, {"SSM-MPC": 0.15, "LK-MPC": 0.3, "CC-MPC": 1.2})
+    t = np.arange(80) * 0.025
+    measured = Trajectory(t, np.column_stack([t, np.sin(t), np.cos(t)]), measurement_names=TIP)
+    names = ("SSM-MPC", "LK-MPC")
+    comparison = PredictionComparison(
+        names=names,
+        kinds=("ssm", "koopman"),
+        measured=(measured,),
+        predicted={
+            n: (measured.replace(measurements=measured.measurements + k),) for k, n in enumerate(names)
+        },
+        metrics={},
+        per_trajectory={n: ({"mean_error_mm": 0.5 + k},) for k, n in enumerate(names)},
+        start_index=0,
+        horizon=None,
+    )
+    series = write_prediction_series(comparison, tmp_path / "cache" / "prediction.h5")
+    results["data"] = {"diamond_70A": {"files": {"prediction_series": str(series)}}}
+    html = write_report(results, tmp_path, render=False)["html"].read_text(encoding="utf-8")
+    images = referenced_images(html)
+    assert "figures/fig3_prediction.png" in images
+    assert (tmp_path / "figures" / "fig3_prediction.png").read_bytes()[:8] == PNG_SIGNATURE

@@ -9,30 +9,13 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
-import numpy as np
+from ssmpc.io import atomic_path, to_jsonable
 
 __all__ = ["CommandError", "OneLineArgumentParser", "print_json", "save_figure", "to_jsonable"]
 
 
-def to_jsonable(value: Any) -> Any:
-    """Convert NumPy scalars/arrays and tuples to plain JSON types, recursively."""
-    if isinstance(value, dict):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return to_jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
-
-
 def save_figure(fig: Any, path: str | os.PathLike[str], dpi: int = 120) -> Path:
     """Write a matplotlib figure atomically; the format follows the suffix (PNG without one)."""
-    from ssmpc.datasets import atomic_path
-
     target = Path(path)
     with atomic_path(target) as tmp:
         fig.savefig(tmp, dpi=dpi, format=target.suffix.lstrip(".").lower() or "png")

@@ -27,7 +27,6 @@ import hashlib
 import json
 import os
 import struct
-import tempfile
 import tokenize
 import warnings
 import zipfile
@@ -41,6 +40,7 @@ import h5py
 import numpy as np
 
 from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.io import atomic_path
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -78,30 +78,6 @@ ARCHIVE_ERRORS: tuple[type[BaseException], ...] = (
     zipfile.BadZipFile,
     zlib.error,
 )
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-@contextmanager
-def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    try:
-        yield tmp_path
-        if tmp_path.exists():  # mkstemp makes the file private (0600); give it the usual mode
-            os.chmod(tmp_path, 0o666 & ~_umask())
-        os.replace(tmp_path, target)
-    finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
 
 
 def _json_default(value: Any) -> Any:

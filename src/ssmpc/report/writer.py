@@ -17,7 +17,6 @@ from typing import Any
 from matplotlib.figure import Figure
 
 from ssmpc.datasets import atomic_path
-from ssmpc.results.schema import PAPER
 
 __all__ = ["discussion", "report_blocks", "render_html", "render_markdown", "write_figures", "write_report"]
 
@@ -37,6 +36,35 @@ def _first(mapping: Mapping[str, Any]) -> str | None:
 # --------------------------------------------------------------------------- figures
 def _exists(path: Any) -> bool:
     return bool(path) and Path(path).exists()
+
+
+def _prediction_series(path: str | os.PathLike[str]) -> Any:
+    """The series the results wrote for the report (``write_prediction_series`` of
+    :mod:`ssmpc.results.assemble`) as a one-run :class:`~ssmpc.models.comparison.PredictionComparison`."""
+    from ssmpc.datasets import read_trajectories
+    from ssmpc.models.comparison import PredictionComparison
+
+    runs = read_trajectories(path)
+    measured = [t for t in runs if t.metadata.get("series") == "measured"]
+    predicted = [t for t in runs if t.metadata.get("series") != "measured"]
+    if len(measured) != 1 or not predicted:
+        raise ValueError(
+            f"{path}: expected one measured run and the predicted ones; received {len(runs)} runs"
+        )
+    names = tuple(str(t.metadata["series"]) for t in predicted)
+    return PredictionComparison(
+        names=names,
+        kinds=tuple(str(t.metadata.get("kind", "")) for t in predicted),
+        measured=(measured[0],),
+        predicted={n: (t,) for n, t in zip(names, predicted, strict=True)},
+        metrics={},
+        per_trajectory={
+            n: ({"mean_error_mm": float(t.metadata["mean_error_mm"])},)
+            for n, t in zip(names, predicted, strict=True)
+        },
+        start_index=0,
+        horizon=None,
+    )
 
 
 def write_figures(
@@ -91,15 +119,11 @@ def write_figures(
         written["tracking_error"] = save_png(fig, folder / "tracking_error.png")
     # Fig. 3 row 2: open-loop prediction comparison on held-out runs
     data = results.get("data", {})
-    heldout = data.get(default, {}).get("files", {}).get("heldout") if default else None
-    model_files = {c: i.get("files", {}).get("model") for c, i in models_info.get(default, {}).items()}
-    if _exists(heldout) and model_files and all(_exists(p) for p in model_files.values()):
-        from ssmpc.models import load_model
+    series = data.get(default, {}).get("files", {}).get("prediction_series") if default else None
+    if _exists(series):
         from ssmpc.models.comparison import plot_prediction_comparison
-        from ssmpc.results.assemble import prediction_comparison
 
-        models = {c: load_model(p) for c, p in model_files.items()}
-        comparison = prediction_comparison(models, heldout)
+        comparison = _prediction_series(series)
         fig, axes = plot_prediction_comparison(comparison, channels=("tip_y", "tip_z"))
         fig.suptitle(f"Fig. 3 (row 2): open-loop prediction of a held-out forced run, {default}")
         written["fig3_prediction"] = save_png(fig, folder / "fig3_prediction.png")
@@ -158,7 +182,8 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
     """Paragraphs that state, from the numbers, where the results agree with the paper and where not."""
     overall = results.get("overall", {})
     paragraphs = []
-    default = PAPER["default_design"]
+    paper_figures = results.get("config", {}).get("paper", {})
+    default = paper_figures.get("default_design")
     quick = bool(results.get("config", {}).get("protocol_quick"))
     if quick:
         paragraphs.append(
@@ -186,8 +211,8 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
                 text += (
                     f" SSM-MPC does not win here: its error is {ratio:.2f} times {best}'s, unlike the paper."
                 )
-        if design == default:
-            paper = PAPER["mean_error_mm"]
+        if design == default and paper_figures.get("mean_error_mm"):
+            paper = paper_figures["mean_error_mm"]
             text += (
                 " The paper reports "
                 + ", ".join(f"{c} {v:.2f} mm" for c, v in paper.items())

@@ -54,15 +54,36 @@ def prediction_comparison(models: Mapping[str, Any], heldout: str | Path) -> Any
     return compare_predictions(dict(models), read_trajectories(heldout))
 
 
-def _prediction(design: str, control: Mapping[str, Mapping[str, Any]], heldout: str, out_dir: Path) -> dict:
-    """Cached per design: the key is the hash of its control tasks' keys."""
+def write_prediction_series(comparison: Any, path: Path) -> Path:
+    """The first held-out run, measured and predicted by each model, for the report's figure
+    (trajectory metadata ``series``: "measured" or the controller, with ``kind`` and ``mean_error_mm``)."""
+    from ssmpc.datasets import write_trajectories
+
+    runs = [comparison.measured[0].replace(metadata={"series": "measured"})]
+    for name, kind in zip(comparison.names, comparison.kinds, strict=True):
+        error = comparison.per_trajectory[name][0]["mean_error_mm"]
+        runs.append(
+            comparison.predicted[name][0].replace(
+                metadata={"series": name, "kind": kind, "mean_error_mm": float(error)}
+            )
+        )
+    return write_trajectories(path, runs, {"kind": "prediction_series"})
+
+
+def _prediction(
+    design: str, control: Mapping[str, Mapping[str, Any]], heldout: str, out_dir: Path
+) -> tuple[dict, str]:
+    """Cached per design (the key is the hash of its control tasks' keys): the figures per model and
+    the file of the series the report plots."""
     import hashlib
 
     key = hashlib.sha256(json.dumps(sorted(r["key"] for r in control.values())).encode()).hexdigest()[:16]
     path = out_dir / "cache" / f"prediction-{design}-{key}.json"
-    if path.exists():
-        return json.loads(path.read_text(encoding="utf-8"))["result"]
+    series = out_dir / "cache" / f"prediction-{design}-{key}.h5"
+    if path.exists() and series.exists():
+        return json.loads(path.read_text(encoding="utf-8"))["result"], str(series)
     comparison = prediction_comparison(load_design_models(control), heldout)
+    write_prediction_series(comparison, series)
     result = {}
     for controller in control:
         metrics = comparison.metrics[controller]
@@ -70,11 +91,11 @@ def _prediction(design: str, control: Mapping[str, Mapping[str, Any]], heldout: 
             "controller": controller,
             "n_trajectories": len(comparison.measured),
         }
-    from ssmpc.cli.common import to_jsonable
+    from ssmpc.io import to_jsonable
 
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps({"key": key, "result": to_jsonable(result)}), encoding="utf-8")
-    return result
+    return result, str(series)
 
 
 def _pooled_timing(control_records: Sequence[Mapping[str, Any]], deadline_ms: float) -> dict[str, Any]:
@@ -199,7 +220,8 @@ def assemble_results(
                 "files": entry["files"],
             }
         if control:
-            prediction[name] = _prediction(name, control, data[design]["files"]["heldout"], out_dir)
+            prediction[name], series = _prediction(name, control, data[design]["files"]["heldout"], out_dir)
+            data[design]["files"] = dict(data[design]["files"], prediction_series=series)
     timing = {c: _pooled_timing(r, deadline_ms) for c, r in by_controller.items() if r}
     return {
         "schema_version": SCHEMA_VERSION,

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ssmpc.closed_loop.tuning import DEFAULT_GRID
-from ssmpc.datasets import atomic_path
+from ssmpc.io import write_json
 from ssmpc.results.comparison import CONTROLLERS, MODEL_CONFIGS
 from ssmpc.results.schema import SCHEMA_VERSION
 
@@ -401,7 +401,7 @@ def execute_task(
     kind: str, params: Mapping[str, Any], key: str, out_dir: str, cache_file: str
 ) -> dict[str, Any]:
     """Run one task and write its JSON atomically to ``cache_file`` (also in a worker process)."""
-    from ssmpc.cli.common import to_jsonable
+    from ssmpc.io import to_jsonable
 
     _limit_threads()
     started = time.perf_counter()
@@ -551,17 +551,6 @@ def run_reproduce(
     results["wall_time_s"] = time.perf_counter() - started
     write_json(out / "results.json", results)
     return results
-
-
-def write_json(path: str | os.PathLike[str], value: Any) -> Path:
-    """Write ``value`` as indented JSON atomically (NaN as null), readable by everyone (0644)."""
-    from ssmpc.cli.common import to_jsonable
-
-    target = Path(path)
-    with atomic_path(target) as tmp:
-        tmp.write_text(json.dumps(to_jsonable(value), indent=2), encoding="utf-8")
-    target.chmod(0o644)
-    return target
 
 
 __all__ += ["execute_task", "run_tasks", "SCHEMA_VERSION"]

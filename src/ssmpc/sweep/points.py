@@ -138,7 +138,7 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
 
 def execute_point(function: PointFunction | str | None, task: Mapping[str, Any], key: str) -> dict[str, Any]:
     """Run ``function(task)`` (in any worker) and return its record; an exception -> status 'failed'."""
-    from ssmpc.cli.common import to_jsonable
+    from ssmpc.io import to_jsonable
     from ssmpc.results.reproduce import _limit_threads
 
     _limit_threads()

@@ -240,7 +240,8 @@ def run_sweep(
     ``point_function`` (a callable or ``'module:function'``) replaces :func:`run_point` (tests);
     ``max_points`` runs only the first N points of the plan.
     """
-    from ssmpc.results.reproduce import task_key, write_json
+    from ssmpc.io import write_json
+    from ssmpc.results.reproduce import task_key
 
     if not isinstance(spec, SweepSpec):
         raise TypeError(f"`spec` must be a SweepSpec; received {type(spec).__name__}")
