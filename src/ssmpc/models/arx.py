@@ -98,7 +98,7 @@ class ARXBaseline:
                 t, f"`forced[{i}]`", "`forced[0]`'s", first.n_channels, first.n_inputs, first.sample_period
             )
         self.n_channels_, self.n_input_, self.dt_ = first.n_channels, first.n_inputs, first.sample_period
-        scale = np.max(np.abs(np.vstack([t.inputs for t in forced])), axis=0)
+        scale = np.max(np.abs(np.vstack([np.asarray(t.inputs) for t in forced])), axis=0)
         self.input_scale_ = np.where(scale > 0, scale, 1.0)
         rows, targets = [], []
         for t in forced:

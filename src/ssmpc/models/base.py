@@ -58,6 +58,13 @@ class SurrogateModel(abc.ABC):
     input_delay_: int = 0
     #: The input at rest (n_input_,), set by :meth:`fit`.
     input_rest_: np.ndarray
+    # the other fitted attributes (see the class docstring), declared for type checkers
+    measurement_names_: tuple[str, ...]
+    input_names_: tuple[str, ...]
+    n_state_: int
+    n_input_: int
+    n_history_: int
+    dt_: float
 
     # ---------------------------------------------------------------- fitting
     def fit(

@@ -218,7 +218,8 @@ def plot_prediction_comparison(
             raise ValueError(f"`ax` must hold one Axes per channel ({len(channels)}); received {len(axes)}")
         fig = axes[0].figure
     y = comparison.measured[index]
-    styles, seen = {}, {}
+    styles: dict[str, str] = {}
+    seen: dict[str, int] = {}
     for name, kind in zip(comparison.names, comparison.kinds, strict=True):
         styles[name] = ("-", "--", ":", "-.")[seen.get(kind, 0) % 4]
         seen[kind] = seen.get(kind, 0) + 1

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import scipy.linalg
@@ -182,7 +182,8 @@ def _lsim_many(Phi: np.ndarray, W: np.ndarray, X0: np.ndarray) -> np.ndarray:
 
 def _simulate_axis(params: Sequence[float], drive: np.ndarray, x0: np.ndarray, dt: float) -> np.ndarray:
     """Bend angle of one plane, (samples,), from state ``x0`` under ``drive`` (samples,)."""
-    Phi, Gamma = _discrete(*params, dt)
+    omega2, damping, gain, offset = params
+    Phi, Gamma = _discrete(omega2, damping, gain, offset, dt)
     w = np.column_stack([drive, np.ones(drive.shape[0])]) @ Gamma.T
     return _lsim_many(Phi, w[:, None, :], np.asarray(x0, float)[None, :])[:, 0]
 
@@ -239,7 +240,7 @@ class ConstantCurvatureModel(SurrogateModel):
     """
 
     kind: ClassVar[str] = "cc"
-    time_domain: ClassVar[str] = "continuous"
+    time_domain: ClassVar[Literal["continuous", "discrete"]] = "continuous"
 
     def __init__(
         self,
@@ -419,9 +420,9 @@ class ConstantCurvatureModel(SurrogateModel):
                 p, rms = self._refine_axis(start, per_axis, dt)
             params.append(p)
             errors.append(rms)
-        params = np.array(params)
-        self.stiffness_, self.damping_ = params[:, 0], params[:, 1]
-        self.gain_, self.offset_ = params[:, 2], params[:, 3]
+        fitted = np.array(params)
+        self.stiffness_, self.damping_ = fitted[:, 0], fitted[:, 1]
+        self.gain_, self.offset_ = fitted[:, 2], fitted[:, 3]
         self.fit_rmse_rad_ = np.array(errors)
         return self
 

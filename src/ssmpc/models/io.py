@@ -86,7 +86,8 @@ def save_model(path: str | os.PathLike[str], model: SurrogateModel) -> Path:
         raise ValueError(f"model files end in .npz; received {path.name!r}")
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as handle:
-            np.savez(handle, manifest=np.array(text), **{f"a:{k}": v for k, v in arrays.items()})
+            members = {"manifest": np.array(text), **{f"a:{k}": v for k, v in arrays.items()}}
+            np.savez(handle, **members)  # type: ignore[arg-type]  # numpy's stub types **kwds as allow_pickle
     return path
 
 

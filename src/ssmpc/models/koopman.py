@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import pykoop
@@ -190,7 +190,7 @@ class KoopmanModel(SurrogateModel):
     """
 
     kind: ClassVar[str] = "koopman"
-    time_domain: ClassVar[str] = "discrete"
+    time_domain: ClassVar[Literal["continuous", "discrete"]] = "discrete"
 
     def __init__(
         self,
@@ -281,13 +281,13 @@ class KoopmanModel(SurrogateModel):
     def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> KoopmanModel:
         """Least-squares Koopman fit on the decays (input at rest) and forced runs."""
         self._validate()
-        dt, input_names, u_rest, segments = prepare_training_data(decays, forced)
+        dt, input_names, u_rest, triples = prepare_training_data(decays, forced)
         every = list(decays) + list(forced)
         n_out = every[0].n_channels
         n_delayed = n_out * (self.delays + 1)
         n_basis = self._n_basis(n_delayed)
         m = len(input_names)
-        segments = [(y, u) for y, u, _ in segments if y.shape[0] >= self.delays + 2]
+        segments = [(y, u) for y, u, _ in triples if y.shape[0] >= self.delays + 2]
         if not segments:
             raise ValueError(f"no trajectory segment has the {self.delays + 2} finite samples the fit needs")
         n_rows = sum(y.shape[0] - self.delays - 1 for y, _ in segments)
@@ -307,7 +307,7 @@ class KoopmanModel(SurrogateModel):
         pooled_u = np.vstack([u for _, u in segments]) - u_rest if m else np.zeros((0, 0))
         u_scale = np.ones(m)
         if m:
-            forced_u = np.vstack([t.inputs for t in forced]) - u_rest if forced else pooled_u
+            forced_u = np.vstack([np.asarray(t.inputs) for t in forced]) - u_rest if forced else pooled_u
             spread = np.std(forced_u, axis=0)
             u_scale = np.where(spread > 0, spread, 1.0)
         rows = [

@@ -68,6 +68,7 @@ def predict_trajectory(
             x = model.encode(window)
             due = False
         else:
+            assert x is not None  # the first window always encodes (due starts True)
             x = step.step(x, inputs[k - 1])
         predicted[k] = model.decode(x)
     return trajectory.replace(

@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -259,7 +259,7 @@ class SSMModel(SurrogateModel):
     """
 
     kind: ClassVar[str] = "ssm"
-    time_domain: ClassVar[str] = "continuous"
+    time_domain: ClassVar[Literal["continuous", "discrete"]] = "continuous"
     #: an input lag can imitate a dead time: chosen again for every dead time compared
     #: (:func:`ssmpc.models.delay.select_input_delay`)
     delay_coupled_parameters: ClassVar[tuple[str, ...]] = ("input_lag",)

@@ -379,8 +379,8 @@ def loto_cross_validate(
             scores[i, j] = float(np.mean(fold_errors))
     best = np.unravel_index(int(np.argmin(scores)), scores.shape)
     return {
-        "order": int(orders[best[0]]),
-        "alpha": float(alphas[best[1]]),
+        "order": int(orders[int(best[0])]),
+        "alpha": float(alphas[int(best[1])]),
         "scores": scores,
         "orders": [int(o) for o in orders],
         "alphas": [float(a) for a in alphas],
