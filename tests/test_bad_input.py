@@ -40,12 +40,22 @@ from ssmpc.testbed.design import Design, DesignError, gent_youngs_modulus_mpa, l
 TIP = ("tip_x", "tip_y", "tip_z")
 TENSIONS = ("tension_y", "tension_z")
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-#: every user error names a field in backticks, or says what part of the data is short
-NAMED = re.compile(r"`[^`]+`|sample|channel|input|measurement|trajector|record")
+#: every user error names the field (in backticks, or the numbered run/record it is about) ...
+FIELD = re.compile(r"`[^`]+`|\b(?:trajectory|forced run|decay|record) \d+\b")
+#: ... says what was expected ...
+EXPECTED = re.compile(r"\b(?:must|expected|needs?)\b")
+#: ... and what was received
+RECEIVED = re.compile(r"\b(?:received|has|have)\b")
 
 
-def _named(error: BaseException) -> None:
-    assert NAMED.search(str(error)), f"error does not name the field: {error!r}"
+def _named(error: BaseException, *contains: str) -> None:
+    """``error`` names the field, the expectation and what was received, and quotes ``contains``."""
+    text = str(error)
+    parts = (("the field", FIELD), ("what was expected", EXPECTED), ("what was received", RECEIVED))
+    for part, pattern in parts:
+        assert pattern.search(text), f"error does not say {part}: {error!r}"
+    for piece in contains:
+        assert piece in text, f"error does not quote {piece!r}: {error!r}"
 
 
 def make_trajectory(n: int = 120, dt: float = 0.025, inputs: bool = True, seed: int = 0) -> Trajectory:
@@ -281,7 +291,9 @@ def test_real_reader_raises_only_named_errors(
         try:
             trajectories = read_real_npz(tmp_path / "r.npz", rate_hz=rate)
         except (ValueError, TypeError) as error:
-            _named(error)
+            valid_rate = rate is None or rate > 0
+            # a bad rate is named as `rate_hz`; anything else names the record and its array
+            _named(error, *(("run0",) if valid_rate else ("`rate_hz`", "received")))
             return
     for trajectory in trajectories:
         assert trajectory.is_uniform() and np.all(np.isfinite(trajectory.measurements))
@@ -464,6 +476,15 @@ MODELS = {
     "koopman": lambda: KoopmanModel(basis="none"),
     "cc": lambda: ConstantCurvatureModel(refine=False),
 }
+#: what the error of a corruption must quote (the offending value or the field)
+QUOTED = {
+    "channels": ("tip2_z",),
+    "fewer_channels": ("['tip_x', 'tip_y']",),
+    "forced_without_inputs": ("input",),
+    "not_a_list": ("`decays`", "Trajectory"),
+    "huge": ("e+",),
+    "jitter": ("resample",),
+}
 CORRUPTIONS = [
     "none",
     "short",
@@ -528,7 +549,7 @@ def test_fit_accepts_or_names_the_problem(kind: str, corruption: str, n: int, se
         try:
             model = MODELS[kind]().fit(decays, forced)
         except (ValueError, TypeError) as error:
-            _named(error)
+            _named(error, *QUOTED.get(corruption, ()))
             return
     # what may be accepted: clean data, dropped frames, another (uniform) rate, a long enough short run;
     # Koopman and CC fit on the finite segments of all runs, so an all-NaN decay beside a forced run is
@@ -572,13 +593,13 @@ def test_fit_accepts_or_names_the_problem(kind: str, corruption: str, n: int, se
             "cc",
             [make_trajectory(inputs=False).replace(measurements=make_trajectory().measurements * 1e3)],
             [],
-            r"measurements must lie within the reach .* received 1\.0\d*e\+05 mm",
+            r"`measurements` must lie within the reach .* received 1\.0\d*e\+05 mm",
         ),
         (
             "koopman",
             [make_trajectory(inputs=False).replace(measurements=make_trajectory().measurements * 1e200)],
             [],
-            "measurements must be below 1e12",
+            "`measurements` must be below 1e12",
         ),
         (
             "ssm",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import h5py
@@ -60,7 +61,7 @@ def test_trajectory_rejects_bad_time_with_the_field_named() -> None:
 def test_trajectory_allows_nan_for_dropped_frames_and_is_read_only() -> None:
     trajectory = Trajectory(time=[0.0, 0.1], measurements=[[0.0], [np.nan]])
     assert np.isnan(trajectory.measurements[1, 0])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="read-only"):
         trajectory.measurements[0, 0] = 1.0
 
 
@@ -241,6 +242,24 @@ def test_hdf5_round_trip_property(
     np.testing.assert_array_equal(back.measurements, trajectory.measurements)
 
 
+#: the format a reader expects, by suffix
+FORMATS = {".h5": "HDF5", ".npz": "NPZ", ".csv": "CSV"}
+
+
+def _names_file_and_problem(error: BaseException, path: Path) -> None:
+    """The error starts with the file, then says it is not the expected format or which field is off
+    (expected and received); an empty CSV says it has no data rows."""
+    text = str(error)
+    assert text.startswith(f"{path}: "), f"error does not start with the file: {error!r}"
+    detail = text[len(str(path)) + 2 :]
+    kind = FORMATS[path.suffix]
+    assert (
+        detail.startswith((f"not a readable {kind} ", f"not a UTF-8 text {kind} "))
+        or ("`" in detail and re.search(r"\bmust\b.*; received ", detail))
+        or detail == "no data rows below the header"
+    ), f"error does not name the format or the field, expected and received: {error!r}"
+
+
 @settings(max_examples=60, deadline=None)
 @given(raw=st.binary(min_size=0, max_size=400))
 def test_readers_never_crash_on_garbage(tmp_path_factory: pytest.TempPathFactory, raw: bytes) -> None:
@@ -251,4 +270,4 @@ def test_readers_never_crash_on_garbage(tmp_path_factory: pytest.TempPathFactory
         try:
             read_trajectories(path)
         except DatasetFormatError as error:
-            assert str(error)
+            _names_file_and_problem(error, path)

@@ -78,8 +78,9 @@ def resample_held(
         return trajectory if rate_hz is None else resample_uniform(trajectory, rate_hz)
     if starts.size < 3 and rate_hz is None:
         raise ValueError(
-            f"cannot detect the tracker frame rate: the measurements change only {starts.size - 1} times "
-            f"in {trajectory.n_samples} samples ({trajectory!r}); give `rate_hz` or do not resample"
+            f"cannot detect the tracker frame rate: the measurements must change at least twice; received "
+            f"{starts.size - 1} changes in {trajectory.n_samples} samples ({trajectory!r}); give `rate_hz` "
+            "or do not resample"
         )
     frame_time = trajectory.time[starts]
     # The frame rate is the mean interval between frames, leaving out long gaps (a settled tip

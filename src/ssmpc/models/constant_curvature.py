@@ -437,7 +437,7 @@ class ConstantCurvatureModel(SurrogateModel):
         distance = float(np.max(np.abs(points)))
         if not distance <= 2.0 * reach:
             raise ValueError(
-                f"measurements must lie within the reach of the {reach:g} mm arm "
+                f"`measurements` must lie within the reach of the {reach:g} mm arm "
                 f"(|coordinate| <= {2 * reach:g} mm in the {self.frame_!r} frame); received "
                 f"{distance:.4g} mm "
                 "(check the units, `frame` and `bending_length`)"

@@ -97,7 +97,7 @@ def _check_trajectories(decays: Sequence[Trajectory], forced: Sequence[Trajector
                 raise TypeError(f"`{name}[{i}]` must be a Trajectory; received {type(t).__name__}")
     every = list(decays) + list(forced)
     if not every:
-        raise ValueError("fit needs at least one trajectory; received no decays and no forced runs")
+        raise ValueError("`decays` and `forced` must hold at least one trajectory; received none")
     names = every[0].measurement_names
     for i, t in enumerate(every):
         if t.measurement_names != names:
@@ -108,7 +108,11 @@ def _check_trajectories(decays: Sequence[Trajectory], forced: Sequence[Trajector
         if t.n_samples < 3:
             raise ValueError(f"trajectory {i} ({t!r}) must have at least 3 samples; received {t.n_samples}")
         if not t.is_uniform(rtol=0.02):
-            raise ValueError(f"trajectory {i} ({t!r}) must be uniformly sampled (resample it first)")
+            steps = np.diff(t.time)
+            raise ValueError(
+                f"trajectory {i} ({t!r}) must be uniformly sampled (resample it first); received sample "
+                f"periods from {steps.min():.4g} s to {steps.max():.4g} s"
+            )
     for i, t in enumerate(forced):
         if t.inputs is None:
             raise ValueError(f"forced run {i} ({t!r}) must have inputs; received none")
@@ -301,7 +305,7 @@ class KoopmanModel(SurrogateModel):
         magnitude = max(float(np.max(np.abs(y))) for y, _ in segments)
         if magnitude > 1e12:
             raise ValueError(
-                f"measurements must be below 1e12 in magnitude (mm); received {magnitude:.3g} "
+                f"`measurements` must be below 1e12 in magnitude (mm); received {magnitude:.3g} "
                 "(check the units)"
             )
         pooled_u = np.vstack([u for _, u in segments]) - u_rest if m else np.zeros((0, 0))

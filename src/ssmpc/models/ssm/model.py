@@ -795,20 +795,21 @@ class SSMModel(SurrogateModel):
         magnitude = max(float(np.nanmax(np.abs(t.measurements), initial=0.0)) for t in decays + forced)
         if magnitude > 1e12:
             raise ValueError(
-                f"measurements must be below 1e12 in magnitude (mm); received {magnitude:.3g} "
+                f"`measurements` must be below 1e12 in magnitude (mm); received {magnitude:.3g} "
                 "(check the units)"
             )
         periods = np.array([t.sample_period for t in decays + forced])
         reference = float(np.median(periods))
         if np.any(np.abs(periods - reference) > 0.1 * reference):
             raise ValueError(
-                "all trajectories must share one sample period within 10 % (resample them first); received "
+                "the trajectories' `sample_period` must agree within 10 % (resample them first); received "
                 f"periods from {periods.min():.6g} s to {periods.max():.6g} s"
             )
         counts = {t.n_inputs for t in decays + forced if t.inputs is not None}
         if len(counts) > 1:
             raise ValueError(
-                f"all trajectories with inputs must have the same number of inputs; received {sorted(counts)}"
+                "every trajectory's `inputs` must have the same number of columns; received "
+                f"{sorted(counts)}"
             )
 
     def _embed(self, trajectory: Trajectory) -> np.ndarray:
