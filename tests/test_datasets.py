@@ -271,3 +271,16 @@ def test_readers_never_crash_on_garbage(tmp_path_factory: pytest.TempPathFactory
             read_trajectories(path)
         except DatasetFormatError as error:
             _names_file_and_problem(error, path)
+
+
+def test_fill_dropped_frames_interpolates_only_the_dropped_rows() -> None:
+    from ssmpc.datasets.resample import fill_dropped_frames
+
+    t = np.array([0.0, 1.0, 2.0, 4.0])
+    y = np.array([[0.0, 10.0], [np.nan, 11.0], [2.0, np.nan], [4.0, 14.0]])
+    filled = fill_dropped_frames(y, t)
+    # a row with any gap is dropped whole: rows 1 and 2 come from rows 0 and 3
+    np.testing.assert_array_equal(filled, [[0.0, 10.0], [1.0, 11.0], [2.0, 12.0], [4.0, 14.0]])
+    assert np.isnan(y[1, 0])  # a copy
+    with pytest.raises(ValueError, match=r"`values` must hold at least one complete row; received 2 dropped"):
+        fill_dropped_frames(np.full((2, 2), np.nan), t[:2])

@@ -150,7 +150,9 @@ def test_data_are_checked() -> None:
         SSMModel(n_state=2).fit([_decay(3), _decay(2)])
     with pytest.raises(ValueError, match=r"`forced\[0\]` must have inputs"):
         SSMModel(n_state=2).fit([_decay()], [_decay()])
-    with pytest.raises(ValueError, match="one sample period within 10 %"):
+    with pytest.raises(
+        ValueError, match=r"`sample_period` must agree within 10 % .*; received periods from"
+    ):
         SSMModel(n_state=2).fit([_decay(), _decay(period=0.01)])
     with pytest.raises(ValueError, match="`n_state` must be <= the embedding dimension 6"):
         SSMModel(n_state=7).fit([_decay()])

@@ -11,10 +11,33 @@ import numpy as np
 
 from ssmpc.datasets.trajectory import Trajectory
 
-__all__ = ["frame_starts", "held_fraction", "resample_uniform", "resample_held", "MAX_SAMPLES"]
+__all__ = [
+    "fill_dropped_frames",
+    "frame_starts",
+    "held_fraction",
+    "resample_uniform",
+    "resample_held",
+    "MAX_SAMPLES",
+]
 
 #: Largest trajectory :func:`resample_uniform` creates (1e8 samples: 28 h at 1 kHz).
 MAX_SAMPLES = 1e8
+
+
+def fill_dropped_frames(values: np.ndarray, time: np.ndarray) -> np.ndarray:
+    """``values`` (samples, channels) with every row that holds a non-finite value (a dropped tracker
+    frame) interpolated linearly over ``time`` from the complete rows (held beyond the first and
+    last). A copy; the complete rows are unchanged. Needs at least one complete row."""
+    filled = np.array(values, dtype=float)
+    bad = ~np.all(np.isfinite(filled), axis=1)
+    if not bad.any():
+        return filled
+    if bad.all():
+        raise ValueError(f"`values` must hold at least one complete row; received {filled.shape[0]} dropped")
+    time = np.asarray(time, dtype=float)
+    for c in range(filled.shape[1]):
+        filled[bad, c] = np.interp(time[bad], time[~bad], filled[~bad, c])
+    return filled
 
 
 def frame_starts(measurements: np.ndarray) -> np.ndarray:

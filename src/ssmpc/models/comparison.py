@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.datasets.resample import resample_uniform
+from ssmpc.datasets.resample import fill_dropped_frames, resample_uniform
 from ssmpc.datasets.trajectory import TIP_CHANNELS, Trajectory
 from ssmpc.models.base import SurrogateModel
 from ssmpc.models.prediction import prediction_errors
@@ -71,16 +71,12 @@ class PredictionComparison:
 
 def fill_dropped(trajectory: Trajectory) -> Trajectory:
     """Dropped tracker frames (NaN rows) linearly interpolated in time, so encoders can restart."""
-    z = np.array(trajectory.measurements)
-    bad = ~np.all(np.isfinite(z), axis=1)
-    if not bad.any():
+    z = trajectory.measurements
+    if np.all(np.isfinite(z)):
         return trajectory
-    if bad.all():
+    if not np.any(np.all(np.isfinite(z), axis=1)):
         raise ValueError(f"{trajectory!r} has no finite measurement")
-    t = trajectory.time
-    for c in range(z.shape[1]):
-        z[bad, c] = np.interp(t[bad], t[~bad], z[~bad, c])
-    return trajectory.replace(measurements=z)
+    return trajectory.replace(measurements=fill_dropped_frames(z, trajectory.time))
 
 
 def _prepared(model: SurrogateModel, trajectory: Trajectory, index: int) -> Trajectory:

@@ -28,6 +28,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.signal
 
+from ssmpc.datasets.resample import fill_dropped_frames
 from ssmpc.datasets.trajectory import TIP2_CHANNELS, TIP_CHANNELS, Trajectory
 from ssmpc.models.base import SurrogateModel
 from ssmpc.models.koopman import _batch, prepare_training_data
@@ -387,8 +388,7 @@ class ConstantCurvatureModel(SurrogateModel):
             if received.sum() < 3:
                 continue
             # dropped frames: interpolated for the ARX start, never scored by the output error
-            index = np.arange(len(y))
-            filled = np.column_stack([np.interp(index, index[received], c[received]) for c in y.T])
+            filled = fill_dropped_frames(y, np.arange(len(y)))
             self._check_reach(filled)
             bend = self.inverse_kinematics(filled)
             bend[~received] = np.nan

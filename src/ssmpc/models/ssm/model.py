@@ -52,7 +52,7 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from ssmpc.datasets.resample import resample_uniform
+from ssmpc.datasets.resample import fill_dropped_frames, resample_uniform
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
 from ssmpc.models.ssm.chart import SVDChart
@@ -130,9 +130,7 @@ def _on_rate(trajectory: Trajectory, rate: float) -> Trajectory:
     if np.any(bad):
         if np.sum(~bad) < 2:
             raise ValueError(f"{trajectory!r} has fewer than 2 complete samples")
-        good = ~bad
-        filled = np.column_stack([np.interp(trajectory.time, trajectory.time[good], c[good]) for c in y.T])
-        trajectory = trajectory.replace(measurements=filled)
+        trajectory = trajectory.replace(measurements=fill_dropped_frames(y, trajectory.time))
     if abs(trajectory.sample_period * rate - 1.0) <= 1e-3:
         return trajectory
     return resample_uniform(trajectory, rate)
