@@ -101,13 +101,10 @@ def bench_model(
 @contextlib.contextmanager
 def single_core() -> Iterator[None]:
     """Limit BLAS/OpenMP threads to one and pin the process to one CPU (restored afterwards)."""
-    stack = contextlib.ExitStack()
-    try:
-        from threadpoolctl import threadpool_limits
+    from ssmpc.threads import limit_blas_threads
 
-        stack.enter_context(threadpool_limits(1))
-    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
-        pass
+    stack = contextlib.ExitStack()
+    stack.enter_context(limit_blas_threads(1))
     affinity = None
     if hasattr(os, "sched_getaffinity"):
         affinity = os.sched_getaffinity(0)

@@ -314,12 +314,9 @@ def plan_tasks(config: ReproduceConfig) -> list[Task]:
 # --------------------------------------------------------------------------- task bodies
 def _limit_threads() -> None:
     """One BLAS thread per task: results do not depend on how many tasks share the machine."""
-    try:
-        from threadpoolctl import threadpool_limits
+    from ssmpc.threads import limit_blas_threads
 
-        threadpool_limits(1)
-    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
-        pass
+    limit_blas_threads(1)
 
 
 def _run_collect(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
