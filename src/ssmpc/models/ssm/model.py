@@ -42,22 +42,38 @@ MPC) uses the delay embedding, which sees the velocity through the delayed sampl
 in the paper, only for references (:meth:`encode_sequence` with ``reference_encoder="vz"``):
 a reference is a path of positions, and ``v_z`` maps it to the state that rests on the manifold
 at that position. ``reference_encoder="embedding"`` uses the delay embedding for references too.
+
+Layout: the hyper-parameters' checks and ``get_config`` live in :mod:`.configuration`, the input
+features and held filters in :mod:`.input_path`, the resampling and dropped-frame filling in
+:mod:`.measurements`, the model-file round trip in :mod:`.files`. This module is still over 600
+lines (about 1,170) because the fit's steps (chart and order/alpha selection, control fit, lag and
+creep selection, the R1 refit) and the dynamics share one class's state; splitting them into their
+own modules (chart, dynamics fit, selection by CV) is the open part of issue 16.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from ssmpc.datasets.resample import fill_dropped_frames, resample_uniform
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
 from ssmpc.models.ssm.chart import SVDChart
-from ssmpc.models.ssm.embedding import DERIVATIVE_METHODS, delay_embed, embed_window, time_derivative
+from ssmpc.models.ssm.configuration import (
+    ABS_SMOOTHING,
+    CREEP_HELDOUT_PARSIMONY,
+    CREEP_PARSIMONY,
+    LINEAR_REFIT_MARGIN,
+    SIGNED_FRACTION,
+    SSMConfiguration,
+)
+from ssmpc.models.ssm.embedding import delay_embed, embed_window, time_derivative
 from ssmpc.models.ssm.features import PolynomialFeatures
+from ssmpc.models.ssm.files import SSMFiles
+from ssmpc.models.ssm.input_path import held_first_order, input_feature_jacobian, input_feature_values
+from ssmpc.models.ssm.measurements import fill_window, on_rate
 from ssmpc.models.ssm.regression import (
     TrajectoryBlock,
     fit_reduced_dynamics,
@@ -73,115 +89,7 @@ from ssmpc.models.ssm.regression import (
 
 __all__ = ["SSMModel"]
 
-_REFERENCE_ENCODERS = ("vz", "embedding")
-_CV_METRICS = ("prediction", "derivative")
-_CONTROL_FITS = ("simulation", "derivative")
-_EQUILIBRIA = ("decay_ends", "zero")
-_INPUT_FEATURES = ("linear", "abs", "auto")
-_LINEAR_REFITS = ("none", "forced", "cv")
-#: linear_refit="cv": the refit must lower the held-out forced cost by more than this fraction
-_LINEAR_REFIT_MARGIN = 0.05
-#: input_features="auto": "abs" when every input swings both ways about its rest value by at least
-#: this fraction of its largest deviation (signed commands of antagonistic cable pairs)
-_SIGNED_FRACTION = 0.25
-#: smoothing of |v| in the "abs" input features: sqrt(v^2 + d^2) - d on scaled inputs
-_ABS_SMOOTHING = 0.05
-#: creep "cv" with one forced run (its own cost, which always favours larger sets): the smallest set
-#: of time constants whose cost is within this of the best (the real robot's data: the bank of four
-#: filters lowers it by a factor 1.9-2.0; a synthetic system without creep: by 1.45)
-_CREEP_PARSIMONY = 0.6
-#: the same with held-out forced runs (their costs do not favour larger sets)
-_CREEP_HELDOUT_PARSIMONY = 0.05
-
-
-def _input_features(v: np.ndarray, kind: str) -> np.ndarray:
-    if kind == "linear":
-        return v
-    return np.concatenate([v, np.sqrt(v * v + _ABS_SMOOTHING**2) - _ABS_SMOOTHING], axis=-1)
-
-
-def _input_feature_jacobian(v: np.ndarray, kind: str) -> np.ndarray:
-    """d features / d v: (..., features, m)."""
-    m = v.shape[-1]
-    eye = np.broadcast_to(np.eye(m), v.shape[:-1] + (m, m))
-    if kind == "linear":
-        return eye
-    return np.concatenate([eye, eye * (v / np.sqrt(v * v + _ABS_SMOOTHING**2))[..., None, :]], axis=-2)
-
-
-def _held_first_order(signal: np.ndarray, rates: np.ndarray, dt: float, start: np.ndarray) -> np.ndarray:
-    """(T, 3, c): first-order filters ``s' = rate (signal - s)`` of a signal (T, c) held over each
-    step of ``dt``, at the start, middle and end of every step (exact), from ``start``."""
-    full, half = np.exp(-dt * rates), np.exp(-0.5 * dt * rates)
-    out = np.empty((signal.shape[0], 3, signal.shape[1]))
-    s = np.array(start, dtype=float)
-    for k in range(signal.shape[0]):
-        out[k, 0] = s
-        out[k, 1] = signal[k] + (s - signal[k]) * half
-        s = signal[k] + (s - signal[k]) * full
-        out[k, 2] = s
-    return out
-
-
-def _on_rate(trajectory: Trajectory, rate: float) -> Trajectory:
-    """The trajectory on the common sample rate, dropped frames (NaN rows) interpolated linearly."""
-    y = trajectory.measurements
-    bad = ~np.all(np.isfinite(y), axis=1)
-    if np.any(bad):
-        if np.sum(~bad) < 2:
-            raise ValueError(f"{trajectory!r} has fewer than 2 complete samples")
-        trajectory = trajectory.replace(measurements=fill_dropped_frames(y, trajectory.time))
-    if abs(trajectory.sample_period * rate - 1.0) <= 1e-3:
-        return trajectory
-    return resample_uniform(trajectory, rate)
-
-
-def _fill_window(window: np.ndarray) -> np.ndarray:
-    """Dropped frames (NaN rows) in windows (..., h, c) replaced by the nearest complete row."""
-    w = np.array(window, dtype=float)
-    flat = w.reshape((-1,) + w.shape[-2:])
-    for k in range(flat.shape[0]):
-        ok = np.flatnonzero(np.all(np.isfinite(flat[k]), axis=1))
-        if ok.size == 0 or ok.size == flat.shape[1]:
-            continue
-        for row in np.flatnonzero(~np.all(np.isfinite(flat[k]), axis=1)):
-            flat[k, row] = flat[k, ok[np.argmin(np.abs(ok - row))]]
-    return flat.reshape(w.shape)
-
-
-def _check_int(name: str, value: Any, low: int, high: int | None = None) -> None:
-    ok = isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= low
-    if ok and high is not None:
-        ok = value <= high
-    if not ok:
-        bound = f">= {low}" if high is None else f"in [{low}, {high}]"
-        raise ValueError(f"`{name}` must be an integer {bound}; received {value!r}")
-
-
-def _check_positive(name: str, value: Any, allow_zero: bool = True) -> None:
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value >= 0 if allow_zero else value > 0)
-    if not ok:
-        raise ValueError(
-            f"`{name}` must be a finite number {'>= 0' if allow_zero else '> 0'}; received {value!r}"
-        )
-
-
-def _check_taus(name: str, taus: Any) -> None:
-    ok = not isinstance(taus, str) and isinstance(taus, Sequence | np.ndarray)
-    ok = ok and all(
-        isinstance(v, int | float | np.floating | np.integer)
-        and not isinstance(v, bool)
-        and math.isfinite(v)
-        and v > 0
-        for v in taus
-    )
-    ok = ok and len(set(float(v) for v in taus)) == len(taus)
-    if not ok:
-        raise ValueError(f"`{name}` must hold distinct finite time constants (s) > 0; received {taus!r}")
-
-
-class SSMModel(SurrogateModel):
+class SSMModel(SSMConfiguration, SSMFiles, SurrogateModel):
     """Spectral-submanifold surrogate: delay embedding, SVD chart, polynomial reduced dynamics.
 
     Parameters
@@ -320,124 +228,6 @@ class SSMModel(SurrogateModel):
         self.alpha_grid = alpha_grid
         self.n_state_grid = n_state_grid
 
-    # ------------------------------------------------------------------ config
-    def get_config(self) -> dict[str, Any]:
-        return {
-            "n_state": self.n_state,
-            "delays": self.delays,
-            "order": self.order,
-            "alpha": self.alpha,
-            "decoder_order": self.decoder_order,
-            "encoder_order": self.encoder_order,
-            "control_alpha": self.control_alpha,
-            "map_alpha": self.map_alpha,
-            "min_damping": self.min_damping,
-            "derivative": self.derivative,
-            "control_fit": self.control_fit,
-            "control_horizon": self.control_horizon,
-            "input_lag": self.input_lag,
-            "input_lag_grid": [float(v) for v in self.input_lag_grid],
-            "decay_trim": self.decay_trim,
-            "input_features": self.input_features,
-            "creep_time_constants": (
-                self.creep_time_constants
-                if isinstance(self.creep_time_constants, str)
-                else [float(v) for v in self.creep_time_constants]
-            ),
-            "creep_grid": [[float(v) for v in taus] for taus in self.creep_grid],
-            "linear_refit": self.linear_refit,
-            "reference_encoder": self.reference_encoder,
-            "cv_metric": self.cv_metric,
-            "energy": self.energy,
-            "equilibrium": self.equilibrium,
-            "equilibrium_samples": self.equilibrium_samples,
-            "order_grid": [int(v) for v in self.order_grid],
-            "alpha_grid": [float(v) for v in self.alpha_grid],
-            "n_state_grid": [int(v) for v in self.n_state_grid],
-        }
-
-    def _validate_config(self) -> None:
-        if not (self.n_state in ("svd", "cv") or isinstance(self.n_state, int | np.integer)):
-            raise ValueError(f"`n_state` must be an integer >= 1, 'svd' or 'cv'; received {self.n_state!r}")
-        if not isinstance(self.n_state, str):
-            _check_int("n_state", self.n_state, 1)
-        _check_int("delays", self.delays, 0)
-        if self.order != "cv":
-            _check_int("order", self.order, 1, 7)
-        if self.alpha != "cv":
-            _check_positive("alpha", self.alpha)
-        _check_int("decoder_order", self.decoder_order, 1, 7)
-        _check_int("encoder_order", self.encoder_order, 1, 7)
-        _check_positive("control_alpha", self.control_alpha)
-        _check_positive("map_alpha", self.map_alpha)
-        if not (isinstance(self.min_damping, int | float) and 0 <= self.min_damping < 1):
-            raise ValueError(f"`min_damping` must be a number in [0, 1); received {self.min_damping!r}")
-        if self.derivative not in DERIVATIVE_METHODS:
-            raise ValueError(
-                f"`derivative` must be one of {DERIVATIVE_METHODS}; received {self.derivative!r}"
-            )
-        if self.control_horizon is not None:
-            _check_positive("control_horizon", self.control_horizon, allow_zero=False)
-        if self.input_lag != "cv":
-            _check_positive("input_lag", self.input_lag)
-        if len(self.input_lag_grid) == 0:
-            raise ValueError(
-                f"`input_lag_grid` must hold at least one value; received {list(self.input_lag_grid)!r}"
-            )
-        for value in self.input_lag_grid:
-            _check_positive("input_lag_grid", value)
-        _check_positive("decay_trim", self.decay_trim)
-        if self.input_features not in _INPUT_FEATURES:
-            raise ValueError(
-                f"`input_features` must be one of {_INPUT_FEATURES}; received {self.input_features!r}"
-            )
-        if self.linear_refit not in _LINEAR_REFITS:
-            raise ValueError(
-                f"`linear_refit` must be one of {_LINEAR_REFITS}; received {self.linear_refit!r}"
-            )
-        if self.linear_refit != "none" and self.control_fit != "simulation":
-            raise ValueError(
-                f"`linear_refit`={self.linear_refit!r} needs `control_fit`='simulation'; "
-                f"received control_fit={self.control_fit!r}"
-            )
-        if isinstance(self.creep_time_constants, str):
-            if self.creep_time_constants != "cv":
-                raise ValueError(
-                    "`creep_time_constants` must be a sequence of time constants (s) > 0 or 'cv'; "
-                    f"received {self.creep_time_constants!r}"
-                )
-            if isinstance(self.creep_grid, str) or len(self.creep_grid) == 0:
-                raise ValueError(
-                    f"`creep_grid` must hold at least one set of time constants; received {self.creep_grid!r}"
-                )
-            for taus in self.creep_grid:
-                _check_taus("creep_grid", taus)
-        else:
-            _check_taus("creep_time_constants", self.creep_time_constants)
-        if self.control_fit not in _CONTROL_FITS:
-            raise ValueError(f"`control_fit` must be one of {_CONTROL_FITS}; received {self.control_fit!r}")
-        if self.reference_encoder not in _REFERENCE_ENCODERS:
-            raise ValueError(
-                f"`reference_encoder` must be one of {_REFERENCE_ENCODERS}; "
-                f"received {self.reference_encoder!r}"
-            )
-        if self.cv_metric not in _CV_METRICS:
-            raise ValueError(f"`cv_metric` must be one of {_CV_METRICS}; received {self.cv_metric!r}")
-        if not (isinstance(self.energy, int | float) and 0 < self.energy <= 1):
-            raise ValueError(f"`energy` must be a number in (0, 1]; received {self.energy!r}")
-        if self.equilibrium not in _EQUILIBRIA:
-            raise ValueError(f"`equilibrium` must be one of {_EQUILIBRIA}; received {self.equilibrium!r}")
-        _check_int("equilibrium_samples", self.equilibrium_samples, 1)
-        for name, grid in (("order_grid", self.order_grid), ("n_state_grid", self.n_state_grid)):
-            if len(grid) == 0:
-                raise ValueError(f"`{name}` must hold at least one value; received {list(grid)!r}")
-            for value in grid:
-                _check_int(f"{name}` entry `{value}", value, 1, 7 if name == "order_grid" else None)
-        if len(self.alpha_grid) == 0:
-            raise ValueError(f"`alpha_grid` must hold at least one value; received {list(self.alpha_grid)!r}")
-        for value in self.alpha_grid:
-            _check_positive("alpha_grid", value)
-
     # ----------------------------------------------------------------- fitting
     def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> SSMModel:
         """Learn the chart and reduced dynamics from ``decays``, the control matrix from ``forced``."""
@@ -450,7 +240,7 @@ class SSMModel(SurrogateModel):
         # one common sample period: trajectories off by more than 0.1 % are resampled linearly, and
         # dropped tracker frames (NaN rows) are interpolated so derivatives and simulations see no gaps
         rate = 1.0 / float(np.median([t.sample_period for t in decays + forced]))
-        decays, forced = ([_on_rate(t, rate) for t in group] for group in (decays, forced))
+        decays, forced = ([on_rate(t, rate) for t in group] for group in (decays, forced))
         if self.decay_trim > 0:  # drop the release transient (not yet on the SSM)
             decays = [
                 t.slice(int(np.searchsorted(t.time, t.time[0] + self.decay_trim - 1e-9))) for t in decays
@@ -628,7 +418,7 @@ class SSMModel(SurrogateModel):
         simulation cost on the odd ones, and vice versa); the smallest set within 5 % of the best
         held-out cost wins. With one forced run there is nothing to hold out: the sets are scored,
         like the input lag, by that run's own cost (``base_cost``: that of no creep), and as a
-        larger set always fits it better, the smallest set within ``_CREEP_PARSIMONY`` (60 %) of
+        larger set always fits it better, the smallest set within ``CREEP_PARSIMONY`` (60 %) of
         the best cost wins. The chosen set is then fitted on all runs.
         """
         if isinstance(self.creep_time_constants, str):  # "cv" (validated)
@@ -647,7 +437,7 @@ class SSMModel(SurrogateModel):
                     control, _ = self._fit_control(library, coefficients, train, lag=lag, creep=taus)
                     held.append(self._control_cost(control, test, lag, taus))
                 costs.append(float(np.mean(held)))
-            margin = _CREEP_HELDOUT_PARSIMONY
+            margin = CREEP_HELDOUT_PARSIMONY
         else:
             for i, taus in enumerate(grid):
                 results[i] = (
@@ -656,7 +446,7 @@ class SSMModel(SurrogateModel):
                     else self._fit_control(library, coefficients, forced_data, lag=lag, creep=taus)
                 )
             costs = [results[i][1] for i in range(len(grid))]
-            margin = _CREEP_PARSIMONY
+            margin = CREEP_PARSIMONY
         costs = [float(cost) if np.isfinite(cost) else np.inf for cost in costs]
         chosen = 0
         best = min(costs)
@@ -685,7 +475,7 @@ class SSMModel(SurrogateModel):
     def _choose_linear_refit(self, forced_data: list[Any]) -> None:
         """``linear_refit``: ``"forced"`` refits R1 with C_r on all forced runs; ``"cv"`` does so only
         when it lowers the held-out forced cost (two folds over the runs, each side's C_r fitted on
-        the training fold) by more than ``_LINEAR_REFIT_MARGIN``; with one forced run there is
+        the training fold) by more than ``LINEAR_REFIT_MARGIN``; with one forced run there is
         nothing to hold out and R1 stays from the decays."""
         lag, taus = float(self.input_lag_), self.creep_time_constants_
         library, decay_fit = self._dynamics_lib, self.dynamics_coefficients_
@@ -708,7 +498,7 @@ class SSMModel(SurrogateModel):
             info["held_out_costs"] = costs
             refit = (
                 bool(np.isfinite(costs["forced"]))
-                and costs["forced"] < (1.0 - _LINEAR_REFIT_MARGIN) * costs["none"]
+                and costs["forced"] < (1.0 - LINEAR_REFIT_MARGIN) * costs["none"]
             )
         info["chosen"] = refit
         if refit:
@@ -840,8 +630,8 @@ class SSMModel(SurrogateModel):
         if not (forced and self.n_input_) or self.control_fit == "derivative":
             return "linear"  # with the derivative fit "auto" is the paper's linear C_r u
         du = np.vstack([t.inputs - self.input_rest_ for t in forced]) / self.input_scale_
-        signed = np.all(np.max(du, axis=0) >= _SIGNED_FRACTION) and np.all(
-            -np.min(du, axis=0) >= _SIGNED_FRACTION
+        signed = np.all(np.max(du, axis=0) >= SIGNED_FRACTION) and np.all(
+            -np.min(du, axis=0) >= SIGNED_FRACTION
         )
         return "abs" if signed else "linear"
 
@@ -911,7 +701,7 @@ class SSMModel(SurrogateModel):
         lag of ``lag`` s from a start at rest on the first input (exact for inputs held per step)."""
         if lag <= 0:
             return np.repeat(us[:, None, :], 3, axis=1)
-        return _held_first_order(us, np.full(us.shape[1], 1.0 / lag), self.dt_, us[0])
+        return held_first_order(us, np.full(us.shape[1], 1.0 / lag), self.dt_, us[0])
 
     def _creep_stages(
         self, us: np.ndarray, taus: np.ndarray, initial: np.ndarray | None = None
@@ -921,7 +711,7 @@ class SSMModel(SurrogateModel):
         step) or at rest on the first input's features. Layout: time constant major."""
         g = np.tile(self._features(us), taus.size)  # (T, k * F), time constant major
         rates = np.repeat(1.0 / taus, g.shape[1] // max(taus.size, 1))
-        return _held_first_order(g, rates, self.dt_, g[0] if initial is None else initial)
+        return held_first_order(g, rates, self.dt_, g[0] if initial is None else initial)
 
     def creep_states(self, inputs: np.ndarray, initial: np.ndarray | None = None) -> np.ndarray:
         """The creep states (``n_creep_``,) after the input history ``inputs`` (samples, n_input_),
@@ -1031,7 +821,7 @@ class SSMModel(SurrogateModel):
         return getattr(self, "input_features_", self.input_features)
 
     def _features(self, v: np.ndarray) -> np.ndarray:
-        return _input_features(v, self._feature_kind)
+        return input_feature_values(v, self._feature_kind)
 
     @property
     def _n_lag(self) -> int:
@@ -1160,7 +950,7 @@ class SSMModel(SurrogateModel):
         A[..., :nc, :nc] = (s[:, None] / s[None, :]) * (self.dynamics_coefficients_ @ dphi)
         if m:
             d_drive = s[:, None] * (
-                self.control_coefficients_[:, :F] @ _input_feature_jacobian(drive, self._feature_kind)
+                self.control_coefficients_[:, :F] @ input_feature_jacobian(drive, self._feature_kind)
             )
             if nl:
                 A[..., :nc, nc : nc + nl] = d_drive
@@ -1171,7 +961,7 @@ class SSMModel(SurrogateModel):
         if ncr:
             A[..., :nc, nc + nl :] = s[:, None] * self.control_coefficients_[:, F:]
             A[..., nc + nl :, nc + nl :] = -np.diag(rates)
-            dg = _input_feature_jacobian(us, self._feature_kind) / self.input_scale_  # (..., F, m)
+            dg = input_feature_jacobian(us, self._feature_kind) / self.input_scale_  # (..., F, m)
             dg = np.concatenate([dg] * len(self.creep_time_constants_), axis=-2)
             B[..., nc + nl :, :] = rates[:, None] * dg
         return dx, A, B
@@ -1200,7 +990,7 @@ class SSMModel(SurrogateModel):
 
         def features(v: Any) -> Any:
             if self._feature_kind == "abs":
-                d = _ABS_SMOOTHING
+                d = ABS_SMOOTHING
                 return casadi.vertcat(v, *[casadi.sqrt(v[j] ** 2 + d**2) - d for j in range(m)])
             return v
 
@@ -1277,7 +1067,7 @@ class SSMModel(SurrogateModel):
         self._check_fitted()
         w = np.asarray(window, dtype=float)
         if w.ndim >= 2 and w.shape[-2] > 1 and not np.all(np.isfinite(w)):
-            w = _fill_window(w)
+            w = fill_window(w)
         embedded = embed_window(w, self.n_history_, len(self.measurement_names_))
         chart = self._chart(embedded)
         nl, ncr = self._n_lag, self._n_creep
@@ -1392,106 +1182,3 @@ class SSMModel(SurrogateModel):
         xs = self._states(x)[0]
         return self.equilibrium_ + self._decoder_lib.transform(xs) @ self.decoder_coefficients_.T
 
-    # ------------------------------------------------------------------- files
-    _ARRAYS: ClassVar[tuple[str, ...]] = (
-        "equilibrium_",
-        "input_offset_",
-        "basis_",
-        "embedding_offset_",
-        "singular_values_",
-        "state_scale_",
-        "input_scale_",
-        "measurement_scale_",
-        "dynamics_coefficients_",
-        "control_coefficients_",
-        "decoder_coefficients_",
-        "encoder_coefficients_",
-    )
-
-    def fitted_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        self._check_fitted()
-        values = {
-            "measurement_names_": list(self.measurement_names_),
-            "input_names_": list(self.input_names_),
-            "n_state_": int(self.n_state_),
-            "n_chart_": int(self.n_chart_),
-            "input_lag_": float(self.input_lag_),
-            "creep_time_constants_": [float(v) for v in self.creep_time_constants_],
-            "input_features_": self._feature_kind,
-            "n_input_": int(self.n_input_),
-            "n_history_": int(self.n_history_),
-            "dt_": float(self.dt_),
-            "order_": int(self.order_),
-            "alpha_": float(self.alpha_),
-            "fit_info_": dict(self.fit_info_),
-            "cv_": dict(self.cv_),
-        }
-        return values, {name: np.asarray(getattr(self, name)) for name in self._ARRAYS}
-
-    def load_fitted(self, values: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
-        missing = [name for name in self._ARRAYS if name not in arrays]
-        if missing:
-            raise KeyError(f"fitted arrays {missing} are missing")
-        self.measurement_names_ = tuple(values["measurement_names_"])
-        self.input_names_ = tuple(values["input_names_"])
-        self.n_input_ = int(values["n_input_"])
-        self.n_history_ = int(values["n_history_"])
-        self.dt_ = float(values["dt_"])
-        self.order_ = int(values["order_"])
-        self.alpha_ = float(values["alpha_"])
-        self.fit_info_ = dict(values.get("fit_info_", {}))
-        self.cv_ = dict(values.get("cv_", {}))
-        for name in self._ARRAYS:
-            setattr(self, name, np.asarray(arrays[name], dtype=float))
-        n = int(values["n_chart_"])
-        self.n_chart_ = n
-        self.input_lag_ = float(values["input_lag_"])
-        features = values.get("input_features_", self.input_features)  # absent in older files
-        if features not in ("linear", "abs"):
-            raise ValueError(f"`input_features_` must be 'linear' or 'abs'; received {features!r}")
-        self.input_features_ = features
-        taus = values.get("creep_time_constants_", [])  # absent in files written before creep states
-        _check_taus("creep_time_constants_", taus)
-        self.creep_time_constants_ = np.array(taus, dtype=float)
-        channels = len(self.measurement_names_)
-        expected = {
-            "basis_": (channels * self.n_history_, n),
-            "control_coefficients_": (n, self._n_features + self._n_creep),
-            "equilibrium_": (channels,),
-            "state_scale_": (n,),
-        }
-        for name, shape in expected.items():
-            if getattr(self, name).shape != shape:
-                raise ValueError(
-                    f"fitted array `{name}` must have shape {shape}; received {getattr(self, name).shape}"
-                )
-        self._build_libraries()
-        if self.dynamics_coefficients_.shape != (n, self._dynamics_lib.n_features):
-            raise ValueError(
-                "fitted array `dynamics_coefficients_` must have shape "
-                f"{(n, self._dynamics_lib.n_features)}; "
-                f"received {self.dynamics_coefficients_.shape}"
-            )
-        total = n + self._n_lag + self._n_creep
-        if int(values["n_state_"]) != total:
-            raise ValueError(f"`n_state_` must be {total}; received {values['n_state_']}")
-        self.n_state_ = total
-
-    def summary(self) -> dict[str, Any]:
-        out = super().summary()
-        out.update(
-            {
-                "order": int(self.order_),
-                "alpha": float(self.alpha_),
-                "linear_eigenvalues": [[float(v.real), float(v.imag)] for v in self.linear_eigenvalues()],
-                "max_real_eigenvalue": max_real_eigenvalue(self.linear_part_),
-                "stabilized": bool(self.fit_info_.get("stabilized", False)),
-                "linear_refit": bool(self.fit_info_.get("linear_refit", {}).get("chosen", False)),
-                "n_chart": int(self.n_chart_),
-                "input_lag_s": float(self.input_lag_),
-                "creep_time_constants_s": [float(v) for v in self.creep_time_constants_],
-                "n_creep": int(self._n_creep),
-                "input_features": self._feature_kind,
-            }
-        )
-        return out
