@@ -15,6 +15,9 @@ second-order system per bending plane (the notches make the planes differ),
 from the decays and forced runs (an equation-error ARX start refined by output error).
 
 State ``x = (bend_y, bend_z, rate_y, rate_z)`` (rad, rad/s), continuous time.
+
+About 650 lines: kinematics, the per-plane identification (ARX start, refinement) and the
+SurrogateModel interface share the model's geometry; they are kept together on purpose.
 """
 
 from __future__ import annotations

@@ -15,7 +15,11 @@ Tasks (each with its own seeds, so results do not depend on ``jobs`` or on the o
 Every finished task writes ``DIR/cache/<task>-<key>.json`` atomically; ``key`` hashes the task's
 resolved configuration (and the keys of the tasks it depends on), so a rerun skips finished tasks
 and a changed configuration recomputes. :func:`run_reproduce` then assembles ``DIR/results.json``
-(see :mod:`ssmpc.results.schema`).
+(see :mod:`ssmpc.results.schema`); the held-out prediction series the report plots are written with
+it (``cache/prediction-<design>-<key>.h5``), so the report loads no model.
+
+Slightly over 600 lines: the configuration, the task plan, the task bodies and the parallel runner
+are one resumable job and share its cache-key rules; the assembly is in :mod:`.assemble`.
 """
 
 from __future__ import annotations
