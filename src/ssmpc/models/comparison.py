@@ -75,7 +75,7 @@ def fill_dropped(trajectory: Trajectory) -> Trajectory:
     if np.all(np.isfinite(z)):
         return trajectory
     if not np.any(np.all(np.isfinite(z), axis=1)):
-        raise ValueError(f"{trajectory!r} has no finite measurement")
+        raise ValueError(f"the `measurements` of {trajectory!r} must hold a complete sample; received none")
     return trajectory.replace(measurements=fill_dropped_frames(z, trajectory.time))
 
 

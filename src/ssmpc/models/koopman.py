@@ -143,7 +143,9 @@ def prepare_training_data(
     with_inputs = [t.inputs for t in decays if t.inputs is not None]
     for t in decays:
         if t.inputs is not None and t.input_names != input_names:
-            raise ValueError(f"decay inputs must be {list(input_names)}; received {list(t.input_names)}")
+            raise ValueError(
+                f"the decays' `input_names` must be {list(input_names)}; received {list(t.input_names)}"
+            )
     u_rest = np.mean(np.vstack(with_inputs), axis=0) if with_inputs else np.zeros(m)
     segments = []
     for index, t in enumerate(every):

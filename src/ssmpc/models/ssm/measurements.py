@@ -16,7 +16,10 @@ def on_rate(trajectory: Trajectory, rate: float) -> Trajectory:
     bad = ~np.all(np.isfinite(y), axis=1)
     if np.any(bad):
         if np.sum(~bad) < 2:
-            raise ValueError(f"{trajectory!r} has fewer than 2 complete samples")
+            raise ValueError(
+                f"the `measurements` of {trajectory!r} must hold at least 2 complete samples; "
+                f"received {int(np.sum(~bad))}"
+            )
         trajectory = trajectory.replace(measurements=fill_dropped_frames(y, trajectory.time))
     if abs(trajectory.sample_period * rate - 1.0) <= 1e-3:
         return trajectory

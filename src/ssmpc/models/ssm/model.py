@@ -277,7 +277,7 @@ class SSMModel(SSMConfiguration, SSMFiles, SurrogateModel):
         snapshots = np.vstack([e[np.all(np.isfinite(e), axis=1)] for e in decay_emb])
         if snapshots.shape[0] < 3:
             raise ValueError(
-                f"the decays hold {snapshots.shape[0]} complete embedded samples; need at least 3"
+                f"`decays` must hold at least 3 complete embedded samples; received {snapshots.shape[0]}"
             )
         embed_dim = n_channels * self.n_history_
         self.cv_ = {}
@@ -327,7 +327,8 @@ class SSMModel(SSMConfiguration, SSMFiles, SurrogateModel):
         blocks = [b for b in blocks if b is not None]
         if not blocks:
             raise ValueError(
-                "no decay is long enough to estimate derivatives (need at least 5 complete samples)"
+                "`decays` must hold a run of at least 5 complete embedded samples (to estimate derivatives); "
+                "received none that long"
             )
         self.input_scale_ = self._input_scale(forced)
         self.input_features_ = self._choose_input_features(forced)
