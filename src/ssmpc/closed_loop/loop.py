@@ -183,17 +183,13 @@ def run_closed_loop(
     if not np.all(np.isfinite(np.asarray(z, float))):
         raise ValueError(f"the plant's first measurement (at reset) must be finite; received {z}")
     window = np.repeat(np.asarray(z, float)[None], model.n_history_, axis=0)
-    u = np.clip(np.asarray(getattr(model, "input_offset_", lower), float), lower, upper)
+    u = np.clip(np.asarray(model.input_rest_, float), lower, upper)
     # Dead time: the last `delay` commands have been sent but do not show in the measurement yet.
     delay = int(model.input_delay_)
     input_history = np.repeat(u[None], INPUT_HISTORY + delay, axis=0)
-    # slow input states (the SSM's creep filters, time constants up to minutes) are carried
+    # the model's memory states (the SSM's creep filters, time constants up to minutes) are carried
     # forward one effective input at a time: the remembered second of commands is too short
-    carries_creep = getattr(model, "n_creep_", 0) > 0
-    creep = model.creep_states(input_history[:INPUT_HISTORY]) if carries_creep else None
-
-    def creep_kwargs(states: np.ndarray | None) -> dict[str, np.ndarray]:
-        return {} if states is None else {"creep": states}
+    memory = model.memory_states(input_history[:INPUT_HISTORY]) if model.n_memory_ else None
 
     discrete = controller.problem.discrete
     controller.reset()
@@ -267,7 +263,7 @@ def run_closed_loop(
             elif dropped_run > 0 and x_estimate is not None:
                 x = x_estimate  # too long without frames: hold the last estimate
             else:
-                x = model.encode(window, inputs=input_history[:INPUT_HISTORY], **creep_kwargs(creep))
+                x = model.encode_with_memory(window, input_history[:INPUT_HISTORY], memory)
             x_estimate = x
         elif k == 0:
             x = estimator.state_
@@ -322,8 +318,8 @@ def run_closed_loop(
         for skipped in getattr(plant, "skipped_measurements", ()):
             lag += 1
             input_history = np.vstack([input_history[1:], input_history[-1]])
-            if creep is not None:
-                creep = model.creep_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=creep)
+            if memory is not None:
+                memory = model.memory_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=memory)
             if np.all(np.isfinite(skipped)):
                 window = np.vstack([window[1:], skipped])
             if estimator is not None:
@@ -337,8 +333,8 @@ def run_closed_loop(
             controller.prepare()
             log_prepare[k] = 1e3 * (_time.perf_counter() - started)
         input_history = np.vstack([input_history[1:], u])
-        if creep is not None:  # the command that has just taken effect (after the dead time)
-            creep = model.creep_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=creep)
+        if memory is not None:  # the command that has just taken effect (after the dead time)
+            memory = model.memory_states(input_history[INPUT_HISTORY - 1 : INPUT_HISTORY], initial=memory)
         applied = getattr(plant, "applied_tensions", None)
         if applied is not None:
             log_applied[k] = applied

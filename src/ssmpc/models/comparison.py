@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.datasets.resample import resample_uniform
+from ssmpc.datasets.resample import fill_dropped_frames, resample_uniform
 from ssmpc.datasets.trajectory import TIP_CHANNELS, Trajectory
 from ssmpc.models.base import SurrogateModel
 from ssmpc.models.prediction import prediction_errors
@@ -71,16 +71,12 @@ class PredictionComparison:
 
 def fill_dropped(trajectory: Trajectory) -> Trajectory:
     """Dropped tracker frames (NaN rows) linearly interpolated in time, so encoders can restart."""
-    z = np.array(trajectory.measurements)
-    bad = ~np.all(np.isfinite(z), axis=1)
-    if not bad.any():
+    z = trajectory.measurements
+    if np.all(np.isfinite(z)):
         return trajectory
-    if bad.all():
-        raise ValueError(f"{trajectory!r} has no finite measurement")
-    t = trajectory.time
-    for c in range(z.shape[1]):
-        z[bad, c] = np.interp(t[bad], t[~bad], z[~bad, c])
-    return trajectory.replace(measurements=z)
+    if not np.any(np.all(np.isfinite(z), axis=1)):
+        raise ValueError(f"the `measurements` of {trajectory!r} must hold a complete sample; received none")
+    return trajectory.replace(measurements=fill_dropped_frames(z, trajectory.time))
 
 
 def _prepared(model: SurrogateModel, trajectory: Trajectory, index: int) -> Trajectory:
@@ -92,7 +88,7 @@ def _prepared(model: SurrogateModel, trajectory: Trajectory, index: int) -> Traj
     t = trajectory.select(model.measurement_names_)
     if model.n_input_:
         if t.inputs is None:
-            rest = np.asarray(getattr(model, "u_rest_", np.zeros(model.n_input_)), float)
+            rest = np.asarray(model.input_rest_, float)
             t = t.replace(inputs=np.tile(rest, (t.n_samples, 1)), input_names=tuple(model.input_names_))
         else:
             absent = [n for n in model.input_names_ if n not in t.input_names]
@@ -218,7 +214,8 @@ def plot_prediction_comparison(
             raise ValueError(f"`ax` must hold one Axes per channel ({len(channels)}); received {len(axes)}")
         fig = axes[0].figure
     y = comparison.measured[index]
-    styles, seen = {}, {}
+    styles: dict[str, str] = {}
+    seen: dict[str, int] = {}
     for name, kind in zip(comparison.names, comparison.kinds, strict=True):
         styles[name] = ("-", "--", ":", "-.")[seen.get(kind, 0) % 4]
         seen[kind] = seen.get(kind, 0) + 1

@@ -15,19 +15,23 @@ second-order system per bending plane (the notches make the planes differ),
 from the decays and forced runs (an equation-error ARX start refined by output error).
 
 State ``x = (bend_y, bend_z, rate_y, rate_z)`` (rad, rad/s), continuous time.
+
+About 650 lines: kinematics, the per-plane identification (ARX start, refinement) and the
+SurrogateModel interface share the model's geometry; they are kept together on purpose.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import scipy.linalg
 import scipy.optimize
 import scipy.signal
 
+from ssmpc.datasets.resample import fill_dropped_frames
 from ssmpc.datasets.trajectory import TIP2_CHANNELS, TIP_CHANNELS, Trajectory
 from ssmpc.models.base import SurrogateModel
 from ssmpc.models.koopman import _batch, prepare_training_data
@@ -182,7 +186,8 @@ def _lsim_many(Phi: np.ndarray, W: np.ndarray, X0: np.ndarray) -> np.ndarray:
 
 def _simulate_axis(params: Sequence[float], drive: np.ndarray, x0: np.ndarray, dt: float) -> np.ndarray:
     """Bend angle of one plane, (samples,), from state ``x0`` under ``drive`` (samples,)."""
-    Phi, Gamma = _discrete(*params, dt)
+    omega2, damping, gain, offset = params
+    Phi, Gamma = _discrete(omega2, damping, gain, offset, dt)
     w = np.column_stack([drive, np.ones(drive.shape[0])]) @ Gamma.T
     return _lsim_many(Phi, w[:, None, :], np.asarray(x0, float)[None, :])[:, 0]
 
@@ -239,7 +244,7 @@ class ConstantCurvatureModel(SurrogateModel):
     """
 
     kind: ClassVar[str] = "cc"
-    time_domain: ClassVar[str] = "continuous"
+    time_domain: ClassVar[Literal["continuous", "discrete"]] = "continuous"
 
     def __init__(
         self,
@@ -350,7 +355,7 @@ class ConstantCurvatureModel(SurrogateModel):
         return bend_from_cable_lengths(lengths, self.cable_radius)[0]
 
     # -------------------------------------------------------------------- fit
-    def fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory] = ()) -> ConstantCurvatureModel:
+    def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> ConstantCurvatureModel:
         """Identify the per-plane dynamics from decays and forced runs (inverse kinematics first)."""
         self._validate()
         dt, input_names, u_rest, segments = prepare_training_data(decays, forced, split_at_nan=False)
@@ -378,7 +383,7 @@ class ConstantCurvatureModel(SurrogateModel):
         G = np.array([mapping[n] for n in input_names], dtype=float).reshape(len(input_names), 2).T
         self.measurement_names_, self.input_names_ = names, tuple(input_names)
         self.channel_index_ = [POINT_CHANNELS.index(n) for n in names]
-        self.frame_, self.dt_, self.input_matrix_, self.u_rest_ = frame, dt, G, u_rest
+        self.frame_, self.dt_, self.input_matrix_, self.input_rest_ = frame, dt, G, u_rest
         self.n_state_, self.n_input_, self.n_history_ = 4, len(input_names), 2
         axis_segments = []
         for y, u, is_forced in segments:
@@ -386,8 +391,7 @@ class ConstantCurvatureModel(SurrogateModel):
             if received.sum() < 3:
                 continue
             # dropped frames: interpolated for the ARX start, never scored by the output error
-            index = np.arange(len(y))
-            filled = np.column_stack([np.interp(index, index[received], c[received]) for c in y.T])
+            filled = fill_dropped_frames(y, np.arange(len(y)))
             self._check_reach(filled)
             bend = self.inverse_kinematics(filled)
             bend[~received] = np.nan
@@ -419,9 +423,9 @@ class ConstantCurvatureModel(SurrogateModel):
                 p, rms = self._refine_axis(start, per_axis, dt)
             params.append(p)
             errors.append(rms)
-        params = np.array(params)
-        self.stiffness_, self.damping_ = params[:, 0], params[:, 1]
-        self.gain_, self.offset_ = params[:, 2], params[:, 3]
+        fitted = np.array(params)
+        self.stiffness_, self.damping_ = fitted[:, 0], fitted[:, 1]
+        self.gain_, self.offset_ = fitted[:, 2], fitted[:, 3]
         self.fit_rmse_rad_ = np.array(errors)
         return self
 
@@ -436,7 +440,7 @@ class ConstantCurvatureModel(SurrogateModel):
         distance = float(np.max(np.abs(points)))
         if not distance <= 2.0 * reach:
             raise ValueError(
-                f"measurements must lie within the reach of the {reach:g} mm arm "
+                f"`measurements` must lie within the reach of the {reach:g} mm arm "
                 f"(|coordinate| <= {2 * reach:g} mm in the {self.frame_!r} frame); received "
                 f"{distance:.4g} mm "
                 "(check the units, `frame` and `bending_length`)"
@@ -608,6 +612,11 @@ class ConstantCurvatureModel(SurrogateModel):
         return info
 
     # -------------------------------------------------------------------- files
+    @property
+    def u_rest_(self) -> np.ndarray:
+        """The rest input under its former name (``input_rest_``)."""
+        return self.input_rest_
+
     def fitted_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         self._check_fitted()
         values = {
@@ -622,7 +631,7 @@ class ConstantCurvatureModel(SurrogateModel):
             "gain": self.gain_,
             "offset": self.offset_,
             "input_matrix": self.input_matrix_,
-            "u_rest": self.u_rest_,
+            "u_rest": self.input_rest_,
             "fit_rmse_rad": self.fit_rmse_rad_,
         }
         return values, arrays
@@ -644,5 +653,5 @@ class ConstantCurvatureModel(SurrogateModel):
                 raise ValueError(f"array `{name}` must have shape (2,); received {array.shape}")
             setattr(self, f"{name}_", array)
         self.input_matrix_ = np.asarray(arrays["input_matrix"], float).reshape(2, len(self.input_names_))
-        self.u_rest_ = np.asarray(arrays["u_rest"], float).reshape(len(self.input_names_))
+        self.input_rest_ = np.asarray(arrays["u_rest"], float).reshape(len(self.input_names_))
         self.n_state_, self.n_input_, self.n_history_ = 4, len(self.input_names_), 2

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import pykoop
@@ -97,7 +97,7 @@ def _check_trajectories(decays: Sequence[Trajectory], forced: Sequence[Trajector
                 raise TypeError(f"`{name}[{i}]` must be a Trajectory; received {type(t).__name__}")
     every = list(decays) + list(forced)
     if not every:
-        raise ValueError("fit needs at least one trajectory; received no decays and no forced runs")
+        raise ValueError("`decays` and `forced` must hold at least one trajectory; received none")
     names = every[0].measurement_names
     for i, t in enumerate(every):
         if t.measurement_names != names:
@@ -108,7 +108,11 @@ def _check_trajectories(decays: Sequence[Trajectory], forced: Sequence[Trajector
         if t.n_samples < 3:
             raise ValueError(f"trajectory {i} ({t!r}) must have at least 3 samples; received {t.n_samples}")
         if not t.is_uniform(rtol=0.02):
-            raise ValueError(f"trajectory {i} ({t!r}) must be uniformly sampled (resample it first)")
+            steps = np.diff(t.time)
+            raise ValueError(
+                f"trajectory {i} ({t!r}) must be uniformly sampled (resample it first); received sample "
+                f"periods from {steps.min():.4g} s to {steps.max():.4g} s"
+            )
     for i, t in enumerate(forced):
         if t.inputs is None:
             raise ValueError(f"forced run {i} ({t!r}) must have inputs; received none")
@@ -139,7 +143,9 @@ def prepare_training_data(
     with_inputs = [t.inputs for t in decays if t.inputs is not None]
     for t in decays:
         if t.inputs is not None and t.input_names != input_names:
-            raise ValueError(f"decay inputs must be {list(input_names)}; received {list(t.input_names)}")
+            raise ValueError(
+                f"the decays' `input_names` must be {list(input_names)}; received {list(t.input_names)}"
+            )
     u_rest = np.mean(np.vstack(with_inputs), axis=0) if with_inputs else np.zeros(m)
     segments = []
     for index, t in enumerate(every):
@@ -190,7 +196,7 @@ class KoopmanModel(SurrogateModel):
     """
 
     kind: ClassVar[str] = "koopman"
-    time_domain: ClassVar[str] = "discrete"
+    time_domain: ClassVar[Literal["continuous", "discrete"]] = "discrete"
 
     def __init__(
         self,
@@ -278,16 +284,16 @@ class KoopmanModel(SurrogateModel):
         return n_basis
 
     # -------------------------------------------------------------------- fit
-    def fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory] = ()) -> KoopmanModel:
+    def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> KoopmanModel:
         """Least-squares Koopman fit on the decays (input at rest) and forced runs."""
         self._validate()
-        dt, input_names, u_rest, segments = prepare_training_data(decays, forced)
+        dt, input_names, u_rest, triples = prepare_training_data(decays, forced)
         every = list(decays) + list(forced)
         n_out = every[0].n_channels
         n_delayed = n_out * (self.delays + 1)
         n_basis = self._n_basis(n_delayed)
         m = len(input_names)
-        segments = [(y, u) for y, u, _ in segments if y.shape[0] >= self.delays + 2]
+        segments = [(y, u) for y, u, _ in triples if y.shape[0] >= self.delays + 2]
         if not segments:
             raise ValueError(f"no trajectory segment has the {self.delays + 2} finite samples the fit needs")
         n_rows = sum(y.shape[0] - self.delays - 1 for y, _ in segments)
@@ -301,13 +307,13 @@ class KoopmanModel(SurrogateModel):
         magnitude = max(float(np.max(np.abs(y))) for y, _ in segments)
         if magnitude > 1e12:
             raise ValueError(
-                f"measurements must be below 1e12 in magnitude (mm); received {magnitude:.3g} "
+                f"`measurements` must be below 1e12 in magnitude (mm); received {magnitude:.3g} "
                 "(check the units)"
             )
         pooled_u = np.vstack([u for _, u in segments]) - u_rest if m else np.zeros((0, 0))
         u_scale = np.ones(m)
         if m:
-            forced_u = np.vstack([t.inputs for t in forced]) - u_rest if forced else pooled_u
+            forced_u = np.vstack([np.asarray(t.inputs) for t in forced]) - u_rest if forced else pooled_u
             spread = np.std(forced_u, axis=0)
             u_scale = np.where(spread > 0, spread, 1.0)
         rows = [
@@ -329,7 +335,7 @@ class KoopmanModel(SurrogateModel):
         self._store_lifting(pipeline, n_delayed, n_basis)
         self.A_, self.B_ = A, B
         self.C_ = np.hstack([np.eye(n_out), np.zeros((n_out, p - n_out))])
-        self.u_rest_, self.u_scale_ = u_rest, u_scale
+        self.input_rest_, self.u_scale_ = u_rest, u_scale
         self.measurement_names_ = tuple(every[0].measurement_names)
         self.input_names_ = tuple(input_names)
         self.n_state_, self.n_input_, self.n_history_ = p, m, self.delays + 1
@@ -426,7 +432,7 @@ class KoopmanModel(SurrogateModel):
 
     # ---------------------------------------------------------------- dynamics
     def _scaled_input(self, u: np.ndarray) -> np.ndarray:
-        return (_batch(u, self.n_input_, "u") - self.u_rest_) / self.u_scale_
+        return (_batch(u, self.n_input_, "u") - self.input_rest_) / self.u_scale_
 
     def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         self._check_fitted()
@@ -448,7 +454,7 @@ class KoopmanModel(SurrogateModel):
 
         self._check_fitted()
         A, B = casadi.DM(self.A_), casadi.DM(self.B_ / self.u_scale_)
-        return casadi.mtimes(A, x) + casadi.mtimes(B, u - casadi.DM(self.u_rest_))
+        return casadi.mtimes(A, x) + casadi.mtimes(B, u - casadi.DM(self.input_rest_))
 
     # ------------------------------------------------------------------ figures
     def _one_step_error(self, segments: list[tuple[np.ndarray, np.ndarray]]) -> float:
@@ -476,6 +482,11 @@ class KoopmanModel(SurrogateModel):
         return info
 
     # -------------------------------------------------------------------- files
+    @property
+    def u_rest_(self) -> np.ndarray:
+        """The rest input under its former name (``input_rest_``)."""
+        return self.input_rest_
+
     def fitted_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         self._check_fitted()
         values = {
@@ -489,7 +500,7 @@ class KoopmanModel(SurrogateModel):
         arrays = {
             "A": self.A_,
             "B": self.B_,
-            "u_rest": self.u_rest_,
+            "u_rest": self.input_rest_,
             "u_scale": self.u_scale_,
             "lift_centre": self.lift_centre_,
             "lift_weights": self.lift_weights_,
@@ -505,7 +516,7 @@ class KoopmanModel(SurrogateModel):
         self.rbf_offset_ = float(values["rbf_offset"])
         self.training_fit_ = float(values["training_fit"])
         self.A_, self.B_ = np.asarray(arrays["A"], float), np.asarray(arrays["B"], float)
-        self.u_rest_, self.u_scale_ = (
+        self.input_rest_, self.u_scale_ = (
             np.asarray(arrays["u_rest"], float),
             np.asarray(arrays["u_scale"], float),
         )

@@ -15,7 +15,11 @@ Tasks (each with its own seeds, so results do not depend on ``jobs`` or on the o
 Every finished task writes ``DIR/cache/<task>-<key>.json`` atomically; ``key`` hashes the task's
 resolved configuration (and the keys of the tasks it depends on), so a rerun skips finished tasks
 and a changed configuration recomputes. :func:`run_reproduce` then assembles ``DIR/results.json``
-(see :mod:`ssmpc.results.schema`).
+(see :mod:`ssmpc.results.schema`); the held-out prediction series the report plots are written with
+it (``cache/prediction-<design>-<key>.h5``), so the report loads no model.
+
+Slightly over 600 lines: the configuration, the task plan, the task bodies and the parallel runner
+are one resumable job and share its cache-key rules; the assembly is in :mod:`.assemble`.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from ssmpc.closed_loop.tuning import DEFAULT_GRID, TUNING_DURATION_S
-from ssmpc.datasets import atomic_path
+from ssmpc.io import write_json
 from ssmpc.results.comparison import ABLATION_VARIANTS, CONTROLLERS, MODEL_CONFIGS, controller_kind
 from ssmpc.results.schema import SCHEMA_VERSION
 
@@ -350,12 +354,9 @@ def plan_tasks(config: ReproduceConfig) -> list[Task]:
 # --------------------------------------------------------------------------- task bodies
 def _limit_threads() -> None:
     """One BLAS thread per task: results do not depend on how many tasks share the machine."""
-    try:
-        from threadpoolctl import threadpool_limits
+    from ssmpc.threads import limit_blas_threads
 
-        threadpool_limits(1)
-    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
-        pass
+    limit_blas_threads(1)
 
 
 def _run_collect(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
@@ -440,7 +441,7 @@ def execute_task(
     kind: str, params: Mapping[str, Any], key: str, out_dir: str, cache_file: str
 ) -> dict[str, Any]:
     """Run one task and write its JSON atomically to ``cache_file`` (also in a worker process)."""
-    from ssmpc.cli.common import to_jsonable
+    from ssmpc.io import to_jsonable
 
     _limit_threads()
     started = time.perf_counter()
@@ -601,17 +602,6 @@ def run_reproduce(
     results["wall_time_s"] = time.perf_counter() - started
     write_json(out / "results.json", results)
     return results
-
-
-def write_json(path: str | os.PathLike[str], value: Any) -> Path:
-    """Write ``value`` as indented JSON atomically (NaN as null), readable by everyone (0644)."""
-    from ssmpc.cli.common import to_jsonable
-
-    target = Path(path)
-    with atomic_path(target) as tmp:
-        tmp.write_text(json.dumps(to_jsonable(value), indent=2), encoding="utf-8")
-    target.chmod(0o644)
-    return target
 
 
 __all__ += ["execute_task", "run_tasks", "SCHEMA_VERSION"]
