@@ -10,10 +10,10 @@ import pytest
 
 from ssmpc.cli.main import main
 from ssmpc.closed_loop import ModelPlant
+from ssmpc.closed_loop.rig_collect import collect_on_rig
 from ssmpc.control.testing import PolynomialTestModel
 from ssmpc.datasets import read_hdf5, read_trajectories
 from ssmpc.hardware import SafetyLimits, TestbedRig
-from ssmpc.hardware.collect import collect_on_rig
 from ssmpc.hardware.testing import ThreadedRig
 from ssmpc.testbed.protocols import ProtocolConfig
 

@@ -171,8 +171,8 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
 
 
 def run_collect_on_rig(args: argparse.Namespace) -> int:
-    """``ssmpc collect --plant``: decays and forced runs through a rig (:mod:`ssmpc.hardware.collect`)."""
-    from ssmpc.hardware.collect import collect_on_rig
+    """``ssmpc collect --plant``: decays and forced runs on a rig (:mod:`~ssmpc.closed_loop.rig_collect`)."""
+    from ssmpc.closed_loop.rig_collect import collect_on_rig
     from ssmpc.hardware.rigs import runtime_policy, safety_limits
     from ssmpc.testbed.protocols import ProtocolConfig
 

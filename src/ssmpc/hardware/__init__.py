@@ -4,7 +4,7 @@
 (bounds, rate limit, spike guard, watchdog, safe stop), :mod:`~ssmpc.hardware.config` (the rig's
 TOML file), :mod:`~ssmpc.hardware.ndi` and :mod:`~ssmpc.hardware.can_bus` (adapters; the
 ``[hardware]`` extra), :mod:`~ssmpc.hardware.sil` (the testbed in another process at wall-clock
-rate) and :mod:`~ssmpc.hardware.collect` (decays and forced runs recorded through a rig). The
+rate). Decays and forced runs recorded through a rig: :mod:`ssmpc.closed_loop.rig_collect`. The
 runtime that drives the closed loop on a rig is :mod:`ssmpc.closed_loop.runtime`.
 """
 

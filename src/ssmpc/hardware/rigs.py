@@ -72,8 +72,8 @@ def safety_limits(config: HardwareConfig, actuator: Any, sample_period: float) -
 
 
 def runtime_policy(config: HardwareConfig) -> Any:
-    """The ``[runtime]`` table as a :class:`~ssmpc.closed_loop.runtime.RuntimePolicy`."""
-    from ssmpc.closed_loop.runtime import RuntimePolicy
+    """The ``[runtime]`` table as a :class:`~ssmpc.hardware.policy.RuntimePolicy`."""
+    from ssmpc.hardware.policy import RuntimePolicy
 
     table = config.runtime
     policy = RuntimePolicy(
