@@ -18,7 +18,6 @@ settings.register_profile("explore", derandomize=False)
 settings.load_profile("deterministic")
 
 
-
 @pytest.fixture(scope="session")
 def real_dir() -> Path:
     """The folder of the bundled real measurements (decays.npz, forced.npz)."""
