@@ -107,7 +107,7 @@ class AcadosRTI:
         if p.method == "exact":
             xn = p.model.transition_symbolic(xs, us)
         else:
-            xn = integrate(p.model.rhs_symbolic, xs, us, p.dt, p.method, p.substeps)
+            xn = integrate(p.model.rhs_symbolic, xs, us, p.dt, str(p.method), p.substeps)
         model = at.AcadosModel()
         model.name = f"ssmpc_n{n}_m{m}_N{N}"
         model.x, model.u = ca.vertcat(xs, up), us

@@ -182,10 +182,11 @@ def available_solvers() -> dict[str, str]:
     import casadi as ca
 
     reasons = dict.fromkeys(BENCH_SOLVERS, "")
+    version = getattr(ca, "__version__", "unknown version")
     if not ca.has_conic("qrqp"):
-        reasons["casadi-qrqp-rti"] = f"this casadi ({ca.__version__}, {ca.__file__}) has no qrqp plugin"
+        reasons["casadi-qrqp-rti"] = f"this casadi ({version}, {ca.__file__}) has no qrqp plugin"
     if not ca.has_nlpsol("ipopt"):
-        reasons["ipopt"] = f"this casadi ({ca.__version__}, {ca.__file__}) has no ipopt plugin"
+        reasons["ipopt"] = f"this casadi ({version}, {ca.__file__}) has no ipopt plugin"
     from ssmpc.control.acados_rti import acados_available
 
     if not acados_available():

@@ -137,7 +137,7 @@ class MPCController:
             self._shift(self._unshifted)
             self._unshifted = None
         split = self.split_rti
-        if split is None or self._u_ws is None or self.u_prev_ is None:
+        if split is None or self._u_ws is None or self._x_ws is None or self.u_prev_ is None:
             return False
         if not split.prepared:
             try:

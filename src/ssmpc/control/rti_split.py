@@ -256,8 +256,8 @@ class SplitRTI:
         if x0i.size < m:
             f0 = self._f0
             if x0i.size:
-                rhs0 = rhs0[f0] - S[np.ix_(f0, x0i)] @ v0[x0i]
-                S = S[np.ix_(f0, f0)]
+                rhs0 = rhs0[f0] - S[np.ix_(f0, x0i)] @ v0[x0i]  # type: ignore[arg-type]
+                S = S[np.ix_(f0, f0)]  # type: ignore[arg-type]
             _, part, info = dposv(S, rhs0, lower=0)
             if info != 0:
                 return None
