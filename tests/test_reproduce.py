@@ -156,7 +156,8 @@ def test_reproduce_with_seeds_summarises_every_seed(tmp_path, monkeypatch) -> No
 
 def test_the_ablation_adds_the_paper_plain_ssm_and_keeps_the_other_tasks() -> None:
     from ssmpc.models.ssm import SSMModel
-    from ssmpc.report.writer import ablation_blocks, render_markdown
+    from ssmpc.report.sections import ablation_blocks
+    from ssmpc.report.writer import render_markdown
     from ssmpc.results.assemble import _ablation
 
     plain = {t.name: t.key for t in plan_tasks(ReproduceConfig())}

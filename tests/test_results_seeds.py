@@ -69,7 +69,8 @@ def test_seed_summary_per_design_controller_and_reference() -> None:
 
 
 def test_the_report_shows_intervals_and_verdicts() -> None:
-    from ssmpc.report.writer import render_markdown, seed_blocks
+    from ssmpc.report.sections import seed_blocks
+    from ssmpc.report.writer import render_markdown
 
     per_seed = {
         seed: {

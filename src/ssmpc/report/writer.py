@@ -20,13 +20,7 @@ from ssmpc.datasets import atomic_path
 
 __all__ = ["discussion", "report_blocks", "render_html", "render_markdown", "write_figures", "write_report"]
 
-Block = tuple[Any, ...]
-
-
-def _mm(value: Any, digits: int = 3) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "—"
-    return f"{value:.{digits}f}"
+from ssmpc.report.sections import Block, _mm, ablation_blocks, seed_blocks
 
 
 def _first(mapping: Mapping[str, Any]) -> str | None:
@@ -339,78 +333,6 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
 
 def _finite(value: Any) -> float:
     return float(value) if isinstance(value, int | float) and math.isfinite(value) else math.inf
-
-
-def _interval(v: Mapping[str, Any]) -> str:
-    return f"{_mm(v.get('mean'))} [{_mm(v.get('low'))}, {_mm(v.get('high'))}]"
-
-
-def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
-    """The ablation table: the default controllers and the variants, same data and tuning."""
-    rows = [
-        [
-            design,
-            controller,
-            _mm(v["mean_error_mm"]),
-            _mm(v["p95_error_mm"]),
-            _mm(v.get("laser_spot_mm")),
-            str(v.get("input_delay")),
-            _mm(v.get("minus_ssm_mpc_mm")),
-        ]
-        for design, controllers in ablation.items()
-        for controller, v in controllers.items()
-    ]
-    header = ["design", "controller", "mean (mm)", "p95 (mm)", "spot (mm)", "dead time", "- SSM-MPC (mm)"]
-    return [
-        ("h2", "Ablation"),
-        ("table", header, rows),
-        (
-            "p",
-            "SSM-MPC-plain is the paper's SSM (no input-lag state, C_r by ridge regression, hence no "
-            "creep states and linear input features), fitted on the same data with the same dead-time "
-            "search and tuned by the same procedure as the other controllers.",
-        ),
-    ]
-
-
-def seed_blocks(seeds: Mapping[str, Any]) -> list[Block]:
-    """The seed section: every controller's mean with its 95 % interval, and the paired differences."""
-    blocks: list[Block] = [("h2", f"Over {len(seeds['seeds'])} seeds")]
-    rows = [
-        [
-            design,
-            controller,
-            _interval(v["mean_error_mm"]),
-            _interval(v["laser_spot_mm"]),
-            _interval(v.get("laser_spot_predicted_mm", {})),
-        ]
-        for design, summary in seeds["designs"].items()
-        for controller, v in summary["controllers"].items()
-    ]
-    header = ["design", "controller", "tip error (mm) [95 %]", "spot, known (mm) [95 %]", "spot, predicted"]
-    blocks.append(("table", header, rows))
-    rows = [
-        [design, name, _interval(d["mean_error_mm"]), d["verdict"]]
-        for design, summary in seeds["designs"].items()
-        for name, d in summary["differences"].items()
-    ]
-    blocks.append(("table", ["design", "paired difference", "mm [95 %]", "in words"], rows))
-    rows = [
-        [design, name, ref, _interval(v)]
-        for design, summary in seeds["designs"].items()
-        for name, d in summary["differences"].items()
-        for ref, v in d["references"].items()
-    ]
-    blocks.append(("table", ["design", "paired difference", "reference", "mm [95 %]"], rows))
-    blocks.append(
-        (
-            "p",
-            f"Seeds {seeds['seeds']}: each seed collects its own data and draws its own plant and tracker "
-            "noise. Intervals are Student's t over the seeds; a difference is paired by seed (the same "
-            "data, plant and references for both controllers). The tables above are the base seed's.",
-        )
-    )
-    return blocks
 
 
 # --------------------------------------------------------------------------- blocks
