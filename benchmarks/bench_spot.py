@@ -35,7 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     artifacts = Path(args.source) / "artifacts"
-    designs = args.designs or sorted(p.name for p in artifacts.iterdir() if p.is_dir())
+    # the base seed's designs (a `--seeds` run also has DESIGN__seedN folders, with their own seeds)
+    base = [p.name for p in artifacts.iterdir() if p.is_dir() and "__seed" not in p.name]
+    designs = args.designs or sorted(base)
     unknown = [c for c in args.controllers if c not in CONTROLLERS]
     if unknown:
         parser.error(f"--controllers must be some of {list(CONTROLLERS)}; received {unknown}")

@@ -181,3 +181,46 @@ def test_predicted_mode_without_any_tissue_frame_holds_the_last_plan(model):
     u = result.log.inputs
     assert result.metrics["fallbacks"] == 40
     assert np.all(np.isfinite(u)) and np.all(u >= LOWER - 1e-9) and np.all(u <= UPPER + 1e-9)
+
+
+def test_a_failed_solve_keeps_the_spot_tasks_clock_and_tumour_history() -> None:
+    """The loop forgets only the plan after a failed solve (reset_warm_start); the tumour horizon
+    keeps counting from the run's step, and the tumour source is not reset."""
+    import types
+
+    from ssmpc.spot.cost import SpotController
+
+    calls: list[int] = []
+    resets = {"tumour": 0, "inner": 0}
+    horizon = 3
+
+    class Inner:
+        problem = types.SimpleNamespace(horizon=horizon)
+
+        def reset(self):
+            resets["inner"] += 1
+
+        def step(self, x0, targets):
+            return types.SimpleNamespace(x_plan=np.asarray(targets, float))
+
+    class Tumour:
+        def reset(self):
+            resets["tumour"] += 1
+
+        def horizon(self, k):
+            calls.append(k)
+            return np.zeros((horizon + 1, 3)), np.repeat(np.eye(3)[None], horizon + 1, axis=0)
+
+    cost = types.SimpleNamespace(targets=lambda x_lin, p, r, d: np.asarray(x_lin, float))
+    spot = SpotController(Inner(), cost, Tumour(), np.zeros((10, 2)), delay_steps=0)
+    x_ref = np.zeros((horizon + 1, 2))
+    for _ in range(3):
+        spot.step(np.zeros(2), x_ref)
+    spot.reset_warm_start()
+    for _ in range(2):
+        spot.step(np.zeros(2), x_ref)
+    assert calls == [0, 1, 2, 3, 4]
+    assert resets == {"tumour": 1, "inner": 2}  # the run's reset at construction, then the plan's only
+    spot.reset()
+    spot.step(np.zeros(2), x_ref)
+    assert calls[-1] == 0 and resets["tumour"] == 2

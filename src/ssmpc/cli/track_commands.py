@@ -59,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--duration", type=float, default=None, help="seconds (default: three periods)")
     parser.add_argument(
-        "--seed", type=int, default=0, help="seed of the run (plant noise: seed + 1, as in the reproduce)"
+        "--seed", type=int, default=0, help="seed of the run (plant noise, references), as in the reproduce"
     )
     parser.add_argument(
         "--settings",

@@ -212,9 +212,11 @@ def run_closed_loop(
     log_solve = np.full(steps, np.nan)
     log_prepare = np.zeros(steps)
     # a plant that waits for its next frame in real time runs the RTI's preparation while it waits
-    idle_on_plant = bool(getattr(plant, "runs_idle_work", False))
+    # (a controller without a preparation phase, e.g. a user's own, simply has none)
+    prepare = getattr(controller, "prepare", None)
+    idle_on_plant = bool(getattr(plant, "runs_idle_work", False)) and prepare is not None
     if idle_on_plant:
-        plant.idle_work = controller.prepare
+        plant.idle_work = prepare
     log_status = np.full(steps, np.nan)
     log_dropped = np.zeros(steps)
     names = (
@@ -300,7 +302,8 @@ def run_closed_loop(
             u = plan[plan_age] if plan is not None and plan_age < len(plan) else u_hold
             u = np.where(np.isfinite(u), u, u_hold)
             if not np.all(np.isfinite(u_plan)):
-                controller.reset()  # never warm-start from a non-finite plan
+                # never warm-start from a non-finite plan (the run itself goes on)
+                getattr(controller, "reset_warm_start", controller.reset)()
         if np.any(u < lower - 1e-9) or np.any(u > upper + 1e-9) or not np.all(np.isfinite(u)):
             violations += 1
             u = np.clip(np.nan_to_num(u, nan=float(lower[0])), lower, upper)
@@ -330,7 +333,8 @@ def run_closed_loop(
             log_prepare[k] = 1e3 * float(plant.last_idle_s)
         else:
             started = _time.perf_counter()
-            controller.prepare()
+            if prepare is not None:
+                prepare()
             log_prepare[k] = 1e3 * (_time.perf_counter() - started)
         input_history = np.vstack([input_history[1:], u])
         if memory is not None:  # the command that has just taken effect (after the dead time)

@@ -56,8 +56,9 @@ EXTENDABLE: tuple[str, ...] = ("r_weight",)
 MAX_EXTENSIONS = 3
 #: Closed-loop seconds per grid point (the reproduce's and ``ssmpc tune``'s).
 TUNING_DURATION_S = 6.0
-#: The testbed plant of a closed-loop run with seed ``s`` draws its noise from ``s + 1`` (the data
-#: protocols used ``s``), in the reproduce, ``ssmpc tune`` and ``ssmpc track`` alike.
+#: The testbed plant of a closed-loop run with seed ``s`` is built with seed ``s + 1`` in the
+#: reproduce, ``ssmpc tune`` and ``ssmpc track`` alike. (:func:`~ssmpc.closed_loop.track` then
+#: resets it with ``s``, which sets its noise: the run's noise follows ``s``, the same everywhere.)
 PLANT_SEED_OFFSET = 1
 
 

@@ -118,6 +118,11 @@ class MPCController:
         self.prepare_time_s_ = 0.0
         self.steps_ = 0
 
+    def reset_warm_start(self) -> None:
+        """Forget the plan (after a failed solve, in the middle of a run): here the same as
+        :meth:`reset`; a wrapper that keeps its own run state (the spot task's clock) keeps it."""
+        self.reset()
+
     def step(self, x0: np.ndarray, x_ref_horizon: np.ndarray) -> ControlStep:
         """Input for the state ``x0`` and the reference ``x_ref_horizon`` (horizon + 1, n_state):
         :meth:`prepare` (unless called since the last step) and :meth:`feedback`."""

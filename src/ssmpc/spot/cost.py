@@ -135,10 +135,16 @@ class SpotController:
         return self.controller.problem
 
     def reset(self) -> None:
+        """A new run: the controller, the tumour source and the step clock start again."""
         self.controller.reset()
         self.tumour.reset()
         self.steps_ = 0
         self._x_lin: np.ndarray | None = None
+
+    def reset_warm_start(self) -> None:
+        """After a failed solve: forget the plan only; the run's clock and the tumour history stay."""
+        self.controller.reset()
+        self._x_lin = None
 
     def prepare(self) -> bool:
         """The wrapped controller's RTI preparation (the spot targets enter at the feedback)."""
