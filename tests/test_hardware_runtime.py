@@ -246,3 +246,16 @@ def test_the_rti_preparation_runs_between_sending_a_command_and_waiting_for_the_
     assert "pp" not in cycles  # prepared once per step
     assert runtime.idle_work is None  # released with the run
     assert np.all(result.log.channels(["prepare_ms"])[2:, 0] > 0)
+
+
+@pytest.mark.parametrize("plant", [None, "ssmpc.hardware.sil:SILRig"])
+def test_the_sil_rig_serves_the_design_asked_for(plant) -> None:
+    """Without a config file, software in the loop serves `--design`'s testbed, with or without
+    `--plant` naming the SIL rig (the reference is then made for the same design)."""
+    import argparse
+
+    from ssmpc.cli.rig_commands import build_rig
+
+    args = argparse.Namespace(plant=plant, config=None, design="diamond_90A", runtime="wallclock")
+    _, rig = build_rig(args)
+    assert rig.design == "diamond_90A"

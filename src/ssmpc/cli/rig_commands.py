@@ -42,27 +42,20 @@ def build_rig(args: argparse.Namespace, model: Any | None = None) -> tuple[Any, 
     from ssmpc.hardware.rigs import load_rig_class
 
     try:
-        if args.config:
-            config = load_hardware_config(args.config)
-        else:
-            config = parse_hardware_config(
-                {"tracker": {"kind": "sil"}, "actuator": {"kind": "sil"}}, "<defaults>"
-            )
-        if args.plant:
-            rig_class = load_rig_class(args.plant)
-        else:
-            from ssmpc.hardware.sil import SILRig
+        from ssmpc.hardware.sil import SILRig
 
-            rig_class = SILRig
-            if not args.config:
-                config = parse_hardware_config(
-                    {
-                        "tracker": {"kind": "sil"},
-                        "actuator": {"kind": "sil"},
-                        "sil": {"design": args.design or "diamond_70A"},
-                    },
-                    "<defaults>",
-                )
+        if args.config:
+            config = load_hardware_config(args.config)  # a SIL rig serves the file's [sil] design
+        else:  # no file: the testbed of `--design`, served in the loop
+            config = parse_hardware_config(
+                {
+                    "tracker": {"kind": "sil"},
+                    "actuator": {"kind": "sil"},
+                    "sil": {"design": args.design or "diamond_70A"},
+                },
+                "<defaults>",
+            )
+        rig_class = load_rig_class(args.plant) if args.plant else SILRig
         if model is not None:
             config.check_model(model)
         rig = rig_class(config)
@@ -119,7 +112,9 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
         policy = runtime_policy(config)
     except ValueError as error:
         raise CommandError(str(error)) from error
-    reference = load_reference(args.reference, resolve_design(args.design or "diamond_70A"), seed=args.seed)
+    # the reference belongs to the design the rig simulates, if it simulates one (SIL)
+    design = getattr(rig, "design", None) or args.design or "diamond_70A"
+    reference = load_reference(args.reference, resolve_design(design), seed=args.seed)
     out = Path(args.out) if args.out else None
     root = {
         "plant": args.plant or "ssmpc.hardware.sil:SILRig",
