@@ -17,10 +17,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ssmpc.closed_loop.settings import TrackingSettings
-from ssmpc.datasets.io import atomic_path
+from ssmpc.io import write_json
 
 __all__ = [
     "SETTINGS_FORMAT",
@@ -48,20 +46,6 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return digest.hexdigest()
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
-
-
 def write_settings(
     path: str | os.PathLike[str],
     settings: TrackingSettings,
@@ -78,10 +62,7 @@ def write_settings(
         "tuned_for": dict(tuned_for or {}),
         "tuning": dict(tuning or {}),
     }
-    target = Path(path)
-    with atomic_path(target) as tmp:
-        tmp.write_text(json.dumps(_plain(document), indent=2) + "\n", encoding="utf-8")
-    return target
+    return write_json(path, document)
 
 
 def read_settings(path: str | os.PathLike[str]) -> tuple[TrackingSettings, dict[str, Any]]:
