@@ -394,3 +394,26 @@ def test_casadi_derivatives_equal_the_numpy_ones(which: str) -> None:
     np.testing.assert_allclose(a.u, b.u, atol=1e-10)
     with pytest.raises(ValueError, match="`derivatives` must be one of"):
         SQPSolver(problem, derivatives="jax")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("which", ["poly", "duffing"])
+def test_one_stage_block_equals_the_batched_stage(which: str) -> None:
+    """The split RTI's feedback evaluates one stage as a block [F | A | B]: the CasADi path (its own
+    buffer, overwritten by the next call) and the generic one give the batched lineariser's numbers."""
+    from ssmpc.control.linearization import make_casadi_linearizer, stage_block
+
+    model = {"poly": PolynomialTestModel, "duffing": Duffing}[which]().fit()
+    problem = make_problem(model, horizon=3, Q=np.eye(model.n_state_), Qf=np.eye(model.n_state_))
+    n, m = model.n_state_, model.n_input_
+    rng = np.random.default_rng(5)
+    x, u = rng.normal(size=(2, n)), rng.uniform(0.5, 3.0, (2, m))
+    F, A, B = make_linearizer(problem.discrete)(x, u)
+    casadi_block = stage_block(make_casadi_linearizer(problem.discrete))
+    generic_block = stage_block(make_linearizer(problem.discrete))
+    for k in range(2):
+        expected = np.concatenate([F[k][:, None], A[k], B[k]], axis=1)
+        np.testing.assert_allclose(generic_block(x[k], u[k]), expected, rtol=1e-12, atol=1e-12)
+        first = casadi_block(x[k], u[k])
+        np.testing.assert_allclose(first, expected, rtol=1e-12, atol=1e-12)
+        assert first.shape == (n, 1 + n + m)
+    assert casadi_block(x[0], u[0]) is casadi_block(x[1], u[1])  # one buffer, reused

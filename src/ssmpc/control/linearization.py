@@ -23,10 +23,37 @@ import numpy as np
 from ssmpc.models.base import SurrogateModel
 from ssmpc.models.discretization import DiscreteModel, integrate
 
-__all__ = ["make_linearizer", "make_casadi_linearizer", "choose_linearizer", "casadi_applies", "Linearizer"]
+__all__ = [
+    "make_linearizer",
+    "make_casadi_linearizer",
+    "choose_linearizer",
+    "casadi_applies",
+    "stage_block",
+    "Linearizer",
+]
 
 #: (x (N, n), u (N, m)) -> (F (N, n), dF/dx (N, n, n), dF/du (N, n, m))
 Linearizer = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+#: (x (n,), u (m,)) -> one stage's [F | dF/dx | dF/du] (n, 1 + n + m)
+StageBlock = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def stage_block(linearizer: Linearizer) -> StageBlock:
+    """One stage of ``linearizer`` as a single ``(n, 1 + n + m)`` block ``[F | A | B]``.
+
+    For the feedback phase of the split RTI, where one stage is evaluated per step: the CasADi
+    lineariser's own single-stage path (its preallocated output, valid until the next call: copy
+    what must outlive it), otherwise the batched call on a batch of one.
+    """
+    own = getattr(linearizer, "stage_block", None)
+    if own is not None:
+        return own
+
+    def block(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        F, A, B = linearizer(x[None], u[None])
+        return np.concatenate([F[0][:, None], A[0], B[0]], axis=1)
+
+    return block
 
 
 def make_linearizer(discrete: DiscreteModel) -> Linearizer:
@@ -199,6 +226,17 @@ def make_casadi_linearizer(discrete: DiscreteModel, jit: bool = False) -> Linear
         entries[batch] = (fb, evaluate, xin, uin, out)
         return entries[batch]
 
+    single = entry(())
+
+    def one_stage(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        fb, evaluate, xin, uin, out = single
+        xin[...] = x
+        uin[...] = u
+        evaluate()
+        if fb is not None and fb.ret() != 0:
+            raise RuntimeError(f"the CasADi derivatives of {type(model).__name__} returned status {fb.ret()}")
+        return out
+
     def linearize(x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
@@ -214,6 +252,7 @@ def make_casadi_linearizer(discrete: DiscreteModel, jit: bool = False) -> Linear
         X = out.copy()  # the caller may keep the arrays past the next call
         return np.ascontiguousarray(X[..., 0]), X[..., 1 : 1 + n], X[..., 1 + n :]
 
+    linearize.stage_block = one_stage  # type: ignore[attr-defined]
     return linearize
 
 

@@ -29,6 +29,7 @@ import time
 import numpy as np
 from scipy.linalg.lapack import dposv, dpotrf, dpotrs
 
+from ssmpc.control.linearization import stage_block
 from ssmpc.control.qp import QPStatus
 from ssmpc.control.sqp import SolveStatus, SQPResult, SQPSolver
 
@@ -63,6 +64,13 @@ class SplitRTI:
         self._PG = np.empty((N * n, k))  # predicted states per [delta + B_0 du_0; du_r]: [P | G_r]
         self._WPG = np.empty((N, n, k))
         self._Hrr = np.empty(((N - 1) * m, (N - 1) * m))
+        self._stage = stage_block(solver._lin)
+        # [B_0; I]: the first block's Schur complement is Z' S_big Z, its right-hand side -Z' q
+        self._Z = np.zeros((n + m, m))
+        self._Z[n:] = np.eye(m)
+        # the active set of an all-free solution, shared by the results (read-only)
+        self._all_free = np.zeros(N * m, np.int8)
+        self._all_free.flags.writeable = False
         self.prepared = False
         #: seconds per phase of the last prepare / feedback
         self.prepare_times_ = dict.fromkeys(PREPARE_PHASES, 0.0)
@@ -159,12 +167,16 @@ class SplitRTI:
         M, info = dpotrs(factor, rhs, lower=0)
         if info != 0:
             return False
-        M1, M2, a0 = M[:, :n], M[:, n : n + m], -M[:, n + m]
-        S2 = K2fr @ M2
-        self._S1, self._S2, self._S2T = self._K1 - K2fr @ M1, S2, np.ascontiguousarray(S2.T)
-        self._S4 = self._Rw00 - Rw0fr @ M2
-        self._M1, self._M2, self._a0 = np.ascontiguousarray(M1), np.ascontiguousarray(M2), a0
-        self._Kstack = np.vstack([K2fr, Rw0fr])
+        M12, a0 = M[:, : n + m], -M[:, n + m]
+        Kstack = np.vstack([K2fr, Rw0fr])
+        # S_big = [[S1, -S2], [-S2', S4]] = blockdiag(K1, Rw00) - [K2fr; Rw0fr] [M1 | M2]
+        # (S1 = K1 - K2fr M1, S2 = K2fr M2 = (Rw0fr M1)', S4 = Rw00 - Rw0fr M2), so S = Z' S_big Z
+        Sbig = Kstack @ M12
+        np.negative(Sbig, out=Sbig)
+        Sbig[:n, :n] += self._K1
+        Sbig[n:, n:] += self._Rw00
+        self._Sbig = Sbig
+        self._M12, self._a0, self._Kstack = np.ascontiguousarray(M12), a0, Kstack
         self._g = np.concatenate(
             [self._y_c[:n] + self._K2 @ vr_fix + K2fr @ a0, c0 + self._Rw0r @ vr_fix + Rw0fr @ a0]
         )
@@ -185,37 +197,60 @@ class SplitRTI:
         s = self.solver
         N, n, m = self._N, self._n, self._m
         ubar = self._ubar
-        F, _, B = s._lin(x0[None], ubar[:1])
-        F0, B0 = F[0], B[0]
+        block = self._stage(x0, ubar[0])  # [F_0 | A_0 | B_0], valid until the next evaluation
+        Z = self._Z
+        Z[:n] = block[:, 1 + n :]
+        B0 = Z[:n]
+        delta = block[:, 0] - self._F0
+        gaps = self._gaps  # this preparation's own array
+        np.subtract(block[:, 0], self._x1, out=gaps[0])
         t1 = time.perf_counter()
-        delta = F0 - self._F0
         w = self._KT @ delta
         w -= self._WPGT @ x_ref[1:].reshape(-1)
         t2 = time.perf_counter()
-        solved = self._fast_qp(B0, w) if self._fast else None
+        solved = self._fast_qp(w) if self._fast else None
         if solved is not None:
             self.fast_qps_ += 1
-            du, qp_status, qp_it, active, active_rows = solved
+            du, active, B0du0 = solved
+            qp_status, qp_it = QPStatus.SOLVED, 1
         else:
             self.full_qps_ += 1
             H, h = self._qp_data(B0, w)
             du, qp_status, qp_it, active, active_rows = s._solve_qp(
                 H, h, ubar, self._u_prev, self._active, self._active_rows
             )
+            B0du0 = None
         t3 = time.perf_counter()
-        gaps = self._gaps.copy()
-        gaps[0] = F0 - self._x1
         x = np.empty((N + 1, n))
         x[0] = x0
         if qp_status is not QPStatus.SOLVED and qp_status is not QPStatus.FALLBACK:
             x[1:] = self._xbar_tail  # the linearisation point, as the joint step keeps it
-            status, u = SolveStatus.QP_FAILED, ubar.copy()
+            result = s._finish(
+                x, ubar.copy(), SolveStatus.QP_FAILED, 1, qp_it, active, active_rows, du, gaps,
+                start, x_ref, self._u_prev,
+            )  # fmt: skip
         else:
-            du = du.reshape(N, m)
-            step = np.concatenate([delta + B0 @ du[0], du[1:].reshape(-1)])
+            if B0du0 is None:
+                B0du0 = B0 @ du[:m]
+            step = np.concatenate([delta + B0du0, du[m:]])
             np.add(self._xpred, (self._PG @ step).reshape(N, n), out=x[1:])
-            status, u = SolveStatus.RTI_STEP, ubar + du
-        result = s._finish(x, u, status, 1, qp_it, active, active_rows, du, gaps, start, x_ref, self._u_prev)
+            u = ubar + du.reshape(N, m)
+            if solved is not None:
+                # within the box by construction: the clip only removes round-off of ubar + (bound - ubar)
+                np.maximum(u, s.problem.u_min, out=u)
+                np.minimum(u, s.problem.u_max, out=u)
+                result = SQPResult(
+                    u=u, x=x, status=SolveStatus.RTI_STEP, iterations=1, qp_iterations=1,
+                    clipped=False, active=active, active_rows=self._all_free,
+                    last_step=du.reshape(N, m), last_gaps=gaps,
+                    solve_time_s=time.perf_counter() - start, x_ref=x_ref, u_prev=self._u_prev,
+                    problem=s.problem,
+                )  # fmt: skip
+            else:
+                result = s._finish(
+                    x, u, SolveStatus.RTI_STEP, 1, qp_it, active, active_rows, du.reshape(N, m),
+                    gaps, start, x_ref, self._u_prev,
+                )  # fmt: skip
         times = self.feedback_times_
         times["stage0"], times["assemble"], times["qp"] = t1 - start, t2 - t1, t3 - t2
         times["expand"] = time.perf_counter() - t3
@@ -236,21 +271,20 @@ class SplitRTI:
         h += self._const
         return H, h
 
-    def _fast_qp(
-        self, B0: np.ndarray, w: np.ndarray
-    ) -> tuple[np.ndarray, QPStatus, int, np.ndarray, None] | None:
+    def _fast_qp(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The first PDAS iteration of :func:`~ssmpc.control.qp.solve_box_qp` from the warm-start
-        guess by block elimination (see :meth:`_factorise`); None when that is not the answer (the
-        caller then solves the whole QP, as the joint step does)."""
-        n, m, fr = self._n, self._m, self._fr
+        guess by block elimination (see :meth:`_factorise`; ``B_0`` in ``self._Z``): the input
+        steps, their active set and ``B_0 du_0``; None when that is not the answer (the caller
+        then solves the whole QP, as the joint step does)."""
+        n, m, fr, Z = self._n, self._m, self._fr, self._Z
         sol, info = dpotrs(self._factor, w[n:][fr], lower=0)
         if info != 0:
             return None
-        q = self._g - self._Kstack @ sol
-        q[:n] += w[:n]
-        B0T = B0.T
-        rhs0 = -(B0T @ q[:n] + q[n:])
-        S = B0T @ (self._S1 @ B0 - self._S2) - self._S2T @ B0 + self._S4
+        qneg = self._Kstack @ sol
+        qneg -= self._g
+        qneg[:n] -= w[:n]
+        rhs0 = Z.T @ qneg  # -(B_0' q_x + q_u)
+        S = Z.T @ (self._Sbig @ Z)
         v0 = self._vfix[:m].copy()
         x0i = self._x0i
         if x0i.size < m:
@@ -262,7 +296,9 @@ class SplitRTI:
             if info != 0:
                 return None
             v0[f0] = part
-        vr_free = (self._a0 - sol) - self._M1 @ (B0 @ v0) - self._M2 @ v0
+        Zv0 = Z @ v0  # [B_0 v_0; v_0]
+        vr_free = self._a0 - sol
+        vr_free -= self._M12 @ Zv0
         if isinstance(fr, slice):
             vr = vr_free
         else:
@@ -272,9 +308,9 @@ class SplitRTI:
         lb, ub = self._lb, self._ub
         if not self._fixed_any:  # all-free guess: the unconstrained minimiser, if feasible
             if (v >= lb).all() and (v <= ub).all():
-                return v, QPStatus.SOLVED, 1, np.zeros(v.size, np.int8), None
+                return v, self._all_free, Zv0[:n]
             return None
-        H, h = self._qp_data(B0, w)
+        H, h = self._qp_data(Z[:n], w)
         grad = H @ v
         grad += h
         if not np.isfinite(grad.sum()):
@@ -287,4 +323,4 @@ class SplitRTI:
         if ((new_lower ^ lower) | (new_upper ^ upper)).any():
             return None
         state = new_upper.view(np.int8) - new_lower.view(np.int8)
-        return v, QPStatus.SOLVED, 1, state, None
+        return v, state, Zv0[:n]
