@@ -259,3 +259,28 @@ def test_the_sil_rig_serves_the_design_asked_for(plant) -> None:
     args = argparse.Namespace(plant=plant, config=None, design="diamond_90A", runtime="wallclock")
     _, rig = build_rig(args)
     assert rig.design == "diamond_90A"
+
+
+def test_a_run_with_skipped_slots_ends_at_its_duration(model, reference) -> None:
+    """A wall-clock runtime that fell behind hands the loop the frames it skipped: those slots are
+    plant time, so the run stops after ``duration`` of it (fewer controller steps), not later."""
+
+    class Skipping(ModelPlant):
+        def step(self, u):
+            z = super().step(u)
+            self.skipped_measurements = []
+            self.calls = getattr(self, "calls", 0) + 1
+            if self.calls % 5 == 0:  # every fifth step, one frame came while the loop was busy
+                self.skipped_measurements = [z.copy()]
+                z = super().step(u)  # the command was held over the skipped slot
+            return z
+
+    duration = 2.0
+    slots = int(round(duration / DT))
+    result = track(Skipping(model, DT, LOWER, UPPER), model, reference, TrackingSettings(r_weight=1e-4), duration)
+    m = result.metrics
+    assert m["skipped_slots"] > 0
+    assert m["steps"] + m["skipped_slots"] == slots  # plant time = duration, skipped slots included
+    assert m["steps"] < slots and len(result.log.time) == m["steps"]
+    assert result.log.time[-1] < duration and np.all(np.diff(result.log.time) > 0)
+    assert np.all(np.isfinite(result.log.inputs))

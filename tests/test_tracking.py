@@ -335,3 +335,23 @@ def test_tuning_extends_the_input_weight_past_the_grid_edge(monkeypatch: pytest.
     assert len(inside.table) == 3 and inside.best.r_weight == 10.0
     short = tuning.tune_controller(None, None, reference, grid, max_extensions=1)
     assert len(short.table) == 4 and short.best.r_weight == pytest.approx(10 / 3)
+
+
+def test_spot_tuning_extends_the_input_weight_like_the_tip_tuning(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The laser-spot task's tuning uses the same edge extension (one procedure for both tasks): a
+    controller whose spot error still falls at the grid's largest input weight is tried further out."""
+    import ssmpc.results.spot as spot
+
+    def fake_spot(plant, model, settings, *args, **kwargs):
+        score = (np.log10(settings.r_weight) - 1.0) ** 2 + 0.1
+        return {"measured_mean_error_mm": score, "mean_error_mm": score, "p95_error_mm": score}
+
+    monkeypatch.setattr(spot, "run_laser_spot", fake_spot)
+    grid = {"horizon": (10,), "r_weight": (0.1, 0.3, 1.0), "cost": ("spot",)}
+    result = spot.tune_spot_controller(lambda: None, None, grid=grid)
+    weights = [row["settings"]["r_weight"] for row in result.table]
+    assert weights == pytest.approx([0.1, 0.3, 1.0, 10 / 3, 100 / 9, 1000 / 27])
+    assert [bool(row.get("extension")) for row in result.table] == [False] * 3 + [True] * 3
+    assert result.best.r_weight == pytest.approx(100 / 9)
+    none = spot.tune_spot_controller(lambda: None, None, grid=grid, extend=())
+    assert len(none.table) == 3 and none.best.r_weight == 1.0

@@ -177,7 +177,7 @@ def run_track(args: argparse.Namespace) -> int:
         "model_kind": model.kind,
         "design": plant.design.name,
         "reference": result.log.metadata.get("reference", args.reference),
-        "duration_s": result.metrics["steps"] * plant.sample_period,
+        "duration_s": (result.metrics["steps"] + result.metrics["skipped_slots"]) * plant.sample_period,
         **figures,
         "settings": settings.to_dict(),
         "log": args.out,

@@ -247,7 +247,11 @@ def run_closed_loop(
         from tqdm import tqdm
 
         iterator = tqdm(iterator, desc="closed loop", unit="step", leave=False)
+    done = steps  # controller steps taken: fewer when a wall-clock runtime skipped slots
     for k in iterator:
+        if k + lag >= steps:  # the run lasts `duration` of plant time, skipped slots included
+            done = k
+            break
         z = np.asarray(z, float)
         if np.all(np.isfinite(z)):
             window = np.vstack([window[1:], z])
@@ -350,6 +354,15 @@ def run_closed_loop(
 
     if idle_on_plant:
         plant.idle_work = None  # this controller's work ends with its run
+    if done < steps:  # the rows of the steps taken
+        log_meas, log_true, log_ref, log_ref_true = (
+            a[:done] for a in (log_meas, log_true, log_ref, log_ref_true)
+        )
+        log_x, log_u, log_applied, log_solve = (a[:done] for a in (log_x, log_u, log_applied, log_solve))
+        log_prepare, log_status, log_dropped, log_time = (
+            a[:done] for a in (log_prepare, log_status, log_dropped, log_time)
+        )
+        log_d = None if log_d is None else log_d[:done]
     skip = period_samples if steps > 2 * period_samples else 0
     measured_tip = log_meas[:, tip_index]
     true_tip = log_true[:, tip_index] if true_measurement is not None else measured_tip
@@ -369,7 +382,8 @@ def run_closed_loop(
         "dropped_frames": int(log_dropped.sum()),
         "predicted_frames": int(predicted_frames),
         "fallbacks": int(fallbacks),
-        "steps": steps,
+        "steps": done,
+        "skipped_slots": int(lag),
         "skipped_samples": skip,
     }
     log = Trajectory(

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from ssmpc.closed_loop.loop import Plant, track
@@ -30,6 +30,7 @@ __all__ = [
     "TUNING_DURATION_S",
     "TuningResult",
     "settings_grid",
+    "extend_past_edges",
     "tune_controller",
     "tuning_reference",
 ]
@@ -162,18 +163,40 @@ def tune_controller(
     for settings in settings_grid(grid, base):
         evaluate(settings)
     assert best is not None  # settings_grid never returns an empty list
+
+    def current() -> tuple[float, TrackingSettings]:
+        assert best is not None
+        return best
+
+    extend_past_edges(grid, current, evaluate, extend, max_extensions)
+    return TuningResult(best=current()[1], table=table, reference=str(reference.metadata.get("name", "")))
+
+
+def extend_past_edges(
+    grid: Mapping[str, Sequence[Any]],
+    best: Callable[[], tuple[float, TrackingSettings]],
+    evaluate: Callable[[TrackingSettings, bool], float],
+    extend: Sequence[str] = EXTENDABLE,
+    max_extensions: int = MAX_EXTENSIONS,
+) -> None:
+    """The edge extension of every tuning (tip tracking and the laser spot alike).
+
+    For each geometric axis in ``extend`` whose best value (``best()``: the current best score and
+    settings) sits at an edge of ``grid``, ``evaluate(candidate, True)`` is called one grid ratio
+    further out, the other fields held at the best setting's, while the score improves (at most
+    ``max_extensions`` steps per edge).
+    """
     for key in extend:
         values = sorted(float(v) for v in grid.get(key, ()))
         if len(values) < 2 or values[0] <= 0:
             continue
         for edge, ratio in ((values[0], values[0] / values[1]), (values[-1], values[-1] / values[-2])):
-            value, score = edge, best[0]
+            value, score = edge, best()[0]
             for _ in range(max_extensions):
-                if not math.isclose(getattr(best[1], key), value):
+                if not math.isclose(getattr(best()[1], key), value):
                     break  # the best is not (or no longer) at this edge
                 value *= ratio
-                candidate = dataclasses.replace(best[1], **{key: value})
-                if evaluate(candidate, extension=True) >= score:
+                candidate = dataclasses.replace(best()[1], **{key: value})
+                if evaluate(candidate, True) >= score:
                     break
-                score = best[0]
-    return TuningResult(best=best[1], table=table, reference=str(reference.metadata.get("name", "")))
+                score = best()[0]

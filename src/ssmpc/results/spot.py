@@ -23,7 +23,14 @@ from typing import Any
 import numpy as np
 
 from ssmpc.closed_loop import TrackingSettings, track
-from ssmpc.closed_loop.tuning import TUNING_BASE, TuningResult, settings_grid
+from ssmpc.closed_loop.tuning import (
+    EXTENDABLE,
+    MAX_EXTENSIONS,
+    TUNING_BASE,
+    TuningResult,
+    extend_past_edges,
+    settings_grid,
+)
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
 
@@ -261,16 +268,22 @@ def tune_spot_controller(
     grid: Mapping[str, Sequence[Any]] | None = None,
     base: TrackingSettings | None = None,
     motion_seed: int | None = None,
+    extend: Sequence[str] = EXTENDABLE,
+    max_extensions: int = MAX_EXTENSIONS,
 ) -> TuningResult:
     """Run every setting of ``grid`` on the tuning motion; keep the best by the measured spot error
-    (the procedure of :mod:`ssmpc.spot.tuning`, the same for every controller)."""
+    (the procedure of :mod:`ssmpc.spot.tuning`, the same for every controller), with the tip
+    tuning's edge extension (:func:`~ssmpc.closed_loop.tuning.extend_past_edges`: an input weight
+    best at the grid's edge is tried further out)."""
     from ssmpc.spot.tuning import OBJECTIVE, SPOT_GRID, SPOT_TIME_OFFSET_S, SPOT_TUNING_MOTION_SEED
 
     grid = SPOT_GRID if grid is None else grid
     motion_seed = SPOT_TUNING_MOTION_SEED if motion_seed is None else motion_seed
     table = []
     best: tuple[float, TrackingSettings] | None = None
-    for settings in settings_grid(grid, base or TUNING_BASE):
+
+    def evaluate(settings: TrackingSettings, extension: bool = False) -> float:
+        nonlocal best
         try:
             figures = run_laser_spot(
                 make_plant(),
@@ -289,10 +302,22 @@ def tune_spot_controller(
             score = math.inf
         row = {"settings": settings.to_dict(), "score": score}
         row |= {k: figures[k] for k in ("mean_error_mm", "p95_error_mm") if k in figures}
+        if extension:
+            row["extension"] = True
         table.append(row)
         if best is None or score < best[0]:
             best = (score, settings)
-    assert best is not None  # settings_grid never returns an empty list
+        return score
+
+    for settings in settings_grid(grid, base or TUNING_BASE):
+        evaluate(settings)
+
+    def current() -> tuple[float, TrackingSettings]:
+        assert best is not None  # settings_grid never returns an empty list
+        return best
+
+    extend_past_edges(grid, current, evaluate, extend, max_extensions)
+    best = current()
     return TuningResult(
         best=best[1], table=table, reference=f"laser_spot_motion_seed_{motion_seed}", objective=OBJECTIVE
     )

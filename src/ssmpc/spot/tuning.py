@@ -5,7 +5,9 @@
 The grid of :data:`ssmpc.closed_loop.tuning.DEFAULT_GRID` with ``cost="spot"`` is run on a *tuning
 motion* (its own motion seed, never evaluated) with the tumour motion known, and the setting with
 the smallest spot error *as the tracker measures it* (the measured tip points and the tissue pose,
-:func:`ssmpc.spot.task.measured_spot_errors`) is kept. Every controller gets the same grid, motion,
+:func:`ssmpc.spot.task.measured_spot_errors`) is kept; an input weight best at the grid's edge is
+tried further out by the tip tuning's extension (:func:`ssmpc.closed_loop.tuning.extend_past_edges`:
+up to three grid ratios while the error falls). Every controller gets the same grid, motion,
 duration and seed; nothing depends on the design or the model kind.
 """
 
