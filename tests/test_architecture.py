@@ -61,3 +61,44 @@ def test_no_import_cycle_between_packages() -> None:
             if back:
                 cycles.append(f"{package} -> {' -> '.join(back)} (first edge at {targets[target][0]})")
     assert not cycles, "import cycles between packages:\n" + "\n".join(cycles)
+
+
+def _private_imports() -> list[str]:
+    """Underscore names one ssmpc module takes from another (``from ssmpc.a import _x`` or
+    ``import ssmpc.a as m; m._x``); dunders such as ``__version__`` are public."""
+
+    def private(name: str) -> bool:
+        return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+    found = []
+    for path in ROOT.rglob("*.py"):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        here = f"{path.relative_to(ROOT)}"
+        modules: set[str] = set()  # local names bound to ssmpc modules
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "ssmpc":
+                for alias in node.names:
+                    if private(alias.name):
+                        found.append(f"{here}:{node.lineno} imports {node.module}.{alias.name}")
+                    else:
+                        modules.add(alias.asname or alias.name)
+            elif isinstance(node, ast.ImportFrom) and node.level > 0:
+                names = [a.name for a in node.names if private(a.name)]
+                found += [f"{here}:{node.lineno} imports .{node.module}.{name}" for name in names]
+            elif isinstance(node, ast.Import):
+                for alias in node.names:
+                    if alias.name.split(".")[0] == "ssmpc":
+                        modules.add(alias.asname or alias.name.split(".")[0])
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and private(node.attr):
+                base = node.value
+                while isinstance(base, ast.Attribute):
+                    base = base.value
+                if isinstance(base, ast.Name) and base.id in modules and base.id[:1].islower():
+                    found.append(f"{here}:{node.lineno} uses {ast.unparse(node)}")
+    return found
+
+
+def test_no_private_name_crosses_modules() -> None:
+    found = _private_imports()
+    assert not found, "private names used outside their module:\n" + "\n".join(found)

@@ -24,7 +24,7 @@ import numpy as np
 from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy
 from ssmpc.datasets import IncrementalTrajectoryWriter
 from ssmpc.hardware.safety import SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
-from ssmpc.testbed.protocols import ProtocolConfig, _multisine, _smooth_random
+from ssmpc.testbed.protocols import ProtocolConfig, multisine, smooth_random
 
 __all__ = ["collect_on_rig"]
 
@@ -102,7 +102,7 @@ def collect_on_rig(
                 t = np.arange(steps) * dt
                 for index in range(config.n_forced):
                     amplitude = config.forced_amplitudes[index // 2 % len(config.forced_amplitudes)]
-                    make = _multisine if index % 2 == 0 else _smooth_random
+                    make = multisine if index % 2 == 0 else smooth_random
                     ramp = np.clip(t / 0.5, 0, 1)[:, None]
                     signal = np.column_stack([make(rng, t, config.forced_bandwidth_hz) for _ in span])
                     commands = np.clip(safe + ramp * amplitude * span * 0.5 * (1 + signal), lower, upper)

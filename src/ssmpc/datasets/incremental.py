@@ -27,7 +27,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from ssmpc.datasets.io import FORMAT_NAME, SCHEMA_VERSION, _dumps
+from ssmpc.datasets.io import FORMAT_NAME, SCHEMA_VERSION, dumps_json
 
 __all__ = ["IncrementalTrajectoryWriter"]
 
@@ -106,7 +106,7 @@ class IncrementalTrajectoryWriter:
             file = self._file
             file.attrs["format"] = FORMAT_NAME
             file.attrs["schema_version"] = SCHEMA_VERSION
-            file.attrs["metadata"] = _dumps(dict(dataset_metadata or {}))
+            file.attrs["metadata"] = dumps_json(dict(dataset_metadata or {}))
             file.attrs["writer_state"] = "open"
             item = file.create_group(_TRAJECTORY)
             item.create_dataset("time", shape=(0,), maxshape=(None,), chunks=(chunk_rows,), dtype="<f8")
@@ -125,10 +125,10 @@ class IncrementalTrajectoryWriter:
                     chunks=(chunk_rows, self._n_inputs),
                     dtype="<f8",
                 )
-            item.attrs["measurement_names"] = _dumps(list(self.measurement_names))
-            item.attrs["input_names"] = _dumps(list(self.input_names))
-            item.attrs["units"] = _dumps(dict(units or {}))
-            item.attrs["metadata"] = _dumps(dict(metadata or {}))
+            item.attrs["measurement_names"] = dumps_json(list(self.measurement_names))
+            item.attrs["input_names"] = dumps_json(list(self.input_names))
+            item.attrs["units"] = dumps_json(dict(units or {}))
+            item.attrs["metadata"] = dumps_json(dict(metadata or {}))
             item.attrs["rows"] = 0
             file.flush()
         except BaseException:
@@ -232,7 +232,7 @@ class IncrementalTrajectoryWriter:
             return self.path
         try:
             self.flush()
-            self._item.attrs["checksums"] = _dumps({k: h.hexdigest() for k, h in self._hashes.items()})
+            self._item.attrs["checksums"] = dumps_json({k: h.hexdigest() for k, h in self._hashes.items()})
             self._file.attrs["writer_state"] = "closed"
             self._file.flush()
         finally:

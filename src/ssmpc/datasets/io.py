@@ -46,6 +46,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "DatasetFormatError",
     "atomic_path",
+    "dumps_json",
     "read_trajectories",
     "write_trajectories",
     "read_hdf5",
@@ -90,7 +91,8 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"metadata value of type {type(value).__name__} is not JSON-serialisable: {value!r}")
 
 
-def _dumps(value: Any) -> str:
+def dumps_json(value: Any) -> str:
+    """``value`` as the sorted JSON text stored in the files' attributes."""
     return json.dumps(value, default=_json_default, sort_keys=True)
 
 
@@ -117,7 +119,7 @@ def write_hdf5(
         with h5py.File(tmp, "w") as file:
             file.attrs["format"] = FORMAT_NAME
             file.attrs["schema_version"] = SCHEMA_VERSION
-            file.attrs["metadata"] = _dumps(dict(metadata or {}))
+            file.attrs["metadata"] = dumps_json(dict(metadata or {}))
             group = file.create_group("trajectories")
             for index, trajectory in enumerate(trajectories):
                 item = group.create_group(f"{index:06d}")
@@ -125,11 +127,11 @@ def write_hdf5(
                 item.create_dataset("measurements", data=trajectory.measurements)
                 if trajectory.inputs is not None:
                     item.create_dataset("inputs", data=trajectory.inputs)
-                item.attrs["measurement_names"] = _dumps(list(trajectory.measurement_names))
-                item.attrs["input_names"] = _dumps(list(trajectory.input_names))
-                item.attrs["units"] = _dumps(dict(trajectory.units))
-                item.attrs["metadata"] = _dumps(dict(trajectory.metadata))
-                item.attrs["checksums"] = _dumps(
+                item.attrs["measurement_names"] = dumps_json(list(trajectory.measurement_names))
+                item.attrs["input_names"] = dumps_json(list(trajectory.input_names))
+                item.attrs["units"] = dumps_json(dict(trajectory.units))
+                item.attrs["metadata"] = dumps_json(dict(trajectory.metadata))
+                item.attrs["checksums"] = dumps_json(
                     _checksums(trajectory.time, trajectory.measurements, trajectory.inputs)
                 )
     return Path(path)

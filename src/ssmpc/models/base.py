@@ -27,7 +27,7 @@ import numpy as np
 
 from ssmpc.datasets.trajectory import Trajectory
 
-__all__ = ["SurrogateModel", "NotFittedError", "delay_inputs"]
+__all__ = ["SurrogateModel", "NotFittedError", "batched", "delay_inputs"]
 
 
 class NotFittedError(RuntimeError):
@@ -244,6 +244,14 @@ class SurrogateModel(abc.ABC):
             "measurement_names": list(self.measurement_names_),
             "input_names": list(self.input_names_),
         }
+
+
+def batched(x: np.ndarray, n: int, name: str) -> np.ndarray:
+    """``x`` as floats, checked to end with an axis of length ``n`` (``name`` in the error)."""
+    x = np.asarray(x, dtype=float)
+    if x.shape[-1:] != (n,):
+        raise ValueError(f"`{name}` must have last axis of length {n}; received shape {x.shape}")
+    return x
 
 
 def delay_inputs(trajectory: Trajectory, steps: int) -> Trajectory:

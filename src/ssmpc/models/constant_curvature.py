@@ -33,8 +33,8 @@ import scipy.signal
 
 from ssmpc.datasets.resample import fill_dropped_frames
 from ssmpc.datasets.trajectory import TIP2_CHANNELS, TIP_CHANNELS, Trajectory
-from ssmpc.models.base import SurrogateModel
-from ssmpc.models.koopman import _batch, prepare_training_data
+from ssmpc.models.base import SurrogateModel, batched
+from ssmpc.models.koopman import prepare_training_data
 
 __all__ = [
     "ConstantCurvatureModel",
@@ -540,11 +540,11 @@ class ConstantCurvatureModel(SurrogateModel):
     def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         self._check_fitted()
         A, B, c = self._matrices()
-        return _batch(x, 4, "x") @ A.T + _batch(u, self.n_input_, "u") @ B.T + c
+        return batched(x, 4, "x") @ A.T + batched(u, self.n_input_, "u") @ B.T + c
 
     def rhs_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()
-        x, u = _batch(x, 4, "x"), _batch(u, self.n_input_, "u")
+        x, u = batched(x, 4, "x"), batched(u, self.n_input_, "u")
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         A, B, _ = self._matrices()
         return np.broadcast_to(A, batch + A.shape).copy(), np.broadcast_to(B, batch + B.shape).copy()
@@ -559,7 +559,7 @@ class ConstantCurvatureModel(SurrogateModel):
     def equilibrium_bend(self, u: np.ndarray) -> np.ndarray:
         """Static bends (..., 2) under a constant input: ``(gain * G u + offset) / omega^2``."""
         self._check_fitted()
-        drive = _batch(u, self.n_input_, "u") @ self.input_matrix_.T
+        drive = batched(u, self.n_input_, "u") @ self.input_matrix_.T
         return (self.gain_ * drive + self.offset_) / self.stiffness_
 
     # ---------------------------------------------------------- encode / decode
@@ -585,7 +585,7 @@ class ConstantCurvatureModel(SurrogateModel):
 
     def decode(self, x: np.ndarray) -> np.ndarray:
         self._check_fitted()
-        return self.forward_kinematics(_batch(x, 4, "x")[..., :2])
+        return self.forward_kinematics(batched(x, 4, "x")[..., :2])
 
     # ------------------------------------------------------------------ figures
     def summary(self) -> dict[str, Any]:

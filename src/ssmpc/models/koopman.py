@@ -20,7 +20,7 @@ import pykoop
 
 from ssmpc.datasets.resample import resample_uniform
 from ssmpc.datasets.trajectory import Trajectory
-from ssmpc.models.base import SurrogateModel
+from ssmpc.models.base import SurrogateModel, batched
 
 __all__ = ["KoopmanModel", "FourierLiftingFn", "fourier_features", "BASES", "prepare_training_data"]
 
@@ -166,13 +166,6 @@ def prepare_training_data(
                 )
             )
     return dt, tuple(input_names), np.asarray(u_rest, float), segments
-
-
-def _batch(x: np.ndarray, n: int, name: str) -> np.ndarray:
-    x = np.asarray(x, dtype=float)
-    if x.shape[-1:] != (n,):
-        raise ValueError(f"`{name}` must have last axis of length {n}; received shape {x.shape}")
-    return x
 
 
 # ------------------------------------------------------------------------------- the model
@@ -428,20 +421,20 @@ class KoopmanModel(SurrogateModel):
 
     def decode(self, x: np.ndarray) -> np.ndarray:
         self._check_fitted()
-        return _batch(x, self.n_state_, "x")[..., : len(self.measurement_names_)].copy()
+        return batched(x, self.n_state_, "x")[..., : len(self.measurement_names_)].copy()
 
     # ---------------------------------------------------------------- dynamics
     def _scaled_input(self, u: np.ndarray) -> np.ndarray:
-        return (_batch(u, self.n_input_, "u") - self.input_rest_) / self.u_scale_
+        return (batched(u, self.n_input_, "u") - self.input_rest_) / self.u_scale_
 
     def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         self._check_fitted()
-        x = _batch(x, self.n_state_, "x")
+        x = batched(x, self.n_state_, "x")
         return x @ self.A_.T + self._scaled_input(u) @ self.B_.T
 
     def transition_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()
-        x, u = _batch(x, self.n_state_, "x"), _batch(u, self.n_input_, "u")
+        x, u = batched(x, self.n_state_, "x"), batched(u, self.n_input_, "u")
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         B = self.B_ / self.u_scale_
         return (

@@ -9,19 +9,20 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["Block", "ablation_blocks", "seed_blocks"]
+__all__ = ["Block", "ablation_blocks", "fmt", "seed_blocks"]
 
 Block = tuple[Any, ...]
 
 
-def _mm(value: Any, digits: int = 3) -> str:
+def fmt(value: Any, digits: int = 3) -> str:
+    """``value`` with ``digits`` decimals; a dash for a missing or non-finite value."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return "—"
     return f"{value:.{digits}f}"
 
 
 def _interval(v: Mapping[str, Any]) -> str:
-    return f"{_mm(v.get('mean'))} [{_mm(v.get('low'))}, {_mm(v.get('high'))}]"
+    return f"{fmt(v.get('mean'))} [{fmt(v.get('low'))}, {fmt(v.get('high'))}]"
 
 
 def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
@@ -30,11 +31,11 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
         [
             design,
             controller,
-            _mm(v["mean_error_mm"]),
-            _mm(v["p95_error_mm"]),
-            _mm(v.get("laser_spot_mm")),
+            fmt(v["mean_error_mm"]),
+            fmt(v["p95_error_mm"]),
+            fmt(v.get("laser_spot_mm")),
             str(v.get("input_delay")),
-            _mm(v.get("minus_ssm_mpc_mm")),
+            fmt(v.get("minus_ssm_mpc_mm")),
         ]
         for design, controllers in ablation.items()
         for controller, v in controllers.items()

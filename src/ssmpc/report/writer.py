@@ -20,7 +20,7 @@ from ssmpc.datasets import atomic_path
 
 __all__ = ["discussion", "report_blocks", "render_html", "render_markdown", "write_figures", "write_report"]
 
-from ssmpc.report.sections import Block, _mm, ablation_blocks, seed_blocks
+from ssmpc.report.sections import Block, ablation_blocks, fmt, seed_blocks
 
 
 def _first(mapping: Mapping[str, Any]) -> str | None:
@@ -206,7 +206,7 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
         ranked = sorted(controllers, key=lambda c: _finite(controllers[c]["mean_error_mm"]))
         if not ranked:
             continue
-        figures = ", ".join(f"{c} {_mm(controllers[c]['mean_error_mm'])} mm" for c in ranked)
+        figures = ", ".join(f"{c} {fmt(controllers[c]['mean_error_mm'])} mm" for c in ranked)
         text = f"On {design} the mean tracking errors rank {figures}."
         ssm = controllers.get("SSM-MPC", {}).get("mean_error_mm")
         if ssm is not None and len(ranked) > 1:
@@ -232,19 +232,19 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
             )
             if ssm is not None:
                 verdict = "meets" if _finite(ssm) <= 0.20 else "misses"
-                text += f" SSM-MPC {verdict} the 0.20 mm goal ({_mm(ssm)} mm)."
+                text += f" SSM-MPC {verdict} the 0.20 mm goal ({fmt(ssm)} mm)."
         elif ssm is not None:
             verdict = "meets" if _finite(ssm) <= 0.30 else "misses"
             text += (
                 f" The paper reports 0.40 mm for SSM-MPC on its other designs; here SSM-MPC {verdict} the "
-                f"0.30 mm goal ({_mm(ssm)} mm)."
+                f"0.30 mm goal ({fmt(ssm)} mm)."
             )
         for controller, v in controllers.items():
             worst, median = v.get("worst_error_mm"), v.get("median_error_mm")
             if worst is not None and median is not None and _finite(worst) > 3 * _finite(median):
                 text += (
-                    f" {controller}'s mean is dominated by {v['worst_reference']} ({_mm(worst)} mm; median "
-                    f"over the references {_mm(median)} mm)."
+                    f" {controller}'s mean is dominated by {v['worst_reference']} ({fmt(worst)} mm; median "
+                    f"over the references {fmt(median)} mm)."
                 )
         cc = controllers.get("CC-MPC", {}).get("mean_error_mm")
         if cc is not None and ssm is not None and _finite(cc) > 2 * _finite(ssm):
@@ -260,7 +260,7 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
             continue
         text = (
             "Open-loop prediction of held-out forced runs (another seed): "
-            + ", ".join(f"{k} {_mm(kinds[k]['mean_error_mm'])} mm" for k in ranked)
+            + ", ".join(f"{k} {fmt(kinds[k]['mean_error_mm'])} mm" for k in ranked)
             + f" on {design}."
         )
         track_rank = sorted(
@@ -286,9 +286,9 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
         cost = next(iter(controllers.values())).get("cost", "tip")
         text = (
             f"Laser-spot task on {design} (tumour point on tissue moved by the Stewart platform, respiration "
-            f"+ heartbeat; MPC cost '{cost}'): the spot stays {_mm(base)} mm from the tumour on average "
+            f"+ heartbeat; MPC cost '{cost}'): the spot stays {fmt(base)} mm from the tumour on average "
             "without compensation; with the tumour motion known "
-            + ", ".join(f"{c} {_mm(v['mean_error_mm'])} mm" for c, v in controllers.items())
+            + ", ".join(f"{c} {fmt(v['mean_error_mm'])} mm" for c, v in controllers.items())
             + f"; best {best}."
         )
         predicted = {c: v["predicted"]["mean_error_mm"] for c, v in controllers.items() if v.get("predicted")}
@@ -296,7 +296,7 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
             best_predicted = min(predicted, key=lambda c: _finite(predicted[c]))
             text += (
                 " Predicted from the tissue coil (no look-ahead): "
-                + ", ".join(f"{c} {_mm(m)} mm" for c, m in predicted.items())
+                + ", ".join(f"{c} {fmt(m)} mm" for c, m in predicted.items())
                 + f"; best {best_predicted}."
             )
             worse_predicted = sorted(c for c, m in predicted.items() if not _finite(m) < base)
@@ -314,9 +314,9 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
         text = (
             "MPC step times (median over every closed-loop step): "
             + ", ".join(
-                f"{c} {_mm(v['solve_ms_median'], 2)} ms (p99 {_mm(v['solve_ms_p99'], 2)} ms, "
+                f"{c} {fmt(v['solve_ms_median'], 2)} ms (p99 {fmt(v['solve_ms_p99'], 2)} ms, "
                 f"{v['deadline_misses']} of {v['steps']} steps over the "
-                f"{_mm(v['deadline_ms'], 0)} ms tracker period)"
+                f"{fmt(v['deadline_ms'], 0)} ms tracker period)"
                 for c, v in timing.items()
             )
             + "."
@@ -348,7 +348,7 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
                 f"Designs {', '.join(config.get('designs', []))}; "
                 f"references {', '.join(config.get('references', []))}; seed {config.get('seed')}; "
                 f"{'quick' if config.get('protocol_quick') else 'full'} protocols. "
-                f"Wall time {_mm(results.get('wall_time_s'), 1)} s with "
+                f"Wall time {fmt(results.get('wall_time_s'), 1)} s with "
                 f"{results.get('run', {}).get('jobs', 1)} job(s) "
                 f"({len(results.get('run', {}).get('tasks_skipped', []))} task(s) taken from the cache). "
                 "Software: " + ", ".join(f"{k} {v}" for k, v in software.items() if k != "platform") + "."
@@ -369,11 +369,11 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
                 [
                     design,
                     controller,
-                    _mm(v["mean_error_mm"]),
-                    _mm(v.get("paper_mean_error_mm"), 2),
-                    _mm(v["p95_error_mm"]),
-                    _mm(v.get("solve_ms_median"), 2),
-                    _mm(spot.get("mean_error_mm")),
+                    fmt(v["mean_error_mm"]),
+                    fmt(v.get("paper_mean_error_mm"), 2),
+                    fmt(v["p95_error_mm"]),
+                    fmt(v.get("solve_ms_median"), 2),
+                    fmt(spot.get("mean_error_mm")),
                 ]
             )
     blocks.append(
@@ -410,7 +410,7 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
             "table",
             ["goal", "measured (mm)", "met"],
             [
-                [g["goal"], _mm(g["measured_mm"]), "yes" if g["met"] else "no"]
+                [g["goal"], fmt(g["measured_mm"]), "yes" if g["met"] else "no"]
                 for g in results.get("goals", [])
             ],
         )
@@ -448,10 +448,10 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
                         design,
                         controller,
                         ref,
-                        _mm(v["mean_error_mm"]),
-                        _mm(v["p95_error_mm"]),
-                        _mm(v.get("measured_mean_error_mm")),
-                        _mm(v.get("solve_ms_median"), 2),
+                        fmt(v["mean_error_mm"]),
+                        fmt(v["p95_error_mm"]),
+                        fmt(v.get("measured_mean_error_mm")),
+                        fmt(v.get("solve_ms_median"), 2),
                     ]
                 )
     blocks.append(
@@ -471,7 +471,7 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
     )
     blocks.append(("h2", "Open-loop prediction (held-out runs)"))
     rows = [
-        [d, k, _mm(v["mean_error_mm"]), _mm(v.get("rmse_mm")), _mm(v.get("nmte_percent"), 2)]
+        [d, k, fmt(v["mean_error_mm"]), fmt(v.get("rmse_mm")), fmt(v.get("nmte_percent"), 2)]
         for d, kinds in results.get("prediction", {}).items()
         for k, v in kinds.items()
     ]
@@ -482,14 +482,14 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
             d,
             c,
             v.get("cost", "tip"),
-            _mm(v["mean_error_mm"]),
-            _mm(v["p95_error_mm"]),
-            _mm(v.get("predicted", {}).get("mean_error_mm")),
-            _mm(v.get("predicted", {}).get("p95_error_mm")),
-            _mm(v["uncompensated_mean_error_mm"]),
-            _mm(v.get("uncompensated_p95_error_mm")),
-            _mm(v.get("solve_ms_median"), 2),
-            _mm(v.get("solve_ms_p99"), 2),
+            fmt(v["mean_error_mm"]),
+            fmt(v["p95_error_mm"]),
+            fmt(v.get("predicted", {}).get("mean_error_mm")),
+            fmt(v.get("predicted", {}).get("p95_error_mm")),
+            fmt(v["uncompensated_mean_error_mm"]),
+            fmt(v.get("uncompensated_p95_error_mm")),
+            fmt(v.get("solve_ms_median"), 2),
+            fmt(v.get("solve_ms_p99"), 2),
             f"{v['hit_fraction']:.2f}",
         ]
         for d, cs in results.get("laser_spot", {}).items()
@@ -519,8 +519,8 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
     rows = [
         [
             c,
-            _mm(v["solve_ms_median"], 2),
-            _mm(v["solve_ms_p99"], 2),
+            fmt(v["solve_ms_median"], 2),
+            fmt(v["solve_ms_p99"], 2),
             str(v["deadline_misses"]),
             str(v["steps"]),
         ]

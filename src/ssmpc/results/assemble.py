@@ -200,10 +200,10 @@ def assemble_results(
     ablation: dict[str, Any] = {}
     by_controller: dict[str, list] = {c: [] for c in config.controllers}
     deadline_ms = float("nan")
-    from ssmpc.results.reproduce import _design_label
+    from ssmpc.results.reproduce import design_label
 
     for source in config.designs:
-        design = _design_label(source)
+        design = design_label(source)
         data[design] = records[f"collect-{design}"]["result"]
         design_tasks = [t for t in tasks if t.kind == "control" and t.design == design]
         control = {t.controller: records[t.name] for t in design_tasks if t.controller in CONTROLLERS}

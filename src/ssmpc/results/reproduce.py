@@ -44,11 +44,13 @@ from ssmpc.closed_loop.tuning import DEFAULT_GRID, TUNING_DURATION_S
 from ssmpc.io import write_json
 from ssmpc.results.comparison import ABLATION_VARIANTS, CONTROLLERS, MODEL_CONFIGS, controller_kind
 from ssmpc.results.schema import SCHEMA_VERSION
+from ssmpc.threads import limit_blas_threads
 
 __all__ = [
     "DEFAULT_DESIGNS",
     "ReproduceConfig",
     "Task",
+    "design_label",
     "plan_tasks",
     "run_reproduce",
     "software_versions",
@@ -294,13 +296,14 @@ def task_key(params: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _design_label(design: str) -> str:
+def design_label(design: str) -> str:
+    """The label of a design: its name, or a TOML file's stem."""
     return Path(design).stem if design.endswith(".toml") else design
 
 
 def seed_label(design: str, seed: int, base_seed: int) -> str:
     """The folder and task label of ``design`` at ``seed``: the plain label for the base seed."""
-    label = _design_label(design)
+    label = design_label(design)
     return label if seed == base_seed else f"{label}__seed{seed}"
 
 
@@ -352,18 +355,11 @@ def plan_tasks(config: ReproduceConfig) -> list[Task]:
 
 
 # --------------------------------------------------------------------------- task bodies
-def _limit_threads() -> None:
-    """One BLAS thread per task: results do not depend on how many tasks share the machine."""
-    from ssmpc.threads import limit_blas_threads
-
-    limit_blas_threads(1)
-
-
 def _run_collect(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
     from ssmpc.datasets import write_trajectories
     from ssmpc.testbed.protocols import ProtocolConfig, collect_all, collect_forced
 
-    folder = Path(out_dir) / "data" / params.get("label", _design_label(params["design"]))
+    folder = Path(out_dir) / "data" / params.get("label", design_label(params["design"]))
     summary = collect_all(
         params["design"],
         folder,
@@ -390,7 +386,7 @@ def _run_control(params: Mapping[str, Any], out_dir: str) -> dict[str, Any]:
     from ssmpc.results.spot import run_spot_task
 
     design = params["design"]
-    label = params.get("label", _design_label(design))
+    label = params.get("label", design_label(design))
     controller = params["controller"]
     out = compare_controllers(
         design,
@@ -443,7 +439,7 @@ def execute_task(
     """Run one task and write its JSON atomically to ``cache_file`` (also in a worker process)."""
     from ssmpc.io import to_jsonable
 
-    _limit_threads()
+    limit_blas_threads(1)  # one BLAS thread per task: results do not depend on the machine's load
     started = time.perf_counter()
     result = _RUNNERS[kind](params, out_dir)
     record = {
@@ -584,7 +580,7 @@ def run_reproduce(
         per_seed: dict[int, dict[str, dict[str, Any]]] = {}
         for task in tasks:
             if task.kind == "control":
-                design = _design_label(task.params["design"])
+                design = design_label(task.params["design"])
                 per_seed.setdefault(task.params["seed"], {}).setdefault(design, {})
                 per_seed[task.params["seed"]][design][task.controller] = records[task.name]["result"]
         results["seeds"] = seed_summary(per_seed)

@@ -139,9 +139,9 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
 def execute_point(function: PointFunction | str | None, task: Mapping[str, Any], key: str) -> dict[str, Any]:
     """Run ``function(task)`` (in any worker) and return its record; an exception -> status 'failed'."""
     from ssmpc.io import to_jsonable
-    from ssmpc.results.reproduce import _limit_threads
+    from ssmpc.threads import limit_blas_threads
 
-    _limit_threads()
+    limit_blas_threads(1)
     started = time.perf_counter()
     record: dict[str, Any] = {
         "id": task["id"],

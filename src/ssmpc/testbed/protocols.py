@@ -43,6 +43,8 @@ __all__ = [
     "collect_forced",
     "collect_references",
     "collect_all",
+    "multisine",
+    "smooth_random",
     "plot_dataset",
 ]
 
@@ -264,7 +266,7 @@ def collect_decays(
     return out
 
 
-def _smooth_random(rng: np.random.Generator, time: np.ndarray, bandwidth: float) -> np.ndarray:
+def smooth_random(rng: np.random.Generator, time: np.ndarray, bandwidth: float) -> np.ndarray:
     """Smooth random signal in [-1, 1]: random Fourier series up to ``bandwidth`` Hz."""
     duration = time[-1] - time[0] + 1e-9
     freqs = np.arange(1, int(bandwidth * duration) + 1) / duration
@@ -274,7 +276,7 @@ def _smooth_random(rng: np.random.Generator, time: np.ndarray, bandwidth: float)
     return signal / max(np.max(np.abs(signal)), 1e-12)
 
 
-def _multisine(rng: np.random.Generator, time: np.ndarray, bandwidth: float) -> np.ndarray:
+def multisine(rng: np.random.Generator, time: np.ndarray, bandwidth: float) -> np.ndarray:
     """Smooth periodic signal in [-1, 1]: a few harmonics of a 0.25-0.5 Hz fundamental."""
     fundamental = rng.uniform(0.25, 0.5)
     harmonics = np.arange(1, max(2, int(bandwidth / fundamental)) + 1)
@@ -301,7 +303,7 @@ def forced_tensions(
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 3, index]))
     kind = "periodic" if index % 2 == 0 else "random"
-    make = _multisine if kind == "periodic" else _smooth_random
+    make = multisine if kind == "periodic" else smooth_random
     span = float(plant.input_upper[0] - plant.input_lower[0])
     dy, dz, common = (make(rng, time, bandwidth) for _ in range(3))
     ramp = np.clip(time / 0.5, 0, 1)
