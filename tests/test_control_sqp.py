@@ -42,13 +42,48 @@ def make_problem(model, **kwargs) -> MPCProblem:
 
 
 # ---------------------------------------------------------------- linearisation
+def stagewise_jacobians(d, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference: Euler/RK4 sensitivities stage by stage, dx and du apart (the former
+    ``DiscreteModel.jacobians``), to check the one batched propagator against."""
+    n = x.shape[-1]
+    h = d.dt / d.substeps
+    f, jac = d.model.rhs, d.model.rhs_jacobians
+    Ax = np.broadcast_to(np.eye(n), x.shape[:-1] + (n, n)).copy()
+    Bx = np.zeros(x.shape[:-1] + (n, u.shape[-1]))
+    for _ in range(d.substeps):
+        if d.method == "euler":
+            A1, B1 = jac(x, u)
+            x, Ax, Bx = x + h * f(x, u), Ax + h * (A1 @ Ax), Bx + h * (A1 @ Bx + B1)
+            continue
+        stages, xs, sx, su = [], x, Ax, Bx
+        for c in (0.5, 0.5, 1.0, None):
+            A, B = jac(xs, u)
+            stages.append((f(xs, u), A @ sx, A @ su + B))
+            if c is not None:
+                xs, sx, su = x + c * h * stages[-1][0], Ax + c * h * stages[-1][1], Bx + c * h * stages[-1][2]
+        x, Ax, Bx = (
+            start + (h / 6.0) * sum(w * s[i] for w, s in zip((1.0, 2.0, 2.0, 1.0), stages, strict=True))
+            for i, start in enumerate((x, Ax, Bx))
+        )
+    return x, Ax, Bx
+
+
 @pytest.mark.parametrize(("method", "substeps"), [("rk4", 1), ("rk4", 3), ("euler", 1), ("euler", 4)])
-def test_fused_linearizer_equals_discretize(poly: PolynomialTestModel, method: str, substeps: int) -> None:
+def test_both_entry_points_equal_the_stagewise_propagation(
+    poly: PolynomialTestModel, method: str, substeps: int
+) -> None:
+    """``make_linearizer`` (the MPC's) and ``DiscreteModel.jacobians`` (the EKF's, the stability
+    check's) are one propagator; both equal the stage-by-stage sensitivities to 1e-12."""
     d = discretize(poly, DT, method, substeps)
     rng = np.random.default_rng(0)
     x, u = rng.normal(size=(9, 3)), rng.uniform(0.5, 8, (9, 4))
-    for ours, core in zip(make_linearizer(d)(x, u), d.jacobians(x, u), strict=True):
-        np.testing.assert_allclose(ours, core, rtol=1e-13, atol=1e-13)
+    expected = stagewise_jacobians(d, x, u)
+    for entry in (make_linearizer(d)(x, u), d.jacobians(x, u)):
+        for ours, reference in zip(entry, expected, strict=True):
+            np.testing.assert_allclose(ours, reference, rtol=1e-12, atol=1e-12)
+    # one state against a batch of inputs: jacobians broadcasts x over u's batch
+    for ours, reference in zip(d.jacobians(x[0], u), stagewise_jacobians(d, x[0], u), strict=True):
+        np.testing.assert_allclose(ours, reference, rtol=1e-12, atol=1e-12)
 
 
 def test_rk4_jacobians_match_finite_differences(poly: PolynomialTestModel) -> None:
@@ -291,13 +326,14 @@ def test_fitted_ssm_of_the_real_robot_plugs_in() -> None:
 
 
 class NanModel(PolynomialTestModel):
-    """Linearisation returns NaN (a broken surrogate): the solver must still answer within bounds."""
+    """Linearisation along the horizon returns NaN (a broken surrogate): the solver must still
+    answer within bounds. Unbatched calls (the problem's stability check at rest) stay finite."""
 
     kind = "nan-polynomial"
 
     def rhs_and_jacobians(self, x, u):  # type: ignore[override]
         f, J, B = super().rhs_and_jacobians(x, u)
-        return f * np.nan, J, B
+        return (f * np.nan if np.ndim(x) > 1 else f), J, B
 
 
 @pytest.mark.parametrize("mode", ["rti", "converged"])

@@ -11,9 +11,12 @@ import numpy as np
 
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["DiscreteModel", "discretize", "integrate", "METHODS"]
+__all__ = ["DiscreteModel", "Linearizer", "discretize", "integrate", "make_linearizer", "METHODS"]
 
 METHODS = ("euler", "rk4")
+
+#: (x (N, n), u (N, m)) -> (F (N, n), dF/dx (N, n, n), dF/du (N, n, m))
+Linearizer = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 def integrate(rhs: Callable[[Any, Any], Any], x: Any, u: Any, dt: float, method: str, substeps: int) -> Any:
@@ -49,50 +52,114 @@ class DiscreteModel:
         return integrate(self.model.rhs, x, u, self.dt, self.method, self.substeps)
 
     def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(F(x, u), dF/dx, dF/du), batched: shapes (..., n), (..., n, n), (..., n, m)."""
-        if self.method == "exact":
-            A, B = self.model.transition_jacobians(x, u)
-            return self.model.transition(x, u), A, B
+        """(F(x, u), dF/dx, dF/du), batched: shapes (..., n), (..., n, n), (..., n, m)
+        (:func:`make_linearizer` after broadcasting ``x`` and ``u`` to one batch shape)."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
-        n = x.shape[-1]
-        eye = np.broadcast_to(np.eye(n), x.shape[:-1] + (n, n))
-        h = self.dt / self.substeps
-        f, jac = self.model.rhs, self.model.rhs_jacobians
-        Ax = eye.copy()  # d x_current / d x0
-        Bx = np.zeros(x.shape[:-1] + (n, u.shape[-1]))  # d x_current / d u
-        for _ in range(self.substeps):
-            if self.method == "euler":
-                A1, B1 = jac(x, u)
-                k1 = f(x, u)
-                dk_dx = A1 @ Ax
-                dk_du = A1 @ Bx + B1
-                x = x + h * k1
-                Ax = Ax + h * dk_dx
-                Bx = Bx + h * dk_du
-                continue
-            stages = []
-            xs, dxs_dx, dxs_du = x, Ax, Bx
-            for coefficient in (0.5, 0.5, 1.0, None):
-                k = f(xs, u)
-                A, B = jac(xs, u)
-                dk_dx = A @ dxs_dx
-                dk_du = A @ dxs_du + B
-                stages.append((k, dk_dx, dk_du))
-                if coefficient is not None:
-                    xs = x + coefficient * h * k
-                    dxs_dx = Ax + coefficient * h * dk_dx
-                    dxs_du = Bx + coefficient * h * dk_du
-            weights = (1.0, 2.0, 2.0, 1.0)
-            x = x + (h / 6.0) * sum(w * s[0] for w, s in zip(weights, stages, strict=True))
-            Ax = Ax + (h / 6.0) * sum(w * s[1] for w, s in zip(weights, stages, strict=True))
-            Bx = Bx + (h / 6.0) * sum(w * s[2] for w, s in zip(weights, stages, strict=True))
-        return x, Ax, Bx
+        batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        return make_linearizer(self)(
+            np.broadcast_to(x, batch + x.shape[-1:]), np.broadcast_to(u, batch + u.shape[-1:])
+        )
 
     def linear_stability(self, x: np.ndarray, u: np.ndarray) -> float:
         """Spectral radius of dF/dx at (x, u): below 1 means locally stable."""
         _, A, _ = self.jacobians(np.asarray(x, float), np.asarray(u, float))
         return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def make_linearizer(discrete: DiscreteModel) -> Linearizer:
+    """A batched ``(x, u) -> (F, A, B)`` for ``discrete`` (exact, Euler or RK4 with substeps);
+    ``x`` and ``u`` have one batch shape.
+
+    The one sensitivity propagator: the sensitivities with respect to ``x`` and ``u`` travel
+    together as one ``(batch, n, n + m)`` array, so each Runge-Kutta stage costs one ``rhs``, one
+    ``rhs_jacobians`` and one batched matrix product. A model may offer the optional
+    ``rhs_and_jacobians(x, u) -> (f, df/dx, df/du)`` (the same arrays, for ``x`` and ``u`` with
+    equal batch shapes) to share work between the two; it is used when present.
+    """
+    model = discrete.model
+    if discrete.method == "exact":
+
+        def exact(x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            A, B = model.transition_jacobians(x, u)
+            return model.transition(x, u), A, B
+
+        return exact
+
+    f, jac = model.rhs, model.rhs_jacobians
+    fused = getattr(model, "rhs_and_jacobians", None)
+    n, m = int(model.n_state_), int(model.n_input_)
+    h = discrete.dt / discrete.substeps
+    substeps = discrete.substeps
+
+    def stage(xs: np.ndarray, S: np.ndarray | None, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """k = f(xs, u) and dk = df/dx @ S + [0 | df/du] (S = None means [I | 0])."""
+        if fused is not None:
+            k, J, Bu = fused(xs, u)
+        else:
+            k = f(xs, u)
+            J, Bu = jac(xs, u)
+        if S is None:
+            return k, np.concatenate([J, np.broadcast_to(Bu, J.shape[:-1] + (m,))], axis=-1)
+        dk = J @ S
+        dk[..., n:] += Bu
+        return k, dk
+
+    if discrete.method == "euler":
+
+        def euler(x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            S: Any = None  # [I | 0] until the first step
+            for _ in range(substeps):
+                k, dk = stage(x, S, u)
+                x = x + h * k
+                if S is None:
+                    S = h * dk
+                    S[..., :, :n] += np.eye(n)
+                else:
+                    S = S + h * dk
+            return x, S[..., :n], S[..., n:]
+
+        return euler
+
+    templates: dict[tuple[int, ...], np.ndarray] = {}
+
+    def rk4(x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # state and sensitivities side by side: X = [x | dx/dx0 | dx/du], K = [k | dk/dx0 | dk/du]
+        batch = x.shape[:-1]
+        X0 = templates.get(batch)
+        if X0 is None:
+            X0 = templates[batch] = np.zeros(batch + (n, 1 + n + m))
+            X0[..., :, 1 : 1 + n] = np.eye(n)
+        X = X0.copy()
+        X[..., 0] = x
+        for _ in range(substeps):
+            acc: Any = None
+            Xs = X
+            for c, w in ((0.5, 1.0), (0.5, 2.0), (1.0, 2.0), (None, 1.0)):
+                if fused is not None:
+                    k, J, Bu = fused(Xs[..., 0], u)
+                else:
+                    xs = Xs[..., 0]
+                    k = f(xs, u)
+                    J, Bu = jac(xs, u)
+                K = np.empty(X.shape)
+                K[..., 0] = k
+                np.matmul(J, Xs[..., 1:], out=K[..., 1:])
+                K[..., 1 + n :] += Bu
+                if acc is None:
+                    acc = K
+                elif w == 1.0:
+                    acc += K
+                else:
+                    acc += w * K
+                if c is not None:
+                    Xs = X + (c * h) * K
+            acc *= h / 6.0
+            X = X + acc
+        return np.ascontiguousarray(X[..., 0]), X[..., 1 : 1 + n], X[..., 1 + n :]
+
+    return rk4
+
 
 
 def discretize(
