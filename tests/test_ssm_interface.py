@@ -290,3 +290,20 @@ def test_fused_rhs_and_jacobians_equal_the_separate_calls(which: str, request: p
     np.testing.assert_allclose(f, ssm.rhs(x, u), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(A, A2, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(B, B2, rtol=1e-12, atol=1e-12)
+
+
+def test_lagged_prediction_checks_its_trajectory_like_every_model(
+    model: SSMModel, lagged: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
+) -> None:
+    """The lag states' own prediction path refuses what predict_trajectory refuses, in its words."""
+    run = real_data[1][0]
+    bad = {
+        "trajectory channels must match": run.replace(measurement_names=("a", "b", "c")),
+        "the model.s 2 inputs": run.replace(inputs=run.inputs[:, :1], input_names=("u0",)),
+        "trajectory needs more than 2 samples to predict; received 2": run.slice(0, 2),
+        "prediction needs uniformly sampled data": run.replace(time=run.time**1.01),
+    }
+    for message, trajectory in bad.items():
+        for ssm in (model, lagged):
+            with pytest.raises(ValueError, match=message):
+                ssm.predict(trajectory)

@@ -12,15 +12,12 @@ from ssmpc.datasets.trajectory import TIP_CHANNELS, Trajectory
 if TYPE_CHECKING:
     from ssmpc.models.base import SurrogateModel
 
-__all__ = ["predict_trajectory", "prediction_errors", "nmte_percent"]
+__all__ = ["check_predictable", "predict_trajectory", "prediction_errors", "nmte_percent"]
 
 
-def predict_trajectory(
-    model: SurrogateModel, trajectory: Trajectory, horizon: float | None = None
-) -> Trajectory:
-    """See :meth:`SurrogateModel.predict`."""
-    from ssmpc.models.discretization import discretize
-
+def check_predictable(model: SurrogateModel, trajectory: Trajectory) -> None:
+    """Raise ValueError unless the fitted ``model`` can predict ``trajectory``: its channels and
+    inputs, more than ``n_history_`` samples, uniform sampling (at ``dt_`` for a discrete-time model)."""
     model._check_fitted()
     if tuple(trajectory.measurement_names) != tuple(model.measurement_names_):
         raise ValueError(
@@ -47,6 +44,17 @@ def predict_trajectory(
             f"trajectory sample period must be the {model.kind} model's {model.dt_:.6g} s (a discrete-time "
             f"model steps at a fixed period); received {dt:.6g} s (resample it first)"
         )
+
+
+def predict_trajectory(
+    model: SurrogateModel, trajectory: Trajectory, horizon: float | None = None
+) -> Trajectory:
+    """See :meth:`SurrogateModel.predict`."""
+    from ssmpc.models.discretization import discretize
+
+    check_predictable(model, trajectory)
+    h = model.n_history_
+    dt = trajectory.sample_period
     step = discretize(model, dt) if model.time_domain == "continuous" else discretize(model, model.dt_)
     z = trajectory.measurements
     if trajectory.inputs is not None:

@@ -60,6 +60,8 @@ import numpy as np
 
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
+from ssmpc.models.discretization import discretize
+from ssmpc.models.prediction import check_predictable
 from ssmpc.models.ssm.chart import SVDChart
 from ssmpc.models.ssm.configuration import (
     ABS_SMOOTHING,
@@ -1099,29 +1101,8 @@ class SSMModel(SSMConfiguration, SSMFiles, SurrogateModel):
         on its first input; rest inputs when it has none)."""
         if not (getattr(self, "_n_lag", 0) or getattr(self, "_n_creep", 0)):
             return super()._predict(trajectory, horizon)
-        from ssmpc.models.discretization import discretize
-
-        self._check_fitted()
-        # the same checks and conventions as ssmpc.models.prediction.predict_trajectory
-        if tuple(trajectory.measurement_names) != tuple(self.measurement_names_):
-            raise ValueError(
-                f"trajectory channels must match the model's {list(self.measurement_names_)}; "
-                f"received {list(trajectory.measurement_names)}"
-            )
-        if trajectory.inputs is not None and trajectory.n_inputs != self.n_input_:
-            raise ValueError(
-                f"trajectory must have the model's {self.n_input_} inputs {list(self.input_names_)}; "
-                f"received {trajectory.n_inputs}"
-            )
-        if not trajectory.is_uniform():
-            raise ValueError(
-                f"prediction needs uniformly sampled data; {trajectory!r} is not (resample it first)"
-            )
+        check_predictable(self, trajectory)  # the checks and conventions of predict_trajectory
         h = self.n_history_
-        if trajectory.n_samples <= h:
-            raise ValueError(
-                f"trajectory needs more than {h} samples to predict; received {trajectory.n_samples}"
-            )
         dt = trajectory.sample_period
         step = discretize(self, dt)
         z = trajectory.measurements
