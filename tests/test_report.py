@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -13,6 +14,7 @@ from matplotlib.figure import Figure
 from ssmpc.datasets import Trajectory, write_trajectories
 from ssmpc.report import discussion, render_markdown, write_report
 from ssmpc.report.figures import plot_error_bars, plot_spot_errors, plot_tracking_error, plot_tracking_path
+from ssmpc.report.records import ControllerSummary, ReproduceResults, TrackingFigures, as_results
 from ssmpc.results.assemble import evaluate_goals
 from ssmpc.results.schema import PAPER, REQUIRED_KEYS, SCHEMA_VERSION, check_results
 
@@ -187,7 +189,7 @@ def test_plots_take_an_axes_and_return_fig_and_ax(tmp_path) -> None:
     results = fake_results(tmp_path, {"SSM-MPC": 0.2, "LK-MPC": 0.3})
     fig = Figure()
     ax = fig.add_subplot()
-    assert plot_error_bars(results["overall"], ax=ax) == (fig, ax)
+    assert plot_error_bars(as_results(results).overall, ax=ax) == (fig, ax)
     assert len(ax.patches) == 2  # one bar per controller
     fig, ax = plot_tracking_path(fake_log("circle_2s", 0.25), "SSM-MPC")
     assert "0.250 mm" in ax.get_title()
@@ -232,3 +234,40 @@ def test_prediction_figure_is_drawn_from_the_series_the_results_wrote(tmp_path) 
     images = referenced_images(html)
     assert "figures/fig3_prediction.png" in images
     assert (tmp_path / "figures" / "fig3_prediction.png").read_bytes()[:8] == PNG_SIGNATURE
+
+
+QUICK_RESULTS = Path(__file__).parent / "data" / "quick_results.json"
+
+
+def test_a_real_results_json_round_trips_through_the_records() -> None:
+    """results.json of a quick reproduce (its folder written as OUT) reads into the frozen records
+    and back to the same content and the same text."""
+    text = QUICK_RESULTS.read_text(encoding="utf-8")
+    results = json.loads(text)
+    typed = ReproduceResults.from_dict(results)
+    assert typed.to_dict() == results
+    assert json.dumps(typed.to_dict(), indent=2) == text
+    row = typed.overall["diamond_70A"]["SSM-MPC"]
+    assert isinstance(row, ControllerSummary)
+    assert row.mean_error_mm == results["overall"]["diamond_70A"]["SSM-MPC"]["mean_error_mm"]
+    assert typed.laser_spot["diamond_70A"]["LK-MPC"].predicted.hit_fraction == 1.0
+    assert [g.met for g in typed.goals] == [g["met"] for g in results["goals"]]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        row.mean_error_mm = 0.0  # type: ignore[misc]
+
+
+def test_records_name_a_key_outside_the_schema() -> None:
+    with pytest.raises(ValueError, match=r"TrackingFigures has no field\(s\) \['mean_error'\]"):
+        TrackingFigures.from_dict({"mean_error": 1.0})
+    with pytest.raises(ValueError, match=r"results have unknown key\(s\) \['extra'\]"):
+        ReproduceResults.from_dict({"extra": 1})
+
+
+def test_the_report_renders_the_records_it_is_given(tmp_path) -> None:
+    results = json.loads(QUICK_RESULTS.read_text(encoding="utf-8"))
+    typed = write_report(ReproduceResults.from_dict(results), tmp_path / "typed", render=False)
+    plain = write_report(results, tmp_path / "plain", render=False)
+    markdown = typed["markdown"].read_text(encoding="utf-8")
+    assert markdown == plain["markdown"].read_text(encoding="utf-8")
+    assert "| diamond_70A | SSM-MPC | 0.753 | 0.27 | 1.259 | 0.18 | 0.080 |" in markdown
+    assert "| diamond_70A | ssm | 0.403 | 0.469 | 2.90 |" in markdown

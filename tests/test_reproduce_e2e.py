@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from ssmpc.cli.main import main
+from ssmpc.report.records import ReproduceResults
 from ssmpc.results.reproduce import ReproduceConfig, run_reproduce
 from ssmpc.results.schema import SCHEMA_VERSION, check_results
 
@@ -59,8 +60,11 @@ def test_quick_end_to_end_through_the_cli_and_resume(tmp_path, capsys) -> None:
     assert elapsed < 120.0  # the --quick budget on the 2-core machine
     assert {"results", "report_html", "report_md", "wall_time_s", "overall", "goals"} <= set(summary)
     assert len(summary["tasks_ran"]) == 4 and summary["tasks_skipped"] == []
-    results = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    text = (out / "results.json").read_text(encoding="utf-8")
+    results = json.loads(text)
     check_results(results)
+    # the frozen records the report receives hold all of it
+    assert json.dumps(ReproduceResults.from_dict(results).to_dict(), indent=2) == text
     assert results["schema_version"] == SCHEMA_VERSION
     assert set(results["software"]) >= {"python", "numpy", "scipy", "mujoco", "ssmpc"}
     assert results["config"]["designs"] == ["diamond_70A"] and results["config"]["protocol_quick"] is True

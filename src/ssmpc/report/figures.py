@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 
 from ssmpc.datasets import atomic_path
 from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.report.records import ControllerSummary
 
 __all__ = [
     "CONTROLLER_COLOURS",
@@ -47,8 +48,12 @@ def save_png(fig: Any, path: str | os.PathLike[str], dpi: int = 110) -> Path:
     return target
 
 
+def _or_nan(value: float | None) -> float:
+    return np.nan if value is None else value
+
+
 def plot_error_bars(
-    overall: Mapping[str, Mapping[str, Mapping[str, Any]]], ax: Any = None
+    overall: Mapping[str, Mapping[str, ControllerSummary]], ax: Any = None
 ) -> tuple[Any, Any]:
     """Mean tracking error per design and controller (bars, p95 as whiskers) and the paper's values (x)."""
     fig, ax = _axes(ax, (7.0, 3.8))
@@ -57,10 +62,9 @@ def plot_error_bars(
     width = 0.8 / max(len(controllers), 1)
     for j, controller in enumerate(controllers):
         x = np.arange(len(designs)) + (j - (len(controllers) - 1) / 2) * width
-        mean = [overall[d].get(controller, {}).get("mean_error_mm", np.nan) for d in designs]
-        p95 = [overall[d].get(controller, {}).get("p95_error_mm", np.nan) for d in designs]
-        mean = np.array([np.nan if v is None else v for v in mean], float)
-        p95 = np.array([np.nan if v is None else v for v in p95], float)
+        rows = [overall[d].get(controller) for d in designs]
+        mean = np.array([_or_nan(None if r is None else r.mean_error_mm) for r in rows], float)
+        p95 = np.array([_or_nan(None if r is None else r.p95_error_mm) for r in rows], float)
         ax.bar(x, mean, width, color=CONTROLLER_COLOURS.get(controller), label=controller, alpha=0.85)
         ax.errorbar(
             x,
@@ -71,7 +75,7 @@ def plot_error_bars(
             capsize=3,
             lw=0.8,
         )
-        paper = [overall[d].get(controller, {}).get("paper_mean_error_mm") for d in designs]
+        paper = [None if r is None else r.paper_mean_error_mm for r in rows]
         px = [xi for xi, p in zip(x, paper, strict=True) if p is not None]
         py = [p for p in paper if p is not None]
         if py:

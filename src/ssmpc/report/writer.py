@@ -12,7 +12,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from matplotlib.figure import Figure
 
@@ -20,6 +20,7 @@ from ssmpc.datasets import atomic_path
 
 __all__ = ["discussion", "report_blocks", "render_html", "render_markdown", "write_figures", "write_report"]
 
+from ssmpc.report.records import ReproduceResults, as_results
 from ssmpc.report.sections import Block, ablation_blocks, fmt, seed_blocks
 
 
@@ -28,7 +29,7 @@ def _first(mapping: Mapping[str, Any]) -> str | None:
 
 
 # --------------------------------------------------------------------------- figures
-def _exists(path: Any) -> bool:
+def _exists(path: Any) -> TypeGuard[str | os.PathLike[str]]:
     return bool(path) and Path(path).exists()
 
 
@@ -62,7 +63,7 @@ def _prediction_series(path: str | os.PathLike[str]) -> Any:
 
 
 def write_figures(
-    results: Mapping[str, Any], out_dir: str | os.PathLike[str], render: bool = True
+    results: ReproduceResults | Mapping[str, Any], out_dir: str | os.PathLike[str], render: bool = True
 ) -> dict[str, Path]:
     """Write every figure the results allow to ``DIR/figures``; ``{name: path}``.
 
@@ -79,16 +80,16 @@ def write_figures(
         save_png,
     )
 
+    results = as_results(results)
     out = Path(out_dir)
     folder = out / "figures"
     folder.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
-    overall = results.get("overall", {})
-    if overall:
-        fig, _ = plot_error_bars(overall)
+    if results.overall:
+        fig, _ = plot_error_bars(results.overall)
         written["comparison"] = save_png(fig, folder / "comparison.png")
-    models_info = results.get("models", {})
-    references = list(results.get("config", {}).get("references", []))
+    models_info = results.section("models")
+    references = list(results.section("config").get("references", []))
     shown = "figure8_4s" if "figure8_4s" in references else (references[0] if references else None)
     logs: dict[str, dict[str, Any]] = {}
     for design, controllers in models_info.items():
@@ -113,7 +114,7 @@ def write_figures(
         fig.axes[0].set_title(f"true-tip error over time, {shown} on {default}")
         written["tracking_error"] = save_png(fig, folder / "tracking_error.png")
     # Fig. 3 row 2: open-loop prediction comparison on held-out runs
-    data = results.get("data", {})
+    data = results.section("data")
     series = data.get(default, {}).get("files", {}).get("prediction_series") if default else None
     if _exists(series):
         from ssmpc.models.comparison import plot_prediction_comparison
@@ -143,8 +144,8 @@ def write_figures(
         written[f"fig4_{design}"] = save_png(fig, folder / f"fig4_{design}.png")
     # the laser-spot task
     series = {}
-    for controller, v in results.get("laser_spot", {}).get(default, {}).items():
-        path = v.get("series_file")
+    for controller, v in results.laser_spot.get(default or "", {}).items():
+        path = v.series_file
         if _exists(path):
             series[controller] = json.loads(Path(path).read_text(encoding="utf-8"))
     if series:
@@ -152,16 +153,16 @@ def write_figures(
         ax.set_title(f"laser spot on the moving tumour point, {default} (known motion)")
         written["laser_spot"] = save_png(fig, folder / "laser_spot.png")
     # per design: spot paths on the tissue face and spot error over time, both tumour modes
-    for design, controllers in results.get("laser_spot", {}).items():
+    for design, controllers in results.laser_spot.items():
         paths, tumour = {}, None
         for controller, v in controllers.items():
             for mode, path in (
-                ("known", v.get("series_file")),
-                ("predicted", v.get("predicted", {}).get("series_file")),
+                ("known", v.series_file),
+                ("predicted", v.predicted.series_file if v.predicted else None),
             ):
                 if _exists(path):
                     paths[f"{controller} {mode}"] = json.loads(Path(path).read_text(encoding="utf-8"))
-            tumour = tumour or v.get("tumour_point_tissue_mm")
+            tumour = tumour or v.tumour_point_tissue_mm
         if paths:
             fig, _ = plot_spot_paths(paths, (tumour or [0.0, 0.0, 0.0])[1:])
             fig.suptitle(
@@ -174,11 +175,11 @@ def write_figures(
     return written
 
 
-def _manipulator_picture(results: Mapping[str, Any], design: str, folder: Path) -> dict[str, Path]:
+def _manipulator_picture(results: ReproduceResults, design: str, folder: Path) -> dict[str, Path]:
     from ssmpc.testbed import TestbedPlant
     from ssmpc.testbed.render import render_png
 
-    sources = results.get("config", {}).get("designs", [design])
+    sources = results.section("config").get("designs", [design])
     source = next((s for s in sources if Path(s).stem == design or s == design), design)
     try:
         plant = TestbedPlant(source, seed=0)
@@ -190,36 +191,37 @@ def _manipulator_picture(results: Mapping[str, Any], design: str, folder: Path) 
 
 
 # --------------------------------------------------------------------------- discussion
-def discussion(results: Mapping[str, Any]) -> list[str]:
+def discussion(results: ReproduceResults | Mapping[str, Any]) -> list[str]:
     """Paragraphs that state, from the numbers, where the results agree with the paper and where not."""
-    overall = results.get("overall", {})
+    results = as_results(results)
+    overall = results.overall
     paragraphs = []
-    paper_figures = results.get("config", {}).get("paper", {})
+    paper_figures = results.section("config").get("paper", {})
     default = paper_figures.get("default_design")
-    quick = bool(results.get("config", {}).get("protocol_quick"))
+    quick = bool(results.section("config").get("protocol_quick"))
     if quick:
         paragraphs.append(
             "This is a --quick run (CI-sized datasets, one design, one reference, short runs, a two-point "
             "tuning grid): its numbers check that the pipeline works and are not a reproduction of the paper."
         )
     for design, controllers in overall.items():
-        ranked = sorted(controllers, key=lambda c: _finite(controllers[c]["mean_error_mm"]))
+        ranked = sorted(controllers, key=lambda c: _finite(controllers[c].mean_error_mm))
         if not ranked:
             continue
-        figures = ", ".join(f"{c} {fmt(controllers[c]['mean_error_mm'])} mm" for c in ranked)
+        figures = ", ".join(f"{c} {fmt(controllers[c].mean_error_mm)} mm" for c in ranked)
         text = f"On {design} the mean tracking errors rank {figures}."
-        ssm = controllers.get("SSM-MPC", {}).get("mean_error_mm")
+        ssm = controllers["SSM-MPC"].mean_error_mm if "SSM-MPC" in controllers else None
         if ssm is not None and len(ranked) > 1:
             if ranked[0] == "SSM-MPC":
                 runner = ranked[1]
-                gain = 1 - _finite(ssm) / _finite(controllers[runner]["mean_error_mm"])
+                gain = 1 - _finite(ssm) / _finite(controllers[runner].mean_error_mm)
                 text += (
                     f" SSM-MPC is best, {100 * gain:.0f}% below {runner} (the paper: 25% below LK-MPC on "
                     "its default design)."
                 )
             else:
                 best = ranked[0]
-                ratio = _finite(ssm) / _finite(controllers[best]["mean_error_mm"])
+                ratio = _finite(ssm) / _finite(controllers[best].mean_error_mm)
                 text += (
                     f" SSM-MPC does not win here: its error is {ratio:.2f} times {best}'s, unlike the paper."
                 )
@@ -240,33 +242,32 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
                 f"0.30 mm goal ({fmt(ssm)} mm)."
             )
         for controller, v in controllers.items():
-            worst, median = v.get("worst_error_mm"), v.get("median_error_mm")
+            worst, median = v.worst_error_mm, v.median_error_mm
             if worst is not None and median is not None and _finite(worst) > 3 * _finite(median):
                 text += (
-                    f" {controller}'s mean is dominated by {v['worst_reference']} ({fmt(worst)} mm; median "
+                    f" {controller}'s mean is dominated by {v.worst_reference} ({fmt(worst)} mm; median "
                     f"over the references {fmt(median)} mm)."
                 )
-        cc = controllers.get("CC-MPC", {}).get("mean_error_mm")
+        cc = controllers["CC-MPC"].mean_error_mm if "CC-MPC" in controllers else None
         if cc is not None and ssm is not None and _finite(cc) > 2 * _finite(ssm):
             text += (
                 " CC-MPC is far behind, as in the paper: the constant-curvature arc cannot represent the "
                 "gravity sag and twist of the simulated body."
             )
         paragraphs.append(text)
-    prediction = results.get("prediction", {})
-    for design, kinds in prediction.items():
-        ranked = sorted(kinds, key=lambda k: _finite(kinds[k]["mean_error_mm"]))
+    for design, kinds in results.prediction.items():
+        ranked = sorted(kinds, key=lambda k: _finite(kinds[k].mean_error_mm))
         if not ranked:
             continue
         text = (
             "Open-loop prediction of held-out forced runs (another seed): "
-            + ", ".join(f"{k} {fmt(kinds[k]['mean_error_mm'])} mm" for k in ranked)
+            + ", ".join(f"{k} {fmt(kinds[k].mean_error_mm)} mm" for k in ranked)
             + f" on {design}."
         )
         track_rank = sorted(
-            overall.get(design, {}), key=lambda c: _finite(overall[design][c]["mean_error_mm"])
+            overall.get(design, {}), key=lambda c: _finite(overall[design][c].mean_error_mm)
         )
-        pred_rank = [kinds[k].get("controller", k) for k in ranked]
+        pred_rank = [kinds[k].controller if kinds[k].controller is not None else k for k in ranked]
         if track_rank and pred_rank and track_rank[0] != pred_rank[0]:
             text += (
                 f" The best predictor ({pred_rank[0]}'s model) is not the best tracker ({track_rank[0]}): "
@@ -276,22 +277,22 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
         elif track_rank and pred_rank:
             text += f" The best predictor also tracks best ({track_rank[0]})."
         paragraphs.append(text)
-    laser = results.get("laser_spot", {})
-    for design, controllers in laser.items():
-        if not controllers:
+    for design, spots in results.laser_spot.items():
+        if not spots:
             continue
-        base = _finite(next(iter(controllers.values()))["uncompensated_mean_error_mm"])
-        best = min(controllers, key=lambda c: _finite(controllers[c]["mean_error_mm"]))
-        better = [c for c, v in controllers.items() if _finite(v["mean_error_mm"]) < base]
-        cost = next(iter(controllers.values())).get("cost", "tip")
+        first = next(iter(spots.values()))
+        base = _finite(first.uncompensated_mean_error_mm)
+        best = min(spots, key=lambda c: _finite(spots[c].mean_error_mm))
+        better = [c for c, v in spots.items() if _finite(v.mean_error_mm) < base]
+        cost = first.cost if first.cost is not None else "tip"
         text = (
             f"Laser-spot task on {design} (tumour point on tissue moved by the Stewart platform, respiration "
             f"+ heartbeat; MPC cost '{cost}'): the spot stays {fmt(base)} mm from the tumour on average "
             "without compensation; with the tumour motion known "
-            + ", ".join(f"{c} {fmt(v['mean_error_mm'])} mm" for c, v in controllers.items())
+            + ", ".join(f"{c} {fmt(v.mean_error_mm)} mm" for c, v in spots.items())
             + f"; best {best}."
         )
-        predicted = {c: v["predicted"]["mean_error_mm"] for c, v in controllers.items() if v.get("predicted")}
+        predicted = {c: v.predicted.mean_error_mm for c, v in spots.items() if v.predicted}
         if predicted:
             best_predicted = min(predicted, key=lambda c: _finite(predicted[c]))
             text += (
@@ -302,22 +303,21 @@ def discussion(results: Mapping[str, Any]) -> list[str]:
             worse_predicted = sorted(c for c, m in predicted.items() if not _finite(m) < base)
             if worse_predicted:
                 text += f" Worse than no compensation with predicted motion: {', '.join(worse_predicted)}."
-        if len(better) < len(controllers):
-            worse = sorted(set(controllers) - set(better))
+        if len(better) < len(spots):
+            worse = sorted(set(spots) - set(better))
             text += (
                 f" {' and '.join(worse)} {'does' if len(worse) == 1 else 'do'} worse than no compensation "
                 "at all on this task."
             )
         paragraphs.append(text)
-    timing = results.get("timing", {})
-    if timing:
+    if results.timing:
         text = (
             "MPC step times (median over every closed-loop step): "
             + ", ".join(
-                f"{c} {fmt(v['solve_ms_median'], 2)} ms (p99 {fmt(v['solve_ms_p99'], 2)} ms, "
-                f"{v['deadline_misses']} of {v['steps']} steps over the "
-                f"{fmt(v['deadline_ms'], 0)} ms tracker period)"
-                for c, v in timing.items()
+                f"{c} {fmt(v.solve_ms_median, 2)} ms (p99 {fmt(v.solve_ms_p99, 2)} ms, "
+                f"{v.deadline_misses} of {v.steps} steps over the "
+                f"{fmt(v.deadline_ms, 0)} ms tracker period)"
+                for c, v in results.timing.items()
             )
             + "."
         )
@@ -336,11 +336,15 @@ def _finite(value: Any) -> float:
 
 
 # --------------------------------------------------------------------------- blocks
-def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_dir: Path) -> list[Block]:
+def report_blocks(
+    results: ReproduceResults | Mapping[str, Any], figures: Mapping[str, Path], out_dir: Path
+) -> list[Block]:
     """The report as blocks: ("h1"|"h2"|"p", text), ("table", header, rows), ("img", rel, caption)."""
+    results = as_results(results)
     blocks: list[Block] = [("h1", "ssmpc reproduce: motion compensation with SSM-, LK- and CC-MPC")]
-    config = results.get("config", {})
-    software = results.get("software", {})
+    config = results.section("config")
+    software = results.section("software")
+    run = results.section("run")
     blocks.append(
         (
             "p",
@@ -348,9 +352,9 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
                 f"Designs {', '.join(config.get('designs', []))}; "
                 f"references {', '.join(config.get('references', []))}; seed {config.get('seed')}; "
                 f"{'quick' if config.get('protocol_quick') else 'full'} protocols. "
-                f"Wall time {fmt(results.get('wall_time_s'), 1)} s with "
-                f"{results.get('run', {}).get('jobs', 1)} job(s) "
-                f"({len(results.get('run', {}).get('tasks_skipped', []))} task(s) taken from the cache). "
+                f"Wall time {fmt(results.wall_time_s, 1)} s with "
+                f"{run.get('jobs', 1)} job(s) "
+                f"({len(run.get('tasks_skipped', []))} task(s) taken from the cache). "
                 "Software: " + ", ".join(f"{k} {v}" for k, v in software.items() if k != "platform") + "."
             ),
         )
@@ -362,18 +366,18 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
 
     blocks.append(("h2", "Comparison table"))
     rows = []
-    for design, controllers in results.get("overall", {}).items():
+    for design, controllers in results.overall.items():
         for controller, v in controllers.items():
-            spot = results.get("laser_spot", {}).get(design, {}).get(controller, {})
+            spot = results.laser_spot.get(design, {}).get(controller)
             rows.append(
                 [
                     design,
                     controller,
-                    fmt(v["mean_error_mm"]),
-                    fmt(v.get("paper_mean_error_mm"), 2),
-                    fmt(v["p95_error_mm"]),
-                    fmt(v.get("solve_ms_median"), 2),
-                    fmt(spot.get("mean_error_mm")),
+                    fmt(v.mean_error_mm),
+                    fmt(v.paper_mean_error_mm, 2),
+                    fmt(v.p95_error_mm),
+                    fmt(v.solve_ms_median, 2),
+                    fmt(spot.mean_error_mm if spot else None),
                 ]
             )
     blocks.append(
@@ -400,19 +404,16 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
         )
     )
     img("comparison", "Mean tracking error per design and controller; whiskers to the p95; x: the paper.")
-    if "seeds" in results:
-        blocks.extend(seed_blocks(results["seeds"]))
-    if "ablation" in results:
-        blocks.extend(ablation_blocks(results["ablation"]))
+    if results.seeds is not None:
+        blocks.extend(seed_blocks(results.seeds))
+    if results.ablation is not None:
+        blocks.extend(ablation_blocks(results.ablation))
     blocks.append(("h2", "Goals"))
     blocks.append(
         (
             "table",
             ["goal", "measured (mm)", "met"],
-            [
-                [g["goal"], fmt(g["measured_mm"]), "yes" if g["met"] else "no"]
-                for g in results.get("goals", [])
-            ],
+            [[g.goal, fmt(g.measured_mm), "yes" if g.met else "no"] for g in results.goals],
         )
     )
     blocks.append(("h2", "Discussion"))
@@ -440,18 +441,18 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
         blocks.append(("p", "The manipulator picture could not be rendered on this machine."))
     blocks.append(("h2", "Per-reference tracking"))
     rows = []
-    for design, controllers in results.get("tracking", {}).items():
-        for controller, refs in controllers.items():
-            for ref, v in refs.items():
+    for design, by_controller in results.tracking.items():
+        for controller, refs in by_controller.items():
+            for ref, row in refs.items():
                 rows.append(
                     [
                         design,
                         controller,
                         ref,
-                        fmt(v["mean_error_mm"]),
-                        fmt(v["p95_error_mm"]),
-                        fmt(v.get("measured_mean_error_mm")),
-                        fmt(v.get("solve_ms_median"), 2),
+                        fmt(row.mean_error_mm),
+                        fmt(row.p95_error_mm),
+                        fmt(row.measured_mean_error_mm),
+                        fmt(row.solve_ms_median, 2),
                     ]
                 )
     blocks.append(
@@ -471,9 +472,9 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
     )
     blocks.append(("h2", "Open-loop prediction (held-out runs)"))
     rows = [
-        [d, k, fmt(v["mean_error_mm"]), fmt(v.get("rmse_mm")), fmt(v.get("nmte_percent"), 2)]
-        for d, kinds in results.get("prediction", {}).items()
-        for k, v in kinds.items()
+        [d, k, fmt(p.mean_error_mm), fmt(p.rmse_mm), fmt(p.nmte_percent, 2)]
+        for d, kinds in results.prediction.items()
+        for k, p in kinds.items()
     ]
     blocks.append(("table", ["design", "model", "mean error (mm)", "rmse (mm)", "NMTE (%)"], rows))
     blocks.append(("h2", "Laser-spot task"))
@@ -481,19 +482,19 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
         [
             d,
             c,
-            v.get("cost", "tip"),
-            fmt(v["mean_error_mm"]),
-            fmt(v["p95_error_mm"]),
-            fmt(v.get("predicted", {}).get("mean_error_mm")),
-            fmt(v.get("predicted", {}).get("p95_error_mm")),
-            fmt(v["uncompensated_mean_error_mm"]),
-            fmt(v.get("uncompensated_p95_error_mm")),
-            fmt(v.get("solve_ms_median"), 2),
-            fmt(v.get("solve_ms_p99"), 2),
-            f"{v['hit_fraction']:.2f}",
+            s.cost if s.cost is not None else "tip",
+            fmt(s.mean_error_mm),
+            fmt(s.p95_error_mm),
+            fmt(s.predicted.mean_error_mm if s.predicted else None),
+            fmt(s.predicted.p95_error_mm if s.predicted else None),
+            fmt(s.uncompensated_mean_error_mm),
+            fmt(s.uncompensated_p95_error_mm),
+            fmt(s.solve_ms_median, 2),
+            fmt(s.solve_ms_p99, 2),
+            f"{s.hit_fraction:.2f}",
         ]
-        for d, cs in results.get("laser_spot", {}).items()
-        for c, v in cs.items()
+        for d, cs in results.laser_spot.items()
+        for c, s in cs.items()
     ]
     blocks.append(
         (
@@ -519,12 +520,12 @@ def report_blocks(results: Mapping[str, Any], figures: Mapping[str, Path], out_d
     rows = [
         [
             c,
-            fmt(v["solve_ms_median"], 2),
-            fmt(v["solve_ms_p99"], 2),
-            str(v["deadline_misses"]),
-            str(v["steps"]),
+            fmt(t.solve_ms_median, 2),
+            fmt(t.solve_ms_p99, 2),
+            str(t.deadline_misses),
+            str(t.steps),
         ]
-        for c, v in results.get("timing", {}).items()
+        for c, t in results.timing.items()
     ]
     blocks.append(("table", ["controller", "median (ms)", "p99 (ms)", "deadline misses", "steps"], rows))
     return blocks
@@ -584,12 +585,15 @@ def render_html(blocks: Sequence[Block]) -> str:
 
 
 def write_report(
-    results: Mapping[str, Any], out_dir: str | os.PathLike[str], render: bool = True
+    results: ReproduceResults | Mapping[str, Any], out_dir: str | os.PathLike[str], render: bool = True
 ) -> dict[str, Path]:
     """Write DIR/figures/*.png, DIR/report.md and DIR/report.html; returns ``{name: path}``.
 
-    ``render=False`` leaves out the MuJoCo picture of the manipulator (it needs offscreen GL).
+    ``results``: a :class:`~ssmpc.report.records.ReproduceResults` (a mapping, results.json's
+    content, is parsed first). ``render=False`` leaves out the MuJoCo picture of the manipulator
+    (it needs offscreen GL).
     """
+    results = as_results(results)
     out = Path(out_dir)
     figures = write_figures(results, out, render=render)
     blocks = report_blocks(results, figures, out)

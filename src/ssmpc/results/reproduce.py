@@ -593,8 +593,10 @@ def run_reproduce(
     results["wall_time_s"] = time.perf_counter() - started  # the report states the time up to here
     if report:
         from ssmpc.report import write_report
+        from ssmpc.report.records import ReproduceResults
 
-        results["report"] = {k: str(v) for k, v in write_report(results, out).items()}
+        written = write_report(ReproduceResults.from_dict(results), out)  # it renders what it is given
+        results["report"] = {k: str(v) for k, v in written.items()}
     results["wall_time_s"] = time.perf_counter() - started
     write_json(out / "results.json", results)
     return results

@@ -1,6 +1,7 @@
 """The schema of ``DIR/results.json`` written by ``ssmpc reproduce`` (schema_version 1).
 
-All lengths are mm, times s unless the key says ms; NaN is written as null.
+All lengths are mm, times s unless the key says ms; NaN is written as null. The report reads it as
+the frozen records of :mod:`ssmpc.report.records`.
 
 ``schema_version`` : int, this schema (1).
 ``config`` : the resolved :class:`~ssmpc.results.reproduce.ReproduceConfig` (``to_dict``), plus
