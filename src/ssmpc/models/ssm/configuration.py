@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from ssmpc.models.ssm.embedding import DERIVATIVE_METHODS
+from ssmpc.models.ssm.state import SSMState
 
 __all__ = ["SSMConfiguration", "check_int", "check_positive", "check_taus"]
 
@@ -68,7 +69,7 @@ def check_taus(name: str, taus: Any) -> None:
 
 
 
-class SSMConfiguration:
+class SSMConfiguration(SSMState):
     """``get_config`` and ``_validate_config`` of the SSM (the hyper-parameters are set in its
     ``__init__``)."""
 

@@ -5,7 +5,7 @@ each chosen from its grid; the control-fit mixin of :class:`~ssmpc.models.ssm.mo
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -25,11 +25,12 @@ from ssmpc.models.ssm.regression import (
     ridge,
     stabilize_linear_part,
 )
+from ssmpc.models.ssm.state import SSMState
 
 __all__ = ["SSMControlFit"]
 
 
-class SSMControlFit:
+class SSMControlFit(SSMState):
     """How the forced runs shape the model (after the chart and the reduced dynamics)."""
 
     def _input_scale(self, forced: list[Trajectory]) -> np.ndarray:
@@ -57,7 +58,8 @@ class SSMControlFit:
         the measurements relative to the equilibrium (aligned)."""
         out = []
         for t, x in zip(forced, forced_x, strict=True):
-            us = (t.inputs[self.delays :] - self.input_rest_) / self.input_scale_
+            inputs = cast(np.ndarray, t.inputs)  # forced runs have inputs (checked in fit)
+            us = (inputs[self.delays :] - self.input_rest_) / self.input_scale_
             block = self._block(x, keep_index=True)
             if block is None:
                 continue
@@ -72,7 +74,7 @@ class SSMControlFit:
         forced_data: list[Any],
         refine: bool = True,
         lag: float = 0.0,
-        creep: Sequence[float] = (),
+        creep: Sequence[float] | np.ndarray = (),
     ) -> Any:
         """C_r (scaled) by ridge regression of the forced runs' residual x' - r(x) on u - u_rest
         (or on the lagged inputs), refined on the simulation error with ``control_fit="simulation"``.
@@ -109,7 +111,7 @@ class SSMControlFit:
         control: np.ndarray,
         forced_data: list[Any],
         lag: float,
-        creep: Sequence[float],
+        creep: Sequence[float] | np.ndarray,
         coefficients: np.ndarray | None = None,
     ) -> float:
         """Mean squared output error of the forced runs' segments with a given (scaled) C_r, C_i
@@ -220,7 +222,7 @@ class SSMControlFit:
                 self.fit_info_["linear_refit"] = info
                 return
             folds = (forced_data[0::2], forced_data[1::2])
-            held = {"none": [], "forced": []}
+            held: dict[str, list[float]] = {"none": [], "forced": []}
             for train, test in (folds, folds[::-1]):
                 control, _ = self._fit_control(library, decay_fit, train, lag=lag, creep=taus)
                 held["none"].append(self._control_cost(control, test, lag, taus))

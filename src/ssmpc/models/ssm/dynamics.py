@@ -10,11 +10,12 @@ import numpy as np
 from ssmpc.models.ssm.configuration import ABS_SMOOTHING
 from ssmpc.models.ssm.features import PolynomialFeatures
 from ssmpc.models.ssm.input_path import input_feature_jacobian, input_feature_values
+from ssmpc.models.ssm.state import SSMState
 
 __all__ = ["SSMDynamics"]
 
 
-class SSMDynamics:
+class SSMDynamics(SSMState):
     """``x' = r(x) + C_r g(u or a) + sum_i C_i c_i`` with the lag and creep states' own rates."""
 
     def _build_libraries(self) -> None:
@@ -85,7 +86,7 @@ class SSMDynamics:
 
     def _rhs_parts(
         self, x: np.ndarray, u: np.ndarray, jacobians: bool
-    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    ) -> tuple[np.ndarray, Any, Any]:
         """rhs and, with ``jacobians``, (d rhs/dx, d rhs/du); batched over leading axes."""
         self._check_fitted()
         xs, a, c = self._states(x)
@@ -107,7 +108,7 @@ class SSMDynamics:
         parts = [np.broadcast_to(dxs * s, batch + (nc,))]
         if nl:
             parts.append(np.broadcast_to((us - a) / self.input_lag_, batch + (nl,)))
-        rates = self._creep_rates if ncr else None
+        rates: Any = self._creep_rates if ncr else None
         if ncr:
             g = np.tile(self._features(us), len(self.creep_time_constants_))
             parts.append(np.broadcast_to((g - c) * rates, batch + (ncr,)))
@@ -163,7 +164,7 @@ class SSMDynamics:
                 return casadi.vertcat(v, *[casadi.sqrt(v[j] ** 2 + d**2) - d for j in range(m)])
             return v
 
-        us = None
+        us: Any = None
         if m:
             us = casadi.vertcat(
                 *[(u[j] - float(self.input_rest_[j])) / float(self.input_scale_[j]) for j in range(m)]

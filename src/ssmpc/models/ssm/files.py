@@ -9,11 +9,12 @@ import numpy as np
 
 from ssmpc.models.ssm.configuration import check_taus
 from ssmpc.models.ssm.regression import max_real_eigenvalue
+from ssmpc.models.ssm.state import SSMState
 
 __all__ = ["SSMFiles"]
 
 
-class SSMFiles:
+class SSMFiles(SSMState):
     """Model-file round trip and summary of the SSM."""
 
     # ------------------------------------------------------------------- files

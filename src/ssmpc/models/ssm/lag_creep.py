@@ -5,6 +5,7 @@ the prediction that carries them; the lag-and-creep mixin of :class:`~ssmpc.mode
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -12,11 +13,12 @@ from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.discretization import discretize
 from ssmpc.models.prediction import check_predictable
 from ssmpc.models.ssm.input_path import held_first_order
+from ssmpc.models.ssm.state import SSMState
 
 __all__ = ["SSMInputStates"]
 
 
-class SSMInputStates:
+class SSMInputStates(SSMState):
     """State layout ``[x, a, c_1, ..., c_k]``: the lag states ``a`` (``n_input_`` of them, with an
     input lag) and the creep states (time constant major, one per input feature)."""
 
@@ -49,7 +51,7 @@ class SSMInputStates:
         blocks = self.control_coefficients_[:, F:].reshape(self.n_chart_, k, F)
         return self.state_scale_[None, :, None] * np.transpose(blocks, (1, 0, 2))
 
-    def _stages(self, us: np.ndarray, lag: float, creep: Sequence[float]) -> np.ndarray:
+    def _stages(self, us: np.ndarray, lag: float, creep: Sequence[float] | np.ndarray) -> np.ndarray:
         """(T, 3, features): the input features (lagged) and creep states of scaled inputs ``us``."""
         taus = np.asarray(creep, dtype=float)
         stage = self._features(self._lagged(us, lag))
@@ -156,15 +158,15 @@ class SSMInputStates:
             else np.broadcast_to(self.input_rest_, (trajectory.n_samples, self.n_input_))
         )
         us = self._inputs(inputs)
-        driven = []  # input-driven states at the start of each step: (T, n_lag + n_creep)
+        parts = []  # input-driven states at the start of each step: (T, n_lag + n_creep)
         if self._n_lag:
-            driven.append(self._lagged(us, self.input_lag_ * dt / self.dt_)[:, 0])
+            parts.append(self._lagged(us, self.input_lag_ * dt / self.dt_)[:, 0])
         if self._n_creep:
-            driven.append(self._creep_stages(us, self.creep_time_constants_ * self.dt_ / dt)[:, 0])
-        driven = np.concatenate(driven, axis=-1)
+            parts.append(self._creep_stages(us, self.creep_time_constants_ * self.dt_ / dt)[:, 0])
+        driven = np.concatenate(parts, axis=-1)
         restart = trajectory.n_samples if horizon is None else max(1, int(round(horizon / dt)))
         predicted = np.array(z, dtype=float)
-        x = None
+        x: Any = None
         for k in range(h - 1, trajectory.n_samples):
             if (k - (h - 1)) % restart == 0:
                 x = self.encode(z[k - h + 1 : k + 1])

@@ -52,7 +52,8 @@ Gauss-Newton fits), :mod:`.control_fit` (C_r, the input features, lag, creep and
 :mod:`.lag_creep` (the lag and creep states and their prediction), :mod:`.dynamics` (``rhs``, its
 Jacobians and CasADi copy), :mod:`.input_path` (input features, held filters),
 :mod:`.configuration` (the hyper-parameters' checks, ``get_config``) and :mod:`.files` (the model
-file). ``SSMModel`` combines the stateful steps as mixins: they share the fitted attributes.
+file). ``SSMModel`` combines the stateful steps as mixins: they share the fitted attributes, which
+:mod:`.state` declares for type checkers.
 """
 
 from __future__ import annotations
