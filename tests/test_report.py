@@ -271,3 +271,13 @@ def test_the_report_renders_the_records_it_is_given(tmp_path) -> None:
     assert markdown == plain["markdown"].read_text(encoding="utf-8")
     assert "| diamond_70A | SSM-MPC | 0.753 | 0.27 | 1.259 | 0.18 | 0.080 |" in markdown
     assert "| diamond_70A | ssm | 0.403 | 0.469 | 2.90 |" in markdown
+
+
+def test_the_records_hold_the_keys_the_results_write() -> None:
+    """A figure added to the results' tracking or prediction keys needs its field in the records."""
+    from ssmpc.report.records import PredictionFigures
+    from ssmpc.results.assemble import PREDICTION_KEYS
+    from ssmpc.results.comparison import TRACKING_KEYS
+
+    assert [f.name for f in dataclasses.fields(TrackingFigures)] == list(TRACKING_KEYS)
+    assert set(PREDICTION_KEYS) <= {f.name for f in dataclasses.fields(PredictionFigures)}
