@@ -277,7 +277,9 @@ def test_a_run_with_skipped_slots_ends_at_its_duration(model, reference) -> None
 
     duration = 2.0
     slots = int(round(duration / DT))
-    result = track(Skipping(model, DT, LOWER, UPPER), model, reference, TrackingSettings(r_weight=1e-4), duration)
+    result = track(
+        Skipping(model, DT, LOWER, UPPER), model, reference, TrackingSettings(r_weight=1e-4), duration
+    )
     m = result.metrics
     assert m["skipped_slots"] > 0
     assert m["steps"] + m["skipped_slots"] == slots  # plant time = duration, skipped slots included

@@ -94,6 +94,10 @@ def test_tracking_settings_validate() -> None:
         TrackingSettings(horizon=0)
     with pytest.raises(ValueError, match="`r_weight` must be a finite number >= 0; received -1"):
         TrackingSettings(r_weight=-1)
+    with pytest.raises(ValueError, match="`r_weight` must be a finite number >= 0; received True"):
+        TrackingSettings(r_weight=True)  # a JSON `true` in a tuning grid is not a weight
+    with pytest.raises(ValueError, match="`substeps` must be an integer >= 1; received True"):
+        TrackingSettings(substeps=True)
     with pytest.raises(ValueError, match=r"unknown tracking setting\(s\) \['horizn'\]"):
         TrackingSettings.from_dict({"horizn": 3})
     assert TrackingSettings.from_dict(TrackingSettings(horizon=7).to_dict()).horizon == 7

@@ -62,13 +62,20 @@ class TrackingSettings:
             raise ValueError(f"`horizon` must be an integer >= 1; received {self.horizon!r}")
         for name in ("q_weight", "terminal_weight", "r_weight", "rate_weight"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+            if not (
+                isinstance(value, int | float)
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and value >= 0
+            ):
                 raise ValueError(f"`{name}` must be a finite number >= 0; received {value!r}")
         if self.q_weight <= 0:
             raise ValueError(f"`q_weight` must be positive; received {self.q_weight!r}")
         if self.mode not in ("rti", "converged"):
             raise ValueError(f"`mode` must be 'rti' or 'converged'; received {self.mode!r}")
-        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+        if not (
+            isinstance(self.substeps, int) and not isinstance(self.substeps, bool) and self.substeps >= 1
+        ):
             raise ValueError(f"`substeps` must be an integer >= 1; received {self.substeps!r}")
         if self.cost not in ("state", "tip", "spot"):
             raise ValueError(f"`cost` must be 'state', 'tip' or 'spot'; received {self.cost!r}")
