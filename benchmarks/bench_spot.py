@@ -11,7 +11,8 @@ figure, and the MPC step time (median, p99 of the controller step: targets, pred
 
 ``--seeds N`` (a ``ssmpc reproduce --seeds N`` directory) evaluates every seed's own models
 (``DESIGN__seedK`` folders) with that seed's spot seed, as the reproduce does, and adds per design,
-controller and mode the mean over seeds with its 95 % t interval (``summary``).
+controller and mode the mean over seeds with its 95 % t interval (``summary``) and the paired
+per-seed differences SSM-MPC minus each other controller with their verdicts (``paired_differences``).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from pathlib import Path
 from ssmpc.models.io import load_model
 from ssmpc.results.comparison import CONTROLLERS
 from ssmpc.results.reproduce import SPOT_SEED_OFFSET, seed_label
-from ssmpc.results.seeds import interval
+from ssmpc.results.seeds import interval, paired_difference, verdict
 from ssmpc.results.spot import run_spot_task
 
 
@@ -72,9 +73,34 @@ def main(argv: list[str] | None = None) -> int:
                         f"[{p['low']:.3f}, {p['high']:.3f}] mm, uncompensated {u['mean']:.3f} mm",
                         flush=True,
                     )
+    differences = []
+    if args.seeds > 1 and "SSM-MPC" in args.controllers:
+        for design in designs:
+            by = {
+                c: sorted(
+                    (r for r in rows if r["design"] == design and r["controller"] == c),
+                    key=lambda r: r["seed"],
+                )
+                for c in args.controllers
+            }
+            for other in (c for c in args.controllers if c != "SSM-MPC"):
+                for mode in ("known", "predicted"):
+                    diff = paired_difference(
+                        [r[mode]["mean_error_mm"] for r in by["SSM-MPC"]],
+                        [r[mode]["mean_error_mm"] for r in by[other]],
+                    )
+                    words = verdict(diff, "SSM-MPC", other)
+                    differences.append({"design": design, "mode": mode, "pair": f"SSM-MPC - {other}", **diff})
+                    differences[-1]["verdict"] = words
+                    if not args.json:
+                        print(
+                            f"{design:16s} {mode:9s} SSM-MPC - {other}: {diff['mean']:+.3f} "
+                            f"[{diff['low']:+.3f}, {diff['high']:+.3f}] mm, {words}"
+                        )
     result = {"machine": platform.machine(), "python": platform.python_version(), "results": rows}
     if summary:
         result["summary"] = summary
+        result["paired_differences"] = differences
     if args.json:
         print(json.dumps(result, indent=2))
     return 0
