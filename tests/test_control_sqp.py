@@ -336,6 +336,25 @@ class NanModel(PolynomialTestModel):
         return (f * np.nan if np.ndim(x) > 1 else f), J, B
 
 
+class NanAtRest(PolynomialTestModel):
+    """A surrogate whose dynamics are NaN everywhere (e.g. a corrupted coefficient)."""
+
+    kind = "nan-everywhere"
+
+    def rhs_and_jacobians(self, x, u):  # type: ignore[override]
+        f, J, B = super().rhs_and_jacobians(x, u)
+        return f * np.nan, J * np.nan, B
+
+    def rhs_jacobians(self, x, u):  # type: ignore[override]
+        J, B = super().rhs_jacobians(x, u)
+        return J * np.nan, B
+
+
+def test_a_model_broken_at_rest_is_refused_when_the_problem_is_built() -> None:
+    with pytest.raises(ValueError, match="NanAtRest model's linearisation at rest .* is not finite"):
+        make_problem(NanAtRest().fit(), horizon=5)
+
+
 @pytest.mark.parametrize("mode", ["rti", "converged"])
 def test_a_broken_model_gives_a_failure_status_and_safe_inputs(mode: str) -> None:
     problem = make_problem(NanModel().fit(), horizon=5)

@@ -127,8 +127,13 @@ def discretisation_stability(
     cont = None
     if model.time_domain == "continuous":
         J, _ = model.rhs_jacobians(np.asarray(x_rest, float), np.asarray(u_rest, float))
-        cont = float(np.max(np.linalg.eigvals(J).real))
+        cont = float(np.max(np.linalg.eigvals(J).real)) if np.isfinite(J).all() else float("nan")
     rho = discrete.linear_stability(x_rest, u_rest)
+    if not (np.isfinite(rho) and (cont is None or np.isfinite(cont))):
+        raise ValueError(
+            f"the {type(model).__name__} model's linearisation at rest (x_rest, u_rest) is not finite: "
+            "check the fitted model (a NaN or infinite coefficient)"
+        )
     return StabilityReport(discrete.method, discrete.substeps, float(dt), cont, rho)
 
 

@@ -62,8 +62,10 @@ class DiscreteModel:
         )
 
     def linear_stability(self, x: np.ndarray, u: np.ndarray) -> float:
-        """Spectral radius of dF/dx at (x, u): below 1 means locally stable."""
+        """Spectral radius of dF/dx at (x, u): below 1 means locally stable (NaN: not finite there)."""
         _, A, _ = self.jacobians(np.asarray(x, float), np.asarray(u, float))
+        if not np.isfinite(A).all():
+            return float("nan")
         return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 
