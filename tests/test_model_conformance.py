@@ -3,7 +3,9 @@
 For each entry of :data:`ssmpc.models.MODEL_KINDS`: fit on a slice of the bundled real data (with a
 dead time), the fitted interface attributes, prediction, the model-file round trip, the
 linearisation against finite differences and the symbolic (CasADi) dynamics, the carried memory
-states, and one MPC step. A new kind must add a small configuration to ``CONFIGS``.
+states, and one MPC step. A new kind must add a small configuration to ``CONFIGS``. The shared input
+path (``input_path``, a 50 ms lag) is checked around every other kind: Koopman as its registry entry,
+the SSM and CC as the extra entries of ``WRAPPED``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,9 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "koopman": {"basis": "none"},
     "cc": {"refine": False},
 }
+CONFIGS["input_path"] = {"inner": "koopman", "inner_config": CONFIGS["koopman"], "input_lag": 0.05}
+#: the shared input path around the other kinds (name -> inner kind)
+WRAPPED = {"ssm+path": "ssm", "cc+path": "cc"}
 DELAY = 1
 
 
@@ -46,11 +51,18 @@ def data(real_data: tuple[list[Trajectory], list[Trajectory]]) -> tuple[list[Tra
     return decays[:3], [run.slice(0, 400) for run in forced[:2]]
 
 
-@pytest.fixture(scope="module", params=sorted(MODEL_KINDS))
+@pytest.fixture(scope="module", params=[*sorted(MODEL_KINDS), *WRAPPED])
 def fitted(request: pytest.FixtureRequest, data: tuple) -> Any:
     decays, forced = data
-    model, report = fit_model(request.param, decays, forced, CONFIGS[request.param], input_delay=DELAY)
+    if request.param in WRAPPED:
+        inner = WRAPPED[request.param]
+        config = {"inner": inner, "inner_config": CONFIGS[inner], "input_lag": 0.05}
+        model, report = fit_model("input_path", decays, forced, config, input_delay=DELAY)
+    else:
+        model, report = fit_model(request.param, decays, forced, CONFIGS[request.param], input_delay=DELAY)
     assert report["input_delay"] == DELAY
+    if model.kind == "input_path":
+        assert model.n_lag_ == model.n_input_ and model.n_state_ == model.inner_.n_state_ + model.n_input_
     return model
 
 
@@ -140,6 +152,10 @@ def test_memory_states_are_carried_through_one_interface(fitted: Any, data: tupl
     if fitted.n_memory_ == 0:
         with pytest.raises(ValueError, match="carries no memory states; received `memory` of shape"):
             fitted.encode_with_memory(window, history, np.ones(2))
+    elif fitted.kind == "input_path":  # the inner model's memory, and the lag states beside it
+        assert fitted.n_memory_ == fitted.inner_.n_memory_ + fitted.n_lag_ and fitted.inner_.kind == "ssm"
+        lag = fitted.encode(window, inputs=history)[-fitted.n_lag_ :]
+        np.testing.assert_allclose(stepped[-fitted.n_lag_ :], lag)
     else:
         assert fitted.kind == "ssm" and fitted.n_memory_ == fitted.n_creep_ > 0
 

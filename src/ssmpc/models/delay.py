@@ -21,11 +21,51 @@ import numpy as np
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel, delay_inputs
 
-__all__ = ["MAX_INPUT_DELAY", "delay_inputs", "fit_with_input_delay", "select_input_delay"]
+__all__ = [
+    "INPUT_LAG_GRID",
+    "INPUT_PATHS",
+    "MAX_INPUT_DELAY",
+    "delay_inputs",
+    "fit_model",
+    "fit_with_input_delay",
+    "select_input_delay",
+    "select_input_path",
+]
 
 #: The longest dead time the search widens to (samples; 0.3 s at the tracker's 40 Hz).
 MAX_INPUT_DELAY = 12
+#: Lag time constants (s) the shared input path compares (0: no lag).
+INPUT_LAG_GRID = (0.0, 0.025, 0.05, 0.1, 0.15)
+#: ``fit_model``'s input paths: the kind's own (dead time only, plus whatever the kind builds in) or
+#: the shared one (:class:`ssmpc.models.input_path.InputPathModel`, dead time and lag chosen together).
+INPUT_PATHS = ("own", "shared")
 
+
+def _folds(forced: list[Trajectory]) -> list[tuple[list[Trajectory], list[Trajectory]]]:
+    if len(forced) < 2:
+        raise ValueError(f"choosing an input delay needs at least 2 forced runs; received {len(forced)}")
+    return [(forced[0::2], forced[1::2]), (forced[1::2], forced[0::2])]
+
+
+def _fold_score(
+    make: Callable[[], SurrogateModel],
+    decays: Sequence[Trajectory],
+    folds: Sequence[tuple[Sequence[Trajectory], Sequence[Trajectory]]],
+    steps: int,
+    horizon: float | None,
+) -> float:
+    """Mean over the folds of the held-out tip error (mm); inf for a fold whose fit fails."""
+    from ssmpc.models.prediction import prediction_errors
+
+    errors = []
+    for train, test in folds:
+        try:
+            model = fit_with_input_delay(make(), decays, train, int(steps))
+            predicted = [model.predict(t, horizon=horizon) for t in test]
+            errors.append(prediction_errors(list(test), predicted)["mean_error_mm"])
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            errors.append(float("inf"))
+    return float(np.mean(errors))
 
 
 
@@ -59,31 +99,15 @@ def select_input_delay(
     Hyper-parameters the model class lists in ``delay_coupled_parameters`` are searched anew for
     every candidate delay; the others are fixed at their values chosen on all data.
     """
-    from ssmpc.models.prediction import prediction_errors
-
     forced = list(forced)
-    if len(forced) < 2:
-        raise ValueError(f"choosing an input delay needs at least 2 forced runs; received {len(forced)}")
-    folds = [(forced[0::2], forced[1::2]), (forced[1::2], forced[0::2])]
+    folds = _folds(forced)
     # Hyper-parameter searches are done once (on all data, no delay) and held fixed while the
     # delays are compared; the final model is searched again at the chosen delay.
     first = make_model().fit(list(decays), forced)
-    config = first.fitted_config()
-    # ... except those that can stand in for a dead time (an SSM's input lag): chosen again per
-    # delay, or the lag chosen at zero delay absorbs the dead time and the delay is never picked
-    requested = first.get_config()
-    for name in getattr(type(first), "delay_coupled_parameters", ()):
-        config[name] = requested[name]
+    config = _searched_once(first)
+
     def score(steps: int) -> float:
-        errors = []
-        for train, test in folds:
-            try:
-                model = fit_with_input_delay(type(first)(**config), decays, train, int(steps))
-                predicted = [model.predict(t, horizon=horizon) for t in test]
-                errors.append(prediction_errors(test, predicted)["mean_error_mm"])
-            except (ValueError, np.linalg.LinAlgError, FloatingPointError):
-                errors.append(float("inf"))
-        return float(np.mean(errors))
+        return _fold_score(lambda: type(first)(**config), decays, folds, steps, horizon)
 
     if not candidates or any(not isinstance(c, int | np.integer) or c < 0 for c in candidates):
         raise ValueError(f"`candidates` must be integers >= 0; received {list(candidates)!r}")
@@ -96,12 +120,88 @@ def select_input_delay(
     return model, {"input_delay": best, "scores_mm": scores, "horizon_s": horizon}
 
 
+def _searched_once(first: SurrogateModel) -> dict[str, Any]:
+    """``first``'s fitted configuration, except the hyper-parameters that can stand in for a dead
+    time (an SSM's input lag, ``delay_coupled_parameters``): those are searched anew per delay, or
+    the lag chosen at zero delay absorbs the dead time and the delay is never picked."""
+    config = first.fitted_config()
+    requested = first.get_config()
+    for name in getattr(type(first), "delay_coupled_parameters", ()):
+        config[name] = requested[name]
+    return config
+
+
+def _check_candidates(candidates: Sequence[int]) -> None:
+    if not candidates or any(
+        isinstance(c, bool) or not isinstance(c, int | np.integer) or c < 0 for c in candidates
+    ):
+        raise ValueError(f"`candidates` must be integers >= 0; received {list(candidates)!r}")
+
+
+def select_input_path(
+    kind: str,
+    config: dict[str, Any],
+    decays: Sequence[Trajectory],
+    forced: Sequence[Trajectory],
+    lags: Sequence[float] = INPUT_LAG_GRID,
+    candidates: Sequence[int] = (0, 1, 2, 3),
+    horizon: float | None = 1.0,
+    max_delay: int = MAX_INPUT_DELAY,
+    folds: Sequence[tuple[Sequence[Trajectory], Sequence[Trajectory]]] | None = None,
+) -> tuple[SurrogateModel, dict[str, Any]]:
+    """The shared input path: dead time and lag chosen **together** by held-out forced-run prediction.
+
+    Every pair (dead time ``d`` in ``candidates``, lag ``tau`` in ``lags``) is scored with the folds
+    and scoring of :func:`select_input_delay` (``folds`` replaces its every-other-run split, e.g.
+    the halves of a single run); the dead time widens by one sample while the best pair sits at the
+    longest one tried (up to ``max_delay``). The model of ``kind`` (``config``; its own searches
+    done once on all data and held fixed, as there) is wrapped in
+    :class:`~ssmpc.models.input_path.InputPathModel`; the best pair is refitted on everything.
+    A whole-sample dead time followed by a first-order lag approximates a dead time that is not a
+    whole number of samples (the lag's phase at low frequency is that of a delay of ``tau``).
+    Returns the model and a report (``input_delay``, ``input_lag``, ``scores_mm`` keyed
+    ``"d=<samples>,tau=<s>"``, ``horizon_s``, ``input_path``).
+    """
+    from ssmpc.models.input_path import InputPathModel, _check_lag
+
+    lags = tuple(_check_lag(t) for t in lags)
+    if not lags:
+        raise ValueError("`lags` must hold at least one lag time constant; received none")
+    _check_candidates(candidates)
+    forced = list(forced)
+    folds = _folds(forced) if folds is None else list(folds)
+    inner = InputPathModel(kind, dict(config)).fit(list(decays), forced).inner_
+    fixed = _searched_once(inner)
+    scores: dict[tuple[int, float], float] = {}
+
+    def add(steps: int) -> None:
+        for tau in lags:
+            make = lambda tau=tau: InputPathModel(kind, fixed, tau)  # noqa: E731
+            scores[(steps, tau)] = _fold_score(make, decays, folds, steps, horizon)
+
+    for steps in candidates:
+        add(int(steps))
+    best = min(scores, key=lambda p: scores[p])
+    while best[0] == max(d for d, _ in scores) and best[0] < max_delay and np.isfinite(scores[best]):
+        add(best[0] + 1)  # the optimum sits at the longest dead time: look one sample further
+        best = min(scores, key=lambda p: scores[p])
+    model = fit_with_input_delay(InputPathModel(kind, dict(config), best[1]), decays, forced, best[0])
+    return model, {
+        "input_path": "shared",
+        "input_delay": best[0],
+        "input_lag": best[1],
+        "scores_mm": {f"d={d},tau={t:g}": v for (d, t), v in sorted(scores.items())},
+        "horizon_s": horizon,
+    }
+
+
 def fit_model(
     kind: str,
     decays: Sequence[Trajectory],
     forced: Sequence[Trajectory],
     config: dict[str, Any] | None = None,
     input_delay: int | str = "auto",
+    input_path: str = "own",
 ) -> tuple[SurrogateModel, dict[str, Any]]:
     """Fit a surrogate of ``kind`` the way every controller's model is fitted.
 
@@ -109,12 +209,26 @@ def fit_model(
     (those of the reproduce); a mapping is used as it is (``{}``: the class defaults).
     ``input_delay="auto"`` chooses the dead time by :func:`select_input_delay` (needs two or more
     forced runs; without forced runs the delay is 0); an integer fixes it.
+    ``input_path="shared"`` wraps the model in the shared input path and chooses dead time and lag
+    together (:func:`select_input_path`; an integer ``input_delay`` fixes the dead time and only the
+    lag is chosen); needs two or more forced runs.
     """
     from ssmpc.models.defaults import fit_defaults
     from ssmpc.models.io import model_class
 
+    if input_path not in INPUT_PATHS:
+        raise ValueError(f"`input_path` must be one of {list(INPUT_PATHS)}; received {input_path!r}")
     cls = model_class(kind)
     config = fit_defaults(kind) if config is None else dict(config)
+    if input_path == "shared":
+        if kind == "input_path":
+            raise ValueError(f"`kind` must be the inner kind with input_path='shared'; received {kind!r}")
+        if input_delay == "auto":
+            return select_input_path(kind, config, decays, forced)
+        if not (isinstance(input_delay, int) and not isinstance(input_delay, bool) and input_delay >= 0):
+            raise ValueError(f"`input_delay` must be 'auto' or an integer >= 0; received {input_delay!r}")
+        fixed = (input_delay,)
+        return select_input_path(kind, config, decays, forced, candidates=fixed, max_delay=input_delay)
     if input_delay == "auto":
         if len(forced) >= 2:
             return select_input_delay(lambda: cls(**config), decays, forced)

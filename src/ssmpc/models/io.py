@@ -1,7 +1,8 @@
 """Model files: one ``.npz`` archive, no pickle.
 
 Layout: member ``manifest`` is a JSON string (a 0-d unicode array) with ``format``
-(``"ssmpc-model"``), ``schema_version``, ``kind`` (``ssm``/``koopman``/``cc``), ``config``
+(``"ssmpc-model"``), ``schema_version``, ``kind`` (``ssm``/``koopman``/``cc``/``input_path``;
+the shared input path names its inner kind in ``config["inner"]`` and ``summary["inner_kind"]``), ``config``
 (hyper-parameters), ``values`` (fitted scalars and lists), ``summary``, ``arrays`` (name ->
 SHA-256 of the array's bytes). Every other member is a fitted array named ``a:<name>``. The
 archive is read with ``allow_pickle=False``; a wrong version, a missing array or a checksum
@@ -40,6 +41,8 @@ MODEL_KINDS: dict[str, str] = {
     "ssm": "ssmpc.models.ssm:SSMModel",
     "koopman": "ssmpc.models.koopman:KoopmanModel",
     "cc": "ssmpc.models.constant_curvature:ConstantCurvatureModel",
+    # the shared input path around any of the kinds above (config `inner` names the inner kind)
+    "input_path": "ssmpc.models.input_path:InputPathModel",
 }
 
 

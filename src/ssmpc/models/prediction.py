@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -16,9 +16,14 @@ __all__ = ["predict_trajectory", "prediction_errors", "nmte_percent"]
 
 
 def predict_trajectory(
-    model: SurrogateModel, trajectory: Trajectory, horizon: float | None = None
+    model: SurrogateModel,
+    trajectory: Trajectory,
+    horizon: float | None = None,
+    encode: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> Trajectory:
-    """See :meth:`SurrogateModel.predict`."""
+    """See :meth:`SurrogateModel.predict`. ``encode(k, window)`` (optional) gives the state at a
+    (re)start at sample ``k`` instead of ``model.encode(window)`` (a model whose state holds input
+    dynamics encodes the inputs applied before ``k``)."""
     from ssmpc.models.discretization import discretize
 
     model._check_fitted()
@@ -65,7 +70,7 @@ def predict_trajectory(
             # a restart that falls on a dropped frame waits for the next complete window
             if not np.all(np.isfinite(window)):
                 continue
-            x = model.encode(window)
+            x = model.encode(window) if encode is None else encode(k, window)
             due = False
         else:
             assert x is not None  # the first window always encodes (due starts True)
