@@ -154,7 +154,7 @@ def test_reproduce_with_seeds_summarises_every_seed(tmp_path, monkeypatch) -> No
     assert json.loads((tmp_path / "results.json").read_text())["seeds"]["seeds"] == [0, 1, 2]
 
 
-def test_the_ablation_adds_the_paper_plain_ssm_and_keeps_the_other_tasks() -> None:
+def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_keeps_the_other_tasks() -> None:
     from ssmpc.models.ssm import SSMModel
     from ssmpc.report.sections import ablation_blocks
     from ssmpc.report.writer import render_markdown
@@ -164,10 +164,14 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_keeps_the_other_tasks() -> No
     tasks = plan_tasks(ReproduceConfig(ablation=True))
     extra = [t for t in tasks if t.name not in plain]
     assert {t.name: t.key for t in tasks if t.name in plain} == plain
-    assert [t.controller for t in extra] == ["SSM-MPC-plain"] * 3
+    variants = ["SSM-MPC-plain", "SSM-MPC-plain+path", "LK-MPC+path", "CC-MPC+path"]
+    assert [t.controller for t in extra] == variants * 3
     config = extra[0].params["model_config"]
     assert config == {"reference_encoder": "embedding", "input_lag": 0.0, "control_fit": "derivative"}
     SSMModel(**config)  # a valid configuration
+    assert extra[1].params["model_config"] == config and extra[1].params["input_path"] == "shared"
+    assert "input_path" not in extra[0].params
+    assert extra[2].params["model_config"] == ReproduceConfig().model_config("koopman")
     with pytest.raises(ValueError, match="`ablation` must be true or false"):
         ReproduceConfig(ablation="yes")
 
@@ -182,11 +186,19 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_keeps_the_other_tasks() -> No
             }
         }
 
-    rows = _ablation({"SSM-MPC": record(0.2), "LK-MPC": record(0.25)}, {"SSM-MPC-plain": record(0.5)})
+    shared = record(0.4)
+    shared["result"]["input_delay"] = {"input_delay": 2, "input_lag": 0.05, "input_path": "shared"}
+    rows = _ablation(
+        {"SSM-MPC": record(0.2), "LK-MPC": record(0.25)},
+        {"SSM-MPC-plain": record(0.5), "LK-MPC+path": shared},
+    )
     assert rows["SSM-MPC-plain"]["minus_ssm_mpc_mm"] == pytest.approx(0.3)
+    assert rows["LK-MPC+path"]["input_path"] == "shared" and rows["LK-MPC+path"]["input_lag_s"] == 0.05
+    assert rows["SSM-MPC"]["input_path"] == "own" and rows["SSM-MPC"]["input_lag_s"] is None
     assert rows["LK-MPC"]["p95_error_mm"] == pytest.approx(0.5) and rows["SSM-MPC"]["input_delay"] == 1
     text = render_markdown(ablation_blocks({"d": rows}))
-    assert "## Ablation" in text and "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 |" in text
+    assert "## Ablation" in text and "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 | — |" in text
+    assert "| d | LK-MPC+path | 0.400 | 0.800 | 1.000 | 2 | 0.200 | 50 |" in text
 
 
 def test_cache_keys_follow_the_code(monkeypatch) -> None:

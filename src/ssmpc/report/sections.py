@@ -35,11 +35,21 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
             _mm(v.get("laser_spot_mm")),
             str(v.get("input_delay")),
             _mm(v.get("minus_ssm_mpc_mm")),
+            "—" if v.get("input_lag_s") is None else f"{1e3 * v['input_lag_s']:.0f}",
         ]
         for design, controllers in ablation.items()
         for controller, v in controllers.items()
     ]
-    header = ["design", "controller", "mean (mm)", "p95 (mm)", "spot (mm)", "dead time", "- SSM-MPC (mm)"]
+    header = [
+        "design",
+        "controller",
+        "mean (mm)",
+        "p95 (mm)",
+        "spot (mm)",
+        "dead time",
+        "- SSM-MPC (mm)",
+        "lag (ms)",
+    ]
     return [
         ("h2", "Ablation"),
         ("table", header, rows),
@@ -47,7 +57,10 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
             "p",
             "SSM-MPC-plain is the paper's SSM (no input-lag state, C_r by ridge regression, hence no "
             "creep states and linear input features), fitted on the same data with the same dead-time "
-            "search and tuned by the same procedure as the other controllers.",
+            "search and tuned by the same procedure as the other controllers. The +path rows put the "
+            "shared input path in front of the paper-plain SSM, the Koopman and the constant-curvature "
+            "model: dead time (samples) and a first-order actuator lag (ms; — for the controllers "
+            "without it) chosen together by held-out forced-run prediction, the same search for each.",
         ),
     ]
 

@@ -165,7 +165,8 @@ def _ablation(
     control: Mapping[str, Mapping[str, Any]], variants: Mapping[str, Mapping[str, Any]]
 ) -> dict[str, Any]:
     """One design's ablation rows: every controller's mean / p95 tip error over the references,
-    its laser spot, model configuration and dead time, and the difference to SSM-MPC."""
+    its laser spot, model configuration, input path (dead time; the shared path's lag) and the
+    difference to SSM-MPC."""
     rows: dict[str, Any] = {}
     for controller, record in {**control, **variants}.items():
         entry = record["result"]
@@ -176,6 +177,8 @@ def _ablation(
             "laser_spot_mm": entry.get("laser_spot", {}).get("mean_error_mm"),
             "model_config": entry["model_config"],
             "input_delay": entry["input_delay"].get("input_delay"),
+            "input_path": entry["input_delay"].get("input_path", "own"),
+            "input_lag_s": entry["input_delay"].get("input_lag"),
             "settings": entry["settings"],
         }
     reference = rows.get("SSM-MPC", {}).get("mean_error_mm")

@@ -3,7 +3,7 @@
 1. Data: the paper's Step 1 and Step 3 datasets of the design (``ssmpc collect``).
 2. Models: each kind fitted by :func:`ssmpc.models.delay.fit_model` (input dead time chosen by
    held-out forced-run prediction, the same procedure for all) with the configuration in
-   :data:`MODEL_CONFIGS`.
+   :data:`MODEL_CONFIGS`; the ablation's ``+path`` variants with the shared input path.
 3. Tuning: :func:`ssmpc.closed_loop.tune_controller` on the tuning reference (a 3 s circle that
    is not evaluated), same grid, duration and seed for every controller.
 4. Evaluation: closed-loop tracking of every evaluation reference; the mean / p95 true-tip error
@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from ssmpc.closed_loop import track, tune_controller, tuning_reference
 from ssmpc.closed_loop.tuning import DEFAULT_GRID, PLANT_SEED_OFFSET, TUNING_BASE, TUNING_DURATION_S
@@ -23,7 +23,15 @@ from ssmpc.datasets import Trajectory, read_trajectories
 from ssmpc.models.defaults import FIT_DEFAULTS
 from ssmpc.models.delay import fit_model
 
-__all__ = ["ABLATION_VARIANTS", "CONTROLLERS", "MODEL_CONFIGS", "compare_controllers", "controller_kind"]
+__all__ = [
+    "ABLATION_VARIANTS",
+    "CONTROLLERS",
+    "MODEL_CONFIGS",
+    "AblationVariant",
+    "compare_controllers",
+    "controller_input_path",
+    "controller_kind",
+]
 
 #: The closed-loop figures kept per controller and reference.
 TRACKING_KEYS = (
@@ -37,12 +45,31 @@ TRACKING_KEYS = (
 )
 #: Controller name -> model kind.
 CONTROLLERS = {"SSM-MPC": "ssm", "LK-MPC": "koopman", "CC-MPC": "cc"}
-#: The ablation's extra controllers (``ssmpc reproduce --ablation``): name -> (model kind, changes to
-#: that kind's shared hyper-parameters). ``SSM-MPC-plain`` is the paper's SSM: no input-lag state,
-#: C_r by ridge regression on the derivative residual (which also means no creep states and linear
-#: input features), the same dead-time search, reference encoder and tuning as every controller.
-ABLATION_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
-    "SSM-MPC-plain": ("ssm", {"input_lag": 0.0, "control_fit": "derivative"}),
+
+
+class AblationVariant(NamedTuple):
+    """An ablation controller: its model ``kind``, ``changes`` to that kind's shared
+    hyper-parameters, and the input path it is fitted with (``"own"`` or ``"shared"``, see
+    :func:`ssmpc.models.delay.fit_model`)."""
+
+    kind: str
+    changes: dict[str, Any]
+    input_path: str = "own"
+
+
+#: The paper's SSM: no input-lag state, C_r by ridge regression on the derivative residual (which also
+#: means no creep states and linear input features).
+_PLAIN_SSM = {"input_lag": 0.0, "control_fit": "derivative"}
+#: The ablation's extra controllers (``ssmpc reproduce --ablation``), each with the same data,
+#: dead-time search, reference encoder and tuning as every controller. ``SSM-MPC-plain`` is the
+#: paper's SSM; the ``+path`` variants put the shared input path (dead time and a first-order lag
+#: chosen together, :class:`ssmpc.models.input_path.InputPathModel`) in front of the paper-plain
+#: SSM, the Koopman and the constant-curvature model.
+ABLATION_VARIANTS: dict[str, AblationVariant] = {
+    "SSM-MPC-plain": AblationVariant("ssm", _PLAIN_SSM),
+    "SSM-MPC-plain+path": AblationVariant("ssm", _PLAIN_SSM, "shared"),
+    "LK-MPC+path": AblationVariant("koopman", {}, "shared"),
+    "CC-MPC+path": AblationVariant("cc", {}, "shared"),
 }
 
 
@@ -51,9 +78,17 @@ def controller_kind(controller: str) -> str:
     if controller in CONTROLLERS:
         return CONTROLLERS[controller]
     if controller in ABLATION_VARIANTS:
-        return ABLATION_VARIANTS[controller][0]
+        return ABLATION_VARIANTS[controller].kind
     known = [*CONTROLLERS, *ABLATION_VARIANTS]
     raise ValueError(f"unknown controller {controller!r}; expected one of {known}")
+
+
+def controller_input_path(controller: str) -> str:
+    """The input path a controller's model is fitted with: ``"own"`` (the default controllers) or
+    ``"shared"``."""
+    controller_kind(controller)  # validates the name
+    variant = ABLATION_VARIANTS.get(controller)
+    return "own" if variant is None else variant.input_path
 
 
 #: Model hyper-parameters used for every design (:data:`ssmpc.models.defaults.FIT_DEFAULTS`, shared
@@ -104,7 +139,9 @@ def compare_controllers(
         kind = controller_kind(controller)
         started = time.perf_counter()
         model_config = dict((model_configs or {}).get(kind, MODEL_CONFIGS[kind]))
-        model, delay_report = fit_model(kind, decays, forced, model_config)
+        model, delay_report = fit_model(
+            kind, decays, forced, model_config, input_path=controller_input_path(controller)
+        )
         fit_s = time.perf_counter() - started
         started = time.perf_counter()
         tuned = tune_controller(plant, model, tuning, grid, TUNING_BASE, tuning_duration, seed, latency)

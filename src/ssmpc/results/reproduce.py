@@ -42,7 +42,13 @@ import numpy as np
 
 from ssmpc.closed_loop.tuning import DEFAULT_GRID, TUNING_DURATION_S
 from ssmpc.io import write_json
-from ssmpc.results.comparison import ABLATION_VARIANTS, CONTROLLERS, MODEL_CONFIGS, controller_kind
+from ssmpc.results.comparison import (
+    ABLATION_VARIANTS,
+    CONTROLLERS,
+    MODEL_CONFIGS,
+    controller_input_path,
+    controller_kind,
+)
 from ssmpc.results.schema import SCHEMA_VERSION
 
 __all__ = [
@@ -122,8 +128,9 @@ class ReproduceConfig:
     references : evaluation references (names of :data:`ssmpc.testbed.REFERENCE_NAMES`).
     controllers : some of :data:`ssmpc.results.comparison.CONTROLLERS`.
     seed : base seed; every task derives its own seeds from it.
-    ablation : also run :data:`ssmpc.results.comparison.ABLATION_VARIANTS` (the paper-plain SSM),
-        reported in ``results["ablation"]`` beside the default controllers.
+    ablation : also run :data:`ssmpc.results.comparison.ABLATION_VARIANTS` (the paper-plain SSM,
+        and it, LK and CC with the shared input path), reported in ``results["ablation"]`` beside
+        the default controllers.
     seeds : how many seeds to run (``seed .. seed + seeds - 1``; data, plant and tracker noise all
         change). The tables are the base seed's; ``results["seeds"]`` adds every figure's mean and
         95 % interval over the seeds and the paired controller differences
@@ -229,7 +236,7 @@ class ReproduceConfig:
         """The hyper-parameters of a controller's model: its kind's, and an ablation variant's changes."""
         config = self.model_config(controller_kind(controller))
         if controller in ABLATION_VARIANTS:
-            config |= ABLATION_VARIANTS[controller][1]
+            config |= ABLATION_VARIANTS[controller].changes
         return config
 
     @property
@@ -336,6 +343,8 @@ def plan_tasks(config: ReproduceConfig) -> list[Task]:
                     "spot_seed": seed + SPOT_SEED_OFFSET,
                     "data_key": ckey,
                 }
+                if controller_input_path(controller) != "own":  # the default tasks keep their keys
+                    control["input_path"] = controller_input_path(controller)
                 if seed != config.seed:
                     control["label"] = label
                 tasks.append(

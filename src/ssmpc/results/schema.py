@@ -29,6 +29,7 @@ All lengths are mm, times s unless the key says ms; NaN is written as null.
 ``ablation[design][controller]`` (only with ``ablation``) : the default controllers and the
     ablation variants (:data:`ssmpc.results.comparison.ABLATION_VARIANTS`): ``mean_error_mm``,
     ``p95_error_mm`` (over the references), ``laser_spot_mm``, ``model_config``, ``input_delay``,
+    ``input_path`` (``own`` or ``shared``), ``input_lag_s`` (the shared path's lag, else None),
     ``settings``, ``minus_ssm_mpc_mm``.
 ``seeds`` (only with ``seeds`` > 1, :mod:`ssmpc.results.seeds`) : ``seeds`` (the list), ``level``
     (0.95) and ``designs[design]`` with ``controllers[c]`` (``mean_error_mm``, ``references[ref]``,
