@@ -184,3 +184,22 @@ def test_other_user_errors(run, fitted: Path, tmp_path: Path) -> None:
     assert code == 2 and "model file not found" in err
     code, _, err = run("predict", "--model", fitted, "--data", REAL / "decays.npz", "--horizon", "-1")
     assert code == 2 and "`--horizon` must be a positive number of seconds; received -1.0" in err
+
+
+def test_fit_with_the_shared_input_path(run, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "lk_path.npz"
+    argv = ["fit", "koopman", "--decays", REAL / "decays.npz", "--forced", REAL / "forced.npz"]
+    code, stdout, stderr = run(*argv, "--out", out, "--input-path", "shared", "--input-delay", "1", "--json")
+    assert code == 0, stderr
+    result = json.loads(stdout)
+    assert result["kind"] == "input_path" and result["inner_kind"] == "koopman"
+    report = result["input_delay"]
+    assert report["input_path"] == "shared" and report["input_delay"] == 1
+    assert report["input_lag"] in (0.0, 0.025, 0.05, 0.1, 0.15) and len(report["scores_mm"]) == 5
+    model = load_model(out)
+    assert model.kind == "input_path" and model.inner_.kind == "koopman" and model.input_delay_ == 1
+    assert model.input_lag == report["input_lag"]
+    with pytest.raises(SystemExit):
+        run(*argv, "--out", out, "--input-path", "mine")
+    err = capsys.readouterr().err
+    assert "argument --input-path: invalid choice: 'mine' (choose from 'own', 'shared')" in err

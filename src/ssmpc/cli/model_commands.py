@@ -5,7 +5,9 @@ Datasets are anything :func:`ssmpc.datasets.read_trajectories` reads: a file wri
 ``fit`` works for every kind in :data:`ssmpc.models.MODEL_KINDS` and starts from the reproduce's
 hyper-parameters (:data:`ssmpc.models.defaults.FIT_DEFAULTS`) and dead-time search;
 ``--set key=value`` overrides a hyper-parameter (the value is parsed as JSON when it can be, e.g.
-``--set n_state=4``, ``--set order='"cv"'`` or simply ``--set order=cv``).
+``--set n_state=4``, ``--set order='"cv"'`` or simply ``--set order=cv``). ``--input-path shared``
+wraps the model in the shared input path (:class:`ssmpc.models.input_path.InputPathModel`; the
+file's kind is then ``input_path``, its inner kind KIND).
 """
 
 from __future__ import annotations
@@ -43,6 +45,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=_input_delay,
         metavar="auto|N",
         help="input dead time in samples, or 'auto' to choose it by held-out forced-run prediction",
+    )
+    fit.add_argument(
+        "--input-path",
+        default="own",
+        choices=("own", "shared"),
+        help="'own' (default): the kind's own input handling and the dead-time search; 'shared': the "
+        "shared input path (a first-order actuator lag in front of the model, dead time and lag "
+        "chosen together by held-out forced-run prediction; needs two or more forced runs)",
     )
     fit.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     fit.set_defaults(handler=run_fit)
@@ -119,11 +129,22 @@ def run_fit(args: argparse.Namespace) -> int:
     decays = _read(args.decays, "decays")
     forced = _read(args.forced, "forced")
     start = time.perf_counter()
-    model, delay_report = fit_model(args.kind, decays, forced, config, input_delay=args.input_delay)
+    if args.input_path == "shared" and len(forced) < 2:
+        raise CommandError(
+            f"`--input-path shared` chooses the dead time and lag on held-out forced runs and needs at "
+            f"least 2 `--forced` runs; received {len(forced)}"
+        )
+    if args.kind == "input_path" and args.input_path == "shared":
+        raise CommandError(
+            "`--input-path shared` takes the inner kind (ssm, koopman, cc); received input_path"
+        )
+    model, delay_report = fit_model(
+        args.kind, decays, forced, config, input_delay=args.input_delay, input_path=args.input_path
+    )
     seconds = time.perf_counter() - start
     save_model(out, model)
     result = {
-        "kind": args.kind,
+        "kind": model.kind,
         "model": str(out),
         "fit_seconds": seconds,
         "n_decays": len(decays),
@@ -132,11 +153,14 @@ def run_fit(args: argparse.Namespace) -> int:
         "input_delay": delay_report,
         "summary": model.summary(),
     }
+    if model.kind != args.kind:
+        result["inner_kind"] = args.kind
     if args.json:
         print_json(result)
     else:
         print(
-            f"fitted a {args.kind} model on {len(decays)} decays and {len(forced)} forced runs "
+            f"fitted a {args.kind} model{' behind the shared input path' if model.kind != args.kind else ''} "
+            f"on {len(decays)} decays and {len(forced)} forced runs "
             f"in {seconds:.2f} s"
         )
         print(f"  state dimension {model.n_state_}, wrote {out}")
