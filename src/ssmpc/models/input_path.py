@@ -106,11 +106,11 @@ class InputPathModel(SurrogateModel):
 
     @property  # the inner model's, so a property of the instance
     def time_domain(self) -> Literal["continuous", "discrete"]:  # type: ignore[override]
+        return self._inner_class().time_domain
+
+    def _inner_class(self) -> type[SurrogateModel]:
         from ssmpc.models.io import model_class
 
-        return self._inner_class(model_class).time_domain
-
-    def _inner_class(self, model_class: Any) -> type[SurrogateModel]:
         if self.inner == self.kind or not isinstance(self.inner, str):
             raise ValueError(
                 f"`inner` must be a model kind other than {self.kind!r}; received {self.inner!r}"
@@ -118,12 +118,11 @@ class InputPathModel(SurrogateModel):
         return model_class(self.inner)
 
     def _validate(self) -> SurrogateModel:
-        from ssmpc.models.io import model_class
-
+        """The unfitted inner model, after checking the hyper-parameters."""
         _check_lag(self.input_lag)
         if self.inner_config is not None and not isinstance(self.inner_config, dict):
             raise ValueError(f"`inner_config` must be a mapping or None; received {self.inner_config!r}")
-        return self._inner_class(model_class)(**dict(self.inner_config or {}))
+        return self._inner_class()(**dict(self.inner_config or {}))
 
     # -------------------------------------------------------------------- fit
     def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> InputPathModel:
