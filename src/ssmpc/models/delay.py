@@ -162,9 +162,9 @@ def select_input_path(
     Returns the model and a report (``input_delay``, ``input_lag``, ``scores_mm`` keyed
     ``"d=<samples>,tau=<s>"``, ``horizon_s``, ``input_path``).
     """
-    from ssmpc.models.input_path import InputPathModel, _check_lag
+    from ssmpc.models.input_path import InputPathModel, check_lag
 
-    lags = tuple(_check_lag(t) for t in lags)
+    lags = tuple(check_lag(t) for t in lags)
     if not lags:
         raise ValueError("`lags` must hold at least one lag time constant; received none")
     _check_candidates(candidates)

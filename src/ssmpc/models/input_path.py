@@ -28,10 +28,11 @@ import scipy.signal
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["InputPathModel", "lag_coefficients", "lagged_inputs", "lag_trajectory"]
+__all__ = ["InputPathModel", "check_lag", "lag_coefficients", "lagged_inputs", "lag_trajectory"]
 
 
-def _check_lag(value: Any) -> float:
+def check_lag(value: Any) -> float:
+    """A lag time constant (s) as a float, or a ValueError naming ``input_lag``."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise ValueError(f"`input_lag` must be a number of seconds >= 0; received {value!r}")
     if not (math.isfinite(value) and value >= 0):
@@ -119,7 +120,7 @@ class InputPathModel(SurrogateModel):
 
     def _validate(self) -> SurrogateModel:
         """The unfitted inner model, after checking the hyper-parameters."""
-        _check_lag(self.input_lag)
+        check_lag(self.input_lag)
         if self.inner_config is not None and not isinstance(self.inner_config, dict):
             raise ValueError(f"`inner_config` must be a mapping or None; received {self.inner_config!r}")
         return self._inner_class()(**dict(self.inner_config or {}))
