@@ -100,5 +100,8 @@ def _private_imports() -> list[str]:
 
 
 def test_no_private_name_crosses_modules() -> None:
+    """Module-level private names (``from ssmpc.x import _y``, ``x._y``) stay in their module. Not
+    covered: private attributes of objects (``control.rti_split`` is the SQP solver's companion and
+    reads its buffers; the SSM's plots call its chart)."""
     found = _private_imports()
     assert not found, "private names used outside their module:\n" + "\n".join(found)

@@ -351,7 +351,10 @@ class NanAtRest(PolynomialTestModel):
 
 
 def test_a_model_broken_at_rest_is_refused_when_the_problem_is_built() -> None:
-    with pytest.raises(ValueError, match="NanAtRest model's linearisation at rest .* is not finite"):
+    with pytest.raises(
+        ValueError,
+        match=r"NanAtRest model.s linearisation at rest .* must be finite; received spectral radius nan",
+    ):
         make_problem(NanAtRest().fit(), horizon=5)
 
 

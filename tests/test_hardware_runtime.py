@@ -261,25 +261,27 @@ def test_the_sil_rig_serves_the_design_asked_for(plant) -> None:
     assert rig.design == "diamond_90A"
 
 
-def test_a_run_with_skipped_slots_ends_at_its_duration(model, reference) -> None:
+@pytest.mark.parametrize(("every", "burst"), [(5, 1), (2, 1), (3, 2)])
+def test_a_run_with_skipped_slots_ends_at_its_duration(model, reference, every: int, burst: int) -> None:
     """A wall-clock runtime that fell behind hands the loop the frames it skipped: those slots are
-    plant time, so the run stops after ``duration`` of it (fewer controller steps), not later."""
+    plant time, so the run stops after ``duration`` of it (fewer controller steps), not later, even
+    when the last burst of skipped frames reaches past it."""
 
     class Skipping(ModelPlant):
         def step(self, u):
             z = super().step(u)
             self.skipped_measurements = []
             self.calls = getattr(self, "calls", 0) + 1
-            if self.calls % 5 == 0:  # every fifth step, one frame came while the loop was busy
-                self.skipped_measurements = [z.copy()]
-                z = super().step(u)  # the command was held over the skipped slot
+            if self.calls % every == 0:  # frames that came while the loop was busy
+                for _ in range(burst):
+                    self.skipped_measurements.append(z.copy())
+                    z = super().step(u)  # the command was held over the skipped slot
             return z
 
     duration = 2.0
     slots = int(round(duration / DT))
-    result = track(
-        Skipping(model, DT, LOWER, UPPER), model, reference, TrackingSettings(r_weight=1e-4), duration
-    )
+    plant = Skipping(model, DT, LOWER, UPPER)
+    result = track(plant, model, reference, TrackingSettings(r_weight=1e-4), duration)
     m = result.metrics
     assert m["skipped_slots"] > 0
     assert m["steps"] + m["skipped_slots"] == slots  # plant time = duration, skipped slots included

@@ -94,7 +94,8 @@ def test_jacobians_match_finite_differences_and_casadi(inner: str) -> None:
     np.testing.assert_allclose(B, numeric_B, atol=1e-6 * max(1.0, np.abs(numeric_B).max()))
     # batched: a leading axis of two states
     Ab, Bb = (model.rhs_jacobians if continuous else model.transition_jacobians)(np.stack([x, x]), u)
-    np.testing.assert_allclose(Ab[1], A) and np.testing.assert_allclose(Bb[0], B)
+    np.testing.assert_allclose(Ab[1], A)
+    np.testing.assert_allclose(Bb[0], B)
     xs, us = casadi.SX.sym("x", model.n_state_), casadi.SX.sym("u", model.n_input_)
     expression = model.rhs_symbolic(xs, us) if continuous else model.transition_symbolic(xs, us)
     function = casadi.Function(

@@ -256,6 +256,24 @@ def test_a_real_results_json_round_trips_through_the_records() -> None:
         row.mean_error_mm = 0.0  # type: ignore[misc]
 
 
+def test_the_records_share_no_state_with_their_caller() -> None:
+    """Frozen all the way down: changing the dict they were read from, or the dict they give back,
+    does not change a record, and its nested containers refuse writes."""
+    results = json.loads(QUICK_RESULTS.read_text(encoding="utf-8"))
+    typed = ReproduceResults.from_dict(results)
+    before = typed.to_dict()
+    results["config"]["designs"].append("elsewhere")
+    results["laser_spot"]["diamond_70A"]["SSM-MPC"]["settings"]["r_weight"] = -1.0
+    out = typed.to_dict()
+    out["software"]["python"] = "changed"
+    out["tracking"]["diamond_70A"]["SSM-MPC"]["circle_2s"]["mean_error_mm"] = -1.0
+    assert typed.to_dict() == before
+    with pytest.raises(TypeError):
+        typed.tracking["new"] = {}  # type: ignore[index]
+    with pytest.raises(TypeError):
+        typed.laser_spot["diamond_70A"]["SSM-MPC"].settings["r_weight"] = 0.0  # type: ignore[index]
+
+
 def test_records_name_a_key_outside_the_schema() -> None:
     with pytest.raises(ValueError, match=r"TrackingFigures has no field\(s\) \['mean_error'\]"):
         TrackingFigures.from_dict({"mean_error": 1.0})

@@ -199,6 +199,8 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
     text = render_markdown(ablation_blocks({"d": rows}))
     assert "## Ablation" in text and "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 | — |" in text
     assert "| d | LK-MPC+path | 0.400 | 0.800 | 1.000 | 2 | 0.200 | 50 |" in text
+    ssm_row = next(line for line in text.splitlines() if line.startswith("| d | SSM-MPC |"))
+    assert ssm_row.endswith("| own |")  # the default SSM has its own lag and creep states
 
 
 def test_cache_keys_follow_the_code(monkeypatch) -> None:

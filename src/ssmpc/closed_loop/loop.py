@@ -323,6 +323,8 @@ def run_closed_loop(
         # a wall-clock runtime that fell behind hands over the frames it skipped, oldest first:
         # the previous command was held over them; the window and the estimator take them in order
         for skipped in getattr(plant, "skipped_measurements", ()):
+            if k + lag + 1 >= steps:
+                break  # slots past the run's duration: not part of it
             lag += 1
             input_history = np.vstack([input_history[1:], input_history[-1]])
             if memory is not None:
@@ -363,7 +365,8 @@ def run_closed_loop(
             a[:done] for a in (log_prepare, log_status, log_dropped, log_time)
         )
         log_d = None if log_d is None else log_d[:done]
-    skip = period_samples if steps > 2 * period_samples else 0
+    # the first period of plant time (fewer rows when a wall-clock runtime skipped slots)
+    skip = int(np.sum(log_time < period_samples * dt)) if steps > 2 * period_samples else 0
     measured_tip = log_meas[:, tip_index]
     true_tip = log_true[:, tip_index] if true_measurement is not None else measured_tip
     metrics = tracking_metrics(true_tip, log_ref_true[:, tip_index], skip)

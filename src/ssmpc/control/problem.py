@@ -131,8 +131,10 @@ def discretisation_stability(
     rho = discrete.linear_stability(x_rest, u_rest)
     if not (np.isfinite(rho) and (cont is None or np.isfinite(cont))):
         raise ValueError(
-            f"the {type(model).__name__} model's linearisation at rest (x_rest, u_rest) is not finite: "
-            "check the fitted model (a NaN or infinite coefficient)"
+            f"the {type(model).__name__} model's linearisation at rest (x_rest, u_rest) must be finite; "
+            f"received spectral radius {rho} of the discrete map"
+            + ("" if cont is None else f" and largest real eigenvalue {cont} of the continuous one")
+            + " (check the fitted model for a NaN or infinite coefficient)"
         )
     return StabilityReport(discrete.method, discrete.substeps, float(dt), cont, rho)
 
@@ -203,7 +205,9 @@ class MPCProblem:
                 raise ValueError(
                     f"`rate_limit` must be positive (N per step); received {self.rate_limit.tolist()}"
                 )
-        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+        if not (
+            isinstance(self.substeps, int) and not isinstance(self.substeps, bool) and self.substeps >= 1
+        ):
             raise ValueError(f"`substeps` must be an integer >= 1; received {self.substeps!r}")
         allowed = ("exact",) if model.time_domain == "discrete" else ("euler", "rk4")
         method = self.method if self.method is not None else allowed[-1]

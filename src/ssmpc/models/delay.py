@@ -43,7 +43,10 @@ INPUT_PATHS = ("own", "shared")
 
 def _folds(forced: list[Trajectory]) -> list[tuple[list[Trajectory], list[Trajectory]]]:
     if len(forced) < 2:
-        raise ValueError(f"choosing an input delay needs at least 2 forced runs; received {len(forced)}")
+        raise ValueError(
+            "choosing the input delay or the shared input path's lag by held-out prediction needs at "
+            f"least 2 forced runs; received {len(forced)}"
+        )
     return [(forced[0::2], forced[1::2]), (forced[1::2], forced[0::2])]
 
 
@@ -164,7 +167,10 @@ def select_input_path(
     """
     from ssmpc.models.input_path import InputPathModel, check_lag
 
-    lags = tuple(check_lag(t) for t in lags)
+    try:
+        lags = tuple(check_lag(t) for t in lags)
+    except ValueError as error:
+        raise ValueError(f"`lags`: {error}") from None
     if not lags:
         raise ValueError("`lags` must hold at least one lag time constant; received none")
     _check_candidates(candidates)
@@ -211,7 +217,8 @@ def fit_model(
     forced runs; without forced runs the delay is 0); an integer fixes it.
     ``input_path="shared"`` wraps the model in the shared input path and chooses dead time and lag
     together (:func:`select_input_path`; an integer ``input_delay`` fixes the dead time and only the
-    lag is chosen); needs two or more forced runs.
+    lag is chosen); needs two or more forced runs. The inner model's own lag (the SSM's
+    ``input_lag``) is then 0: the shared path supplies it (an explicit non-zero value is an error).
     """
     from ssmpc.models.defaults import fit_defaults
     from ssmpc.models.io import model_class
@@ -223,6 +230,13 @@ def fit_model(
     if input_path == "shared":
         if kind == "input_path":
             raise ValueError(f"`kind` must be the inner kind with input_path='shared'; received {kind!r}")
+        if "input_lag" in cls().get_config():  # the SSM's own lag: two lags in series are not identifiable
+            if config.get("input_lag", 0.0) not in (0, 0.0):
+                raise ValueError(
+                    "`input_lag` of the inner model must be 0 with input_path='shared' (the shared path "
+                    f"supplies the lag); received {config['input_lag']!r}"
+                )
+            config["input_lag"] = 0.0
         if input_delay == "auto":
             return select_input_path(kind, config, decays, forced)
         if not (isinstance(input_delay, int) and not isinstance(input_delay, bool) and input_delay >= 0):

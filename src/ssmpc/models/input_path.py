@@ -6,7 +6,10 @@ through a lag ``a_j' = (u_j - a_j) / input_lag`` before the inner model sees it;
 gets the exact zero-order-hold update ``a+ = u + (a - u) e`` (``e = exp(-dt / input_lag)``) and is
 driven over the step by the lag's step average ``v = u + (a - u) c`` (``c = input_lag / dt (1 - e)``).
 The inner model is fitted on the forced runs with their inputs replaced by those step averages
-(:func:`lagged_inputs`, exact for inputs held per step), so fit and model agree. ``input_lag = 0``
+(:func:`lagged_inputs`, exact for inputs held per step): for a discrete inner model fit and model
+agree exactly; a continuous one sees the lag state ``a(t)`` itself in its ``rhs``, which the held
+step averages of the fit only approximate (same mean over each step; not close when ``input_lag`` is
+comparable with ``dt``, so the lag is then partly absorbed by the fit). ``input_lag = 0``
 is the inner model itself (no lag states).
 
 The lag states are a function of the input history: :meth:`InputPathModel.encode` rebuilds them
@@ -64,9 +67,11 @@ def _lag_run(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(step averages (T, m), lag states at the start of every step (T, m), lag state at the end)."""
     u = np.asarray(inputs, dtype=float)
-    a0 = u[0] if start is None else np.asarray(start, dtype=float)
     if u.shape[0] == 0:
-        return u, u, a0
+        if start is None:
+            raise ValueError("the lag states need at least one input (or a `start` state); received none")
+        return u, u, np.asarray(start, dtype=float)
+    a0 = u[0] if start is None else np.asarray(start, dtype=float)
     if input_lag <= 0:
         return u, np.vstack([a0[None, :], u[:-1]]), u[-1]
     e, c = lag_coefficients(input_lag, dt)

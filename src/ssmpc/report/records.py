@@ -1,11 +1,15 @@
 """Frozen, typed views of ``results.json`` (:mod:`ssmpc.results.schema`): what the results layer
 hands the report, and all the report reads. Each record has ``to_dict`` / ``from_dict``;
 ``ReproduceResults.from_dict(d).to_dict() == d`` for what ``ssmpc reproduce`` writes (NaN is null
-in the file). Defined here, beside their reader, so that results -> report stays one way."""
+in the file). Frozen: no field can be reassigned, the nested containers are read-only views, and
+``from_dict`` / ``to_dict`` copy, so a record shares no state with its caller. Defined here, beside
+their reader, so that results -> report stays one way."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import types
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, Self, TypeVar
 
@@ -37,16 +41,16 @@ class _Record:
         unknown = sorted(set(values) - set(fields))
         if unknown:
             raise ValueError(f"{cls.__name__} has no field(s) {unknown}; expected keys among {fields}")
-        return cls(**dict(values))
+        return cls(**{k: _frozen(v) for k, v in copy.deepcopy(dict(values)).items()})
 
     def to_dict(self) -> dict[str, Any]:
-        """The record as results.json holds it."""
+        """The record as results.json holds it (a copy)."""
         out = {}
         for field in dataclasses.fields(self):  # type: ignore[arg-type]
             value = getattr(self, field.name)
             if value is None and field.name in self.optional:
                 continue
-            out[field.name] = value
+            out[field.name] = _thawed(value)
         return out
 
 
@@ -174,6 +178,26 @@ def _nested(values: Mapping[str, Any], depth: int, leaf: Callable[[Any], R]) -> 
     return {k: _nested(v, depth - 1, leaf) for k, v in values.items()}
 
 
+def _frozen(value: Any) -> Any:
+    """A read-only view of plain JSON data: mappings as ``MappingProxyType``, lists as tuples."""
+    if isinstance(value, Mapping):
+        return types.MappingProxyType({k: _frozen(v) for k, v in value.items()})
+    if isinstance(value, list):
+        return tuple(_frozen(v) for v in value)
+    return value
+
+
+def _thawed(value: Any) -> Any:
+    """Plain JSON data again (a fresh copy): dicts and lists; records by their ``to_dict``."""
+    if isinstance(value, _Record):
+        return value.to_dict()
+    if isinstance(value, Mapping):
+        return {k: _thawed(v) for k, v in value.items()}
+    if isinstance(value, tuple | list):
+        return [_thawed(v) for v in value]
+    return value
+
+
 #: results.json's typed blocks: key -> (record, levels of mappings above it)
 _TYPED: dict[str, tuple[type[_Record], int]] = {
     "tracking": (TrackingFigures, 3),
@@ -221,10 +245,10 @@ class ReproduceResults:
         if unknown:
             raise ValueError(f"results have unknown key(s) {unknown}; expected keys among {fields}")
         plain = ("schema_version", "wall_time_s", *_PLAIN)
-        values: dict[str, Any] = {k: results[k] for k in plain if k in results}
+        values: dict[str, Any] = {k: _frozen(copy.deepcopy(results[k])) for k in plain if k in results}
         for key, (record, depth) in _TYPED.items():
             if key in results:
-                values[key] = _nested(results[key], depth, record.from_dict)
+                values[key] = _frozen(_nested(results[key], depth, record.from_dict))
         if "goals" in results:
             values["goals"] = tuple(Goal.from_dict(g) for g in results["goals"])
         return cls(**values)
@@ -239,7 +263,7 @@ class ReproduceResults:
             elif field.name == "goals":
                 out["goals"] = [g.to_dict() for g in value]
             elif value is not None:
-                out[field.name] = value
+                out[field.name] = _thawed(value)
         return out
 
     def section(self, name: str) -> Mapping[str, Any]:

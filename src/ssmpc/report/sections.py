@@ -25,6 +25,14 @@ def _interval(v: Mapping[str, Any]) -> str:
     return f"{fmt(v.get('mean'))} [{fmt(v.get('low'))}, {fmt(v.get('high'))}]"
 
 
+def _lag(controller: str, row: Mapping[str, Any]) -> str:
+    """The shared path's lag in ms; "own" for the default SSM (its own lag and creep states); "—"
+    for no lag (Koopman and CC by default, the paper-plain SSM)."""
+    if row.get("input_path", "own") == "shared" and row.get("input_lag_s") is not None:
+        return f"{1e3 * row['input_lag_s']:.0f}"
+    return "own" if controller == "SSM-MPC" else "—"
+
+
 def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
     """The ablation table: the default controllers and the variants, same data and tuning."""
     rows = [
@@ -36,7 +44,7 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
             fmt(v.get("laser_spot_mm")),
             str(v.get("input_delay")),
             fmt(v.get("minus_ssm_mpc_mm")),
-            "—" if v.get("input_lag_s") is None else f"{1e3 * v['input_lag_s']:.0f}",
+            _lag(controller, v),
         ]
         for design, controllers in ablation.items()
         for controller, v in controllers.items()
@@ -60,8 +68,9 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
             "creep states and linear input features), fitted on the same data with the same dead-time "
             "search and tuned by the same procedure as the other controllers. The +path rows put the "
             "shared input path in front of the paper-plain SSM, the Koopman and the constant-curvature "
-            "model: dead time (samples) and a first-order actuator lag (ms; — for the controllers "
-            "without it) chosen together by held-out forced-run prediction, the same search for each.",
+            "model: dead time (samples) and a first-order actuator lag (ms) chosen together by held-out "
+            "forced-run prediction, the same search for each; 'own' marks the default SSM's own lag "
+            "and creep states, — no lag (the default Koopman and CC, the paper-plain SSM).",
         ),
     ]
 
