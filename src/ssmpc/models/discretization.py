@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from typing import Any, Literal
@@ -57,9 +58,14 @@ class DiscreteModel:
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        return make_linearizer(self)(
+        return self._linearizer(
             np.broadcast_to(x, batch + x.shape[-1:]), np.broadcast_to(u, batch + u.shape[-1:])
         )
+
+    @functools.cached_property
+    def _linearizer(self) -> Linearizer:
+        """One batched propagator per discrete model (its RK4 templates kept between calls)."""
+        return make_linearizer(self)
 
     def linear_stability(self, x: np.ndarray, u: np.ndarray) -> float:
         """Spectral radius of dF/dx at (x, u): below 1 means locally stable (NaN: not finite there)."""
@@ -161,7 +167,6 @@ def make_linearizer(discrete: DiscreteModel) -> Linearizer:
         return np.ascontiguousarray(X[..., 0]), X[..., 1 : 1 + n], X[..., 1 + n :]
 
     return rk4
-
 
 
 def discretize(
