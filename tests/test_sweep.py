@@ -202,13 +202,17 @@ def test_parameter_ranges_validate_and_draw_inside(low, width, log, seed):
             SweepSpec((parameter,), samples=1)
 
 
-def test_example_spec_has_about_fifty_valid_designs():
-    spec = load_spec(EXAMPLE)
+@pytest.mark.parametrize(
+    ("example", "base"),
+    [(EXAMPLE, "diamond_70A"), (EXAMPLE.with_name("sweep_diamond90_population.toml"), "diamond_90A")],
+)
+def test_example_specs_have_about_fifty_valid_designs(example: Path, base: str):
+    spec = load_spec(example)
     assert 40 <= spec.design_points <= 60
     tasks = plan_points(spec)
     names = {point_design(t).name for t in tasks}  # every generated design validates
     assert len(names) == len(tasks)
-    assert spec.base_design == "diamond_70A"
+    assert spec.base_design == base
 
 
 # ------------------------------------------------------------------------------- executors
