@@ -168,3 +168,33 @@ def test_primal_active_set_from_a_feasible_origin_matches_the_dual_method() -> N
     # degenerate vertices (a bound and a rate row meeting) may hand a case to the dual method,
     # but the primal path must carry most of them
     assert primal_solved >= 5
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_ill_conditioned_box_qp_ends_in_the_primal_active_set_method_not_the_slow_dual(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A nearly singular Hessian (a tiny input weight: condition ~1e7) makes the warm-started PDAS
+    cycle; the primal active-set method from its last guess then finds the dual method's solution,
+    without calling it (it took 8-30 ms per QP on the spot task, the primal one 3-10)."""
+    import ssmpc.control.qp as qp_module
+
+    rng = np.random.default_rng(seed)
+    n = 60
+    B = rng.normal(size=(20, n))
+    H = B.T @ B + 1e-5 * np.eye(n)
+    h = 10.0 * rng.normal(size=n)
+    lb, ub = -np.ones(n), np.ones(n)
+    reference = qp_module.solve_qp_dual(H, h, lb, ub, np.zeros((0, n)), np.zeros(0), np.zeros(0))
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the dual fallback was called")
+
+    monkeypatch.setattr(qp_module, "solve_qp_dual", refuse)
+    result = qp_module.solve_box_qp(H, h, lb, ub, None)
+    assert result.status is QPStatus.FALLBACK  # PDAS cycled
+    assert np.all(result.x >= lb) and np.all(result.x <= ub)
+    np.testing.assert_allclose(result.x, reference.x, atol=1e-7)
+    np.testing.assert_array_equal(result.active, reference.active)
+    objective = lambda v: 0.5 * v @ H @ v + h @ v  # noqa: E731
+    assert objective(result.x) <= objective(reference.x) + 1e-9 * abs(objective(reference.x))

@@ -123,11 +123,74 @@ def solve_box_qp(
                 break
             seen.add(key)
         lower, upper = new_lower, new_upper
+    # PDAS cycled: a primal active-set method from its last guess (one bound at a time, the
+    # objective falls at every step), usually a few factorisations away from the solution
+    primal = _primal_box_qp(H, h, lb, ub, v, lower, upper, max_iterations=4 * n)
+    if primal is not None:
+        x, state, steps = primal
+        return QPResult(x, QPStatus.FALLBACK, iteration + steps, state)
     # safe fallback: the Goldfarb-Idnani dual active-set method (finite, no cycling)
     res = solve_qp_dual(H, h, lb, ub, np.zeros((0, n)), np.zeros(0), np.zeros(0))
     if res.status is not QPStatus.SOLVED:
         return QPResult(np.clip(v, lb, ub), QPStatus.FAILED, iteration + res.iterations, np.zeros(n, np.int8))
     return QPResult(res.x, QPStatus.FALLBACK, iteration + res.iterations, res.active)
+
+
+def _primal_box_qp(
+    H: np.ndarray,
+    h: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    start: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    max_iterations: int,
+) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Primal active-set method for the box QP from the guess ``lower``/``upper`` and the point
+    ``start`` (clipped into the box): Newton steps on the free variables, stopped at the first
+    bound they hit (which joins the working set); at a subspace minimiser the bound with the most
+    negative multiplier leaves it. None when it does not finish within ``max_iterations``
+    (the caller falls back to the dual method) or a factorisation fails."""
+    n = h.shape[0]
+    lower, upper = lower.copy(), upper.copy()
+    upper &= ~lower
+    x = np.clip(np.where(np.isfinite(start), start, 0.0), lb, ub)
+    x[lower], x[upper] = lb[lower], ub[upper]
+    scale = 1.0 + float(np.abs(h).max()) + float(np.abs(H).max()) * float(np.abs(x).max())
+    at_minimiser = False  # after a full Newton step x minimises over the free variables
+    for iteration in range(1, max_iterations + 1):
+        g = H @ x + h
+        if not at_minimiser:
+            free = np.flatnonzero(~(lower | upper))
+            p = np.zeros(n)
+            if free.size:
+                step = _chol_solve(H.take(free, axis=0).take(free, axis=1), -g[free])
+                if step is None or not np.isfinite(step.sum()):
+                    return None
+                p[free] = step
+            with np.errstate(divide="ignore", invalid="ignore"):
+                room = np.where(p < 0, (lb - x) / p, np.where(p > 0, (ub - x) / p, np.inf))
+            blocking = int(np.argmin(room))
+            alpha = min(1.0, max(0.0, float(room[blocking])))
+            x += alpha * p
+            if alpha < 1.0:
+                if p[blocking] < 0:
+                    x[blocking], lower[blocking] = lb[blocking], True
+                else:
+                    x[blocking], upper[blocking] = ub[blocking], True
+            else:
+                at_minimiser = True
+            continue
+        # a subspace minimiser: the fixed bounds' multipliers are the gradient (>= 0 at a lower
+        # bound, <= 0 at an upper one)
+        wrong = np.where(lower, -g, 0.0) + np.where(upper, g, 0.0)
+        worst = int(np.argmax(wrong))
+        if wrong[worst] <= 1e-12 * scale:
+            state = upper.view(np.int8) - lower.view(np.int8)
+            return x, state, iteration
+        lower[worst] = upper[worst] = False
+        at_minimiser = False
+    return None
 
 
 def solve_qp_dual(
