@@ -19,6 +19,7 @@ from ssmpc.sweep import (
     plan_points,
     plot_error_vs_parameter,
     point_design,
+    population_summary,
     run_sweep,
 )
 
@@ -351,6 +352,29 @@ def test_failed_points_are_retried_on_resume(tmp_path):
     assert first["run"]["failed"] == ["p0001-s0"]
     second = run_sweep(spec, tmp_path, executor="local", jobs=1, point_function=failing_point, progress=False)
     assert second["run"]["ran"] == ["p0001-s0"] and second["run"]["skipped"] == ["p0000-s0"]
+
+
+def test_population_summary_compares_controllers_point_by_point():
+    spec = tiny_spec()
+    a, b, c = spec.controllers
+    errors = [  # per point: the three controllers' mean errors; nan = the point failed for it
+        (0.20, 0.10, 0.40),  # a within 2x, not 1.5x; b best
+        (0.29, 0.25, 0.20),  # a within 1.5x; c best
+        (0.60, 0.70, 0.95),  # a best, above 0.5 mm for all
+        (0.10, math.nan, 0.12),  # not compared (b failed); counts in a's median and above
+    ]
+    rows = [
+        {"point": f"p{i}"} | {f"{n}.mean_error_mm": e for n, e in zip((a, b, c), point, strict=True)}
+        for i, point in enumerate(errors)
+    ]
+    summary = population_summary(spec, rows)
+    assert [summary[n]["compared"] for n in (a, b, c)] == [3, 3, 3]
+    assert [summary[n]["best_at"] for n in (a, b, c)] == [1, 1, 1]
+    assert [summary[n]["within_best"] for n in (a, b, c)] == [2, 3, 1]
+    assert [summary[n]["above_mm"] for n in (a, b, c)] == [1, 1, 1]
+    assert summary[a]["points"] == 4 and summary[b]["points"] == 3
+    assert summary[a]["median_mm"] == pytest.approx(0.245)
+    assert population_summary(spec, rows, within=2.0)[a]["within_best"] == 3
 
 
 def test_run_sweep_rejects_bad_options(tmp_path):

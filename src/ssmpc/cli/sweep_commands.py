@@ -93,6 +93,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from ssmpc.sweep import load_spec, run_sweep
+    from ssmpc.sweep.run import ABOVE_MM, WITHIN_FACTOR
 
     if args.jobs is not None and args.jobs < 1:
         raise ValueError(f"--jobs must be an integer >= 1; received {args.jobs}")
@@ -139,11 +140,16 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     if args.json:
         print_json(summary)
         return 0
-    print(f"{'controller':<8} {'points':>6} {'median mm':>9} {'p90 mm':>8} {'worst mm':>8}  worst point")
+    print(
+        f"{'controller':<8} {'points':>6} {'median mm':>9} {'p90 mm':>8} {'worst mm':>8} "
+        f"{'best at':>8} {f'within {WITHIN_FACTOR:g}x':>11} {f'> {ABOVE_MM:g} mm':>8}  worst point"
+    )
     for controller, v in results["summary"].items():
+        within = f"{v['within_best']}/{v['compared']}"
         print(
             f"{controller:<8} {v['points']:>6} {_fmt(v['median_mm']):>9} {_fmt(v['p90_mm']):>8} "
-            f"{_fmt(v['worst_mm']):>8}  {v['worst_point'] or '-'}"
+            f"{_fmt(v['worst_mm']):>8} {v['best_at']:>8} {within:>11} {v['above_mm']:>8}  "
+            f"{v['worst_point'] or '-'}"
         )
     for point, error in results["failed"].items():
         print(f"failed: {point}: {error}")

@@ -33,7 +33,15 @@ from typing import Any
 from ssmpc.sweep.points import PointFunction, execute_point, plan_points, resolve_function
 from ssmpc.sweep.spec import SweepSpec
 
-__all__ = ["EXECUTORS", "run_sweep", "results_table", "population_summary", "table_csv"]
+__all__ = [
+    "ABOVE_MM",
+    "EXECUTORS",
+    "WITHIN_FACTOR",
+    "population_summary",
+    "results_table",
+    "run_sweep",
+    "table_csv",
+]
 
 EXECUTORS = ("local", "dask")
 #: Per-controller columns of the table (then ``<controller>.<reference>.mean_error_mm``).
@@ -104,15 +112,32 @@ def table_csv(columns: Sequence[str], rows: Iterable[Mapping[str, Any]]) -> str:
     return buffer.getvalue()
 
 
-def population_summary(spec: SweepSpec, rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
-    """Per controller over the finished points: median, mean, worst (max), p90 of the mean error."""
+#: A controller is "within reach" at a point when its error is at most this multiple of the best one's.
+WITHIN_FACTOR = 1.5
+#: The error (mm) above which a point counts as a failure in the summary's ``above_mm`` count.
+ABOVE_MM = 0.5
+
+
+def population_summary(
+    spec: SweepSpec,
+    rows: Sequence[Mapping[str, Any]],
+    within: float = WITHIN_FACTOR,
+    above_mm: float = ABOVE_MM,
+) -> dict[str, dict[str, Any]]:
+    """Per controller over the finished points: median, mean, worst (max), p90 of the mean error;
+    and against the other controllers at the points where all of them finished: the number of
+    points where it is the best (``best_at``), where it is within ``within`` x the best
+    (``within_best``, with ``compared`` points) and where it is above ``above_mm``."""
     import numpy as np
 
+    columns = {c: f"{c}.mean_error_mm" for c in spec.controllers}
+    complete = [r for r in rows if all(math.isfinite(float(r[col])) for col in columns.values())]
+    best = [min(float(r[col]) for col in columns.values()) for r in complete]
     out = {}
-    for controller in spec.controllers:
-        column = f"{controller}.mean_error_mm"
+    for controller, column in columns.items():
         finished = [(float(r[column]), r["point"]) for r in rows if math.isfinite(r[column])]
         values = np.array([v for v, _ in finished])
+        mine = [float(r[column]) for r in complete]
         out[controller] = {
             "points": len(finished),
             "median_mm": float(np.median(values)) if finished else None,
@@ -121,6 +146,12 @@ def population_summary(spec: SweepSpec, rows: Sequence[Mapping[str, Any]]) -> di
             "worst_mm": max(finished)[0] if finished else None,
             "worst_point": max(finished)[1] if finished else None,
             "best_mm": min(finished)[0] if finished else None,
+            "compared": len(complete),
+            "best_at": sum(v == b for v, b in zip(mine, best, strict=True)),
+            "within_best": sum(v <= within * b for v, b in zip(mine, best, strict=True)),
+            "within_factor": float(within),
+            "above_mm": sum(v > above_mm for v, _ in finished),
+            "above_threshold_mm": float(above_mm),
         }
     return out
 
