@@ -354,6 +354,36 @@ def test_failed_points_are_retried_on_resume(tmp_path):
     assert second["run"]["ran"] == ["p0001-s0"] and second["run"]["skipped"] == ["p0000-s0"]
 
 
+def test_a_code_change_reruns_points_unless_keep_finished(tmp_path, monkeypatch):
+    import ssmpc.results.reproduce as reproduce
+
+    spec = tiny_spec(samples=2, seeds=[0])
+    run = {"executor": "local", "jobs": 1, "point_function": fake_point, "progress": False}
+    first = run_sweep(spec, tmp_path, **run)
+    record = json.loads((tmp_path / "points" / "p0000-s0.json").read_text(encoding="utf-8"))
+    assert record["code"] == reproduce.code_fingerprint() and "task_key" in record
+    monkeypatch.setattr(reproduce, "code_fingerprint", lambda: "another-code")
+    kept = run_sweep(spec, tmp_path, keep_finished=True, **run)
+    assert kept["run"]["ran"] == [] and kept["run"]["stale"] == ["p0000-s0", "p0001-s0"]
+    assert kept["rows"] == first["rows"]
+    changed = SweepSpec.from_dict(spec.to_dict() | {"point": {"duration_s": 4.0}})
+    other_task = run_sweep(changed, tmp_path / "other", keep_finished=True, **run)
+    assert len(other_task["run"]["ran"]) == 2  # nothing to keep in a fresh folder
+    moved = run_sweep(changed, tmp_path, keep_finished=True, **run)
+    assert sorted(moved["run"]["ran"]) == ["p0000-s0", "p0001-s0"]  # another task: never kept
+    rerun = run_sweep(spec, tmp_path, **run)
+    assert sorted(rerun["run"]["ran"]) == ["p0000-s0", "p0001-s0"] and rerun["run"]["stale"] == []
+    # a record from before the task keys were recorded: kept when the same point of the same spec
+    legacy = json.loads((tmp_path / "points" / "p0001-s0.json").read_text(encoding="utf-8"))
+    del legacy["task_key"]
+    legacy["key"] = "0000000000000000"
+    (tmp_path / "points" / "p0001-s0.json").write_text(json.dumps(legacy), encoding="utf-8")
+    again = run_sweep(spec, tmp_path, keep_finished=True, **run)
+    assert again["run"]["stale"] == ["p0001-s0"] and again["run"]["ran"] == []
+    with pytest.raises(ValueError, match="`keep_finished` must be True or False"):
+        run_sweep(spec, tmp_path, keep_finished="yes", **run)
+
+
 def test_population_summary_compares_controllers_point_by_point():
     spec = tiny_spec()
     a, b, c = spec.controllers

@@ -23,6 +23,7 @@ JSON_KEYS = (
     "points",
     "ran",
     "skipped",
+    "stale",
     "failed",
     "summary",
     "point_time_s_median",
@@ -40,8 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "spec's [point] table asks for the quick ones), fit the SSM, Koopman and "
             "constant-curvature models, tune the MPC controllers by the reproduce's procedure and track the "
             "references. Results: DIR/sweep.csv and DIR/sweep.json (one row per point, the parameters "
-            "beside the errors), DIR/plots/error_vs_<parameter>.png. Points finished in DIR are skipped; "
-            "a failing point is recorded with its error."
+            "beside the errors), DIR/plots/error_vs_<parameter>.png. Points finished in DIR by the same "
+            "code are skipped (--keep-finished: whatever the code); a failing point is recorded with its "
+            "error."
         ),
     )
     parser.add_argument("--spec", required=True, metavar="SPEC", help="sweep spec file (.toml or .json)")
@@ -76,6 +78,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="MODULE:FUNCTION",
         help="advanced: run this function per point instead of ssmpc.sweep.points:run_point",
+    )
+    parser.add_argument(
+        "--keep-finished",
+        action="store_true",
+        help="keep the finished points in DIR although the code changed since they ran (each point "
+        "records the code fingerprint it ran with); default: a code change reruns them",
     )
     parser.add_argument("--no-plots", action="store_true", help="table only, no PNG plots")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -118,6 +126,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         point_function=args.point_function,
         progress=not (args.no_progress or args.json),
         plots=not args.no_plots,
+        keep_finished=args.keep_finished,
     )
     run, files = results["run"], results["files"]
     summary = {
@@ -132,6 +141,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         "points": run["points"],
         "ran": run["ran"],
         "skipped": run["skipped"],
+        "stale": run["stale"],
         "failed": results["failed"],
         "summary": results["summary"],
         "point_time_s_median": run["point_time_s_median"],
@@ -153,8 +163,10 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         )
     for point, error in results["failed"].items():
         print(f"failed: {point}: {error}")
+    stale = f" ({len(run['stale'])} of them run by other code)" if run["stale"] else ""
     print(
-        f"{len(run['ran'])} point(s) run, {len(run['skipped'])} from DIR, {len(run['failed'])} failed, "
+        f"{len(run['ran'])} point(s) run, {len(run['skipped'])} from DIR{stale}, "
+        f"{len(run['failed'])} failed, "
         f"{run['wall_time_s']:.1f} s ({run['executor']})"
     )
     print(f"table: {files['csv']} and {files['json']}")

@@ -292,14 +292,15 @@ def code_fingerprint() -> str:
     return digest.hexdigest()[:16]
 
 
-def task_key(params: Mapping[str, Any]) -> str:
+def task_key(params: Mapping[str, Any], code: bool = True) -> str:
     """Short hash of a task's resolved parameters (JSON, sorted keys), the package version and
-    :func:`code_fingerprint`."""
+    :func:`code_fingerprint` (``code=False``: the parameters alone, the same across code changes)."""
     from ssmpc import __version__
 
-    text = json.dumps(
-        {"params": params, "ssmpc": __version__, "code": code_fingerprint()}, sort_keys=True, default=str
-    )
+    identity: dict[str, Any] = {"params": params}
+    if code:
+        identity |= {"ssmpc": __version__, "code": code_fingerprint()}
+    text = json.dumps(identity, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

@@ -6,7 +6,10 @@ Layout of ``DIR``:
 * ``points/<id>.json``: one record per finished point (``status`` 'ok' or 'failed', its error,
   the parameter values, the per-controller figures, wall time, host), written atomically by
   the main process as results arrive. A rerun skips points whose record is 'ok' with the same
-  key (a hash of the task and the point function); failed points are run again.
+  key (a hash of the task, the point function and the package's code); failed points are run
+  again. With ``keep_finished`` (``--keep-finished``) a finished point of the same task and point
+  function is kept although the code changed since (each record has the ``code`` fingerprint it
+  ran with; ``run.stale`` lists the points kept that way).
 * ``sweep.csv`` and ``sweep.json`` (``sweep.parquet`` too when pyarrow is installed): one row per
   point with the parameters beside the figures (:func:`results_table`); ``sweep.json`` adds the
   population summary per controller and run statistics;
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import os
 import sys
@@ -49,12 +53,25 @@ FIGURES = ("mean_error_mm", "p95_error_mm")
 
 
 def _read_record(path: Path) -> dict[str, Any] | None:
-    import json
-
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
+
+
+def _same_task(record: Mapping[str, Any], task: Mapping[str, Any], function: str, same_spec: bool) -> bool:
+    """Whether a finished point's record is of ``task`` run by ``function``, whatever the code."""
+    from ssmpc.results.reproduce import task_key
+
+    if "task_key" in record:
+        return bool(record["task_key"] == task_key({"task": task, "function": function}, code=False))
+    # a record written before the task keys were recorded: the same point of the same spec
+    return (
+        same_spec
+        and record.get("index") == task["index"]
+        and record.get("seed") == task["seed"]
+        and json.loads(json.dumps(record.get("values"))) == json.loads(json.dumps(dict(task["values"])))
+    )
 
 
 def _columns(spec: SweepSpec) -> list[str]:
@@ -264,15 +281,19 @@ def run_sweep(
     max_points: int | None = None,
     progress: bool = True,
     plots: bool = True,
+    keep_finished: bool = False,
 ) -> dict[str, Any]:
     """Run (or resume) the sweep into ``out_dir``; returns what ``sweep.json`` holds plus file paths.
 
     ``client`` (an existing ``distributed.Client``) overrides ``scheduler`` for the dask executor;
     ``point_function`` (a callable or ``'module:function'``) replaces :func:`run_point` (tests);
-    ``max_points`` runs only the first N points of the plan.
+    ``max_points`` runs only the first N points of the plan; ``keep_finished`` keeps finished
+    points of the same task although the code changed (records written before the fingerprints
+    were recorded qualify when their index, seed and values match and ``DIR/spec.json`` holds
+    this spec).
     """
     from ssmpc.io import write_json
-    from ssmpc.results.reproduce import task_key
+    from ssmpc.results.reproduce import code_fingerprint, task_key
 
     if not isinstance(spec, SweepSpec):
         raise TypeError(f"`spec` must be a SweepSpec; received {type(spec).__name__}")
@@ -286,6 +307,8 @@ def run_sweep(
         raise ValueError(f"`retries` must be an integer >= 0; received {retries!r}")
     if (scheduler is not None or client is not None) and executor != "dask":
         raise ValueError(f"`scheduler` needs executor 'dask'; received executor {executor!r}")
+    if not isinstance(keep_finished, bool):
+        raise ValueError(f"`keep_finished` must be True or False; received {keep_finished!r}")
     if max_points is not None and (
         isinstance(max_points, bool) or not isinstance(max_points, int) or max_points < 1
     ):
@@ -299,19 +322,30 @@ def run_sweep(
     if out.exists() and not out.is_dir():
         raise ValueError(f"`out_dir` must be a directory; received {os.fspath(out_dir)!r}, an existing file")
     (out / "points").mkdir(parents=True, exist_ok=True)
+    previous_spec = _read_record(out / "spec.json")
     write_json(out / "spec.json", spec.to_dict())
     started = time.perf_counter()
     tasks = plan_points(spec)
     if max_points is not None:
         tasks = tasks[:max_points]
     keyed = [(task, task_key({"task": task, "function": function_name})) for task in tasks]
+    code = code_fingerprint()
+    tasks_by_id = {task["id"]: task for task in tasks}
+    same_spec = previous_spec == json.loads(json.dumps(spec.to_dict()))
     records: dict[str, dict[str, Any]] = {}
     skipped: list[str] = []
+    stale: list[str] = []
     for task, key in keyed:
         record = _read_record(out / "points" / f"{task['id']}.json")
-        if record is not None and record.get("key") == key and record.get("status") == "ok":
+        if record is None or record.get("status") != "ok":
+            continue
+        if record.get("key") == key:
             records[task["id"]] = record
             skipped.append(task["id"])
+        elif keep_finished and _same_task(record, task, function_name, same_spec):
+            records[task["id"]] = record
+            skipped.append(task["id"])
+            stale.append(task["id"])
     todo = [(task, key) for task, key in keyed if task["id"] not in records]
 
     bar = None
@@ -329,6 +363,8 @@ def run_sweep(
     ran: list[str] = []
 
     def finish(record: dict[str, Any]) -> None:
+        params = {"task": tasks_by_id[record["id"]], "function": function_name}
+        record = record | {"task_key": task_key(params, code=False), "code": code}
         write_json(out / "points" / f"{record['id']}.json", record)
         records[record["id"]] = record
         ran.append(record["id"])
@@ -383,6 +419,7 @@ def run_sweep(
             "points": len(rows),
             "ran": ran,
             "skipped": skipped,
+            "stale": stale,
             "failed": failed,
             "point_time_s_median": float(sorted(times)[len(times) // 2]) if times else None,
             "point_time_s_total": float(sum(times)),
