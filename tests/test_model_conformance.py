@@ -5,7 +5,8 @@ dead time), the fitted interface attributes, prediction, the model-file round tr
 linearisation against finite differences and the symbolic (CasADi) dynamics, the carried memory
 states, and one MPC step. A new kind must add a small configuration to ``CONFIGS``. The shared input
 path (``input_path``, a 50 ms lag) is checked around every other kind: Koopman as its registry entry,
-the SSM and CC as the extra entries of ``WRAPPED``.
+the SSM and CC as the extra entries of ``WRAPPED``; the full path (|u| features and creep filters
+besides the lag) around every kind that can take them (Koopman, the SSM; CC cannot).
 """
 
 from __future__ import annotations
@@ -36,8 +37,19 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "cc": {"refine": False},
 }
 CONFIGS["input_path"] = {"inner": "koopman", "inner_config": CONFIGS["koopman"], "input_lag": 0.05}
-#: the shared input path around the other kinds (name -> inner kind)
-WRAPPED = {"ssm+path": "ssm", "cc+path": "cc"}
+#: the shared input path around the other kinds (name -> the path's configuration)
+_FULL = {"input_lag": 0.05, "input_features": "abs", "creep_time_constants": (0.5, 3.0)}
+WRAPPED: dict[str, dict[str, Any]] = {
+    "ssm+path": {"inner": "ssm", "inner_config": CONFIGS["ssm"], "input_lag": 0.05},
+    "cc+path": {"inner": "cc", "inner_config": CONFIGS["cc"], "input_lag": 0.05},
+    # the full path; the SSM's own lag and creep off (the path supplies them)
+    "koopman+path+creep": {"inner": "koopman", "inner_config": CONFIGS["koopman"], **_FULL},
+    "ssm+path+creep": {
+        "inner": "ssm",
+        "inner_config": CONFIGS["ssm"] | {"input_lag": 0.0, "creep_time_constants": ()},
+        **_FULL,
+    },
+}
 DELAY = 1
 
 
@@ -55,14 +67,16 @@ def data(real_data: tuple[list[Trajectory], list[Trajectory]]) -> tuple[list[Tra
 def fitted(request: pytest.FixtureRequest, data: tuple) -> Any:
     decays, forced = data
     if request.param in WRAPPED:
-        inner = WRAPPED[request.param]
-        config = {"inner": inner, "inner_config": CONFIGS[inner], "input_lag": 0.05}
-        model, report = fit_model("input_path", decays, forced, config, input_delay=DELAY)
+        model, report = fit_model("input_path", decays, forced, WRAPPED[request.param], input_delay=DELAY)
     else:
         model, report = fit_model(request.param, decays, forced, CONFIGS[request.param], input_delay=DELAY)
     assert report["input_delay"] == DELAY
     if model.kind == "input_path":
-        assert model.n_lag_ == model.n_input_ and model.n_state_ == model.inner_.n_state_ + model.n_input_
+        n_creep = 0 if request.param in ("input_path", "ssm+path", "cc+path") else 2 * 2 * model.n_input_
+        assert model.n_lag_ == model.n_input_ and model.n_creep_ == n_creep
+        assert model.n_state_ == model.inner_.n_state_ + model.n_input_ + n_creep
+        n_features = model.n_input_ * (2 if n_creep else 1)  # the full path's: [u_s, |u_s|]
+        assert model.inner_.n_input_ == len(model.virtual_input_names_) == n_features + n_creep
     return model
 
 
@@ -152,10 +166,11 @@ def test_memory_states_are_carried_through_one_interface(fitted: Any, data: tupl
     if fitted.n_memory_ == 0:
         with pytest.raises(ValueError, match="carries no memory states; received `memory` of shape"):
             fitted.encode_with_memory(window, history, np.ones(2))
-    elif fitted.kind == "input_path":  # the inner model's memory, and the lag states beside it
-        assert fitted.n_memory_ == fitted.inner_.n_memory_ + fitted.n_lag_ and fitted.inner_.kind == "ssm"
-        lag = fitted.encode(window, inputs=history)[-fitted.n_lag_ :]
-        np.testing.assert_allclose(stepped[-fitted.n_lag_ :], lag)
+    elif fitted.kind == "input_path":  # the inner model's memory, the lag and creep states beside it
+        assert fitted.n_memory_ == fitted.inner_.n_memory_ + fitted.n_lag_ + fitted.n_creep_
+        assert fitted.inner_.kind == "ssm" or fitted.n_creep_
+        driven = fitted.encode(window, inputs=history)[fitted.n_inner_ :]
+        np.testing.assert_allclose(stepped[-driven.size :], driven)
     else:
         assert fitted.kind == "ssm" and fitted.n_memory_ == fitted.n_creep_ > 0
 

@@ -41,6 +41,10 @@ def _decoder(n_state: int) -> tuple[np.ndarray, np.ndarray]:
 class _TestModelBase(SurrogateModel):
     """Encode/decode and file handling shared by the synthetic models."""
 
+    virtual_inputs_unsupported: ClassVar[str | None] = (
+        "its four cable inputs are fixed by its hyper-parameters, not fitted"
+    )
+
     def encode(self, window: np.ndarray, inputs: np.ndarray | None = None) -> np.ndarray:
         self._check_fitted()
         window = np.asarray(window, dtype=float)

@@ -53,6 +53,10 @@ class SurrogateModel(abc.ABC):
     #: Name used in model files and on the command line ("ssm", "koopman", "cc").
     kind: ClassVar[str]
     time_domain: ClassVar[Literal["continuous", "discrete"]]
+    #: Why the model cannot be fitted on inputs other than the physical ones (the shared input
+    #: path's virtual inputs: |u| features, creep states); None: it can. Set by kinds whose input map
+    #: is fixed by the input names or by their hyper-parameters.
+    virtual_inputs_unsupported: ClassVar[str | None] = None
     #: Input dead time in samples: the input applied at sample k acts from sample k + input_delay_.
     #: Set by :meth:`fit` (its ``input_delay``); 0 for a model fitted without one.
     input_delay_: int = 0

@@ -245,6 +245,13 @@ class ConstantCurvatureModel(SurrogateModel):
 
     kind: ClassVar[str] = "cc"
     time_domain: ClassVar[Literal["continuous", "discrete"]] = "continuous"
+    #: The input map is the cables' bending-plane directions (from the input names) with one gain
+    #: per plane on the tension difference: a |u| feature or a creep state mapped like its input
+    #: would share that gain, so it would not add a free weight but change the drive.
+    virtual_inputs_unsupported: ClassVar[str | None] = (
+        "its input map comes from the input names, one gain per bending plane on the tension "
+        "difference, so it has no weight of its own for a |u| feature or a creep state"
+    )
 
     def __init__(
         self,

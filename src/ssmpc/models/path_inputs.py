@@ -1,0 +1,236 @@
+"""The shared input path's virtual inputs: the inputs' features and the creep filters, for any kind.
+
+With ``input_features="abs"`` or creep time constants the shared input path
+(:class:`ssmpc.models.input_path.InputPathModel`) no longer hands the inner model the (lagged)
+inputs themselves but **virtual inputs** ``w = [g(a_s), c_1, ..., c_k]``:
+
+* ``a_s = (a - u_rest) / input_scale``: the lagged input (the input itself without a lag) scaled
+  about the rest input, ``input_scale`` its largest deviation from rest in the forced runs;
+* ``g(v) = v`` (``"linear"``) or ``[v, |v|]`` (``"abs"``, the smoothed ``sqrt(v^2 + s^2) - s``);
+* ``c_i`` (``"creep"``): first-order filters ``c_i' = (g(u_s) - c_i) / tau_i`` of the features of
+  the scaled input ``u_s`` (not lagged), one bank per time constant (time constant major), the
+  SSM's creep states (:mod:`ssmpc.models.ssm.lag_creep`) moved in front of any model.
+
+For inputs held over each step of ``dt`` the filters are exact (zero-order hold): over a step the
+lag goes ``a+ = u + (a - u) e`` with step average ``u + (a - u) c`` (``e = exp(-dt / tau)``,
+``c = tau / dt (1 - e)``) and each creep state likewise; the virtual input of a step is
+``[g(scaled step average of a), step averages of c_i]`` (:meth:`PathFilters.run`). A discrete inner
+model is fitted on and driven by exactly these; a continuous one is fitted on them and sees
+``[g(a_s(t)), c(t)]`` in its ``rhs``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+import scipy.signal
+
+from ssmpc.datasets.trajectory import Trajectory
+from ssmpc.models.ssm.configuration import ABS_SMOOTHING, SIGNED_FRACTION
+from ssmpc.models.ssm.input_path import input_feature_jacobian, input_feature_values
+
+__all__ = [
+    "CREEP_GRID",
+    "INPUT_FEATURES",
+    "PathFilters",
+    "PathRun",
+    "check_creep_time_constants",
+    "check_input_features",
+    "choose_input_features",
+    "creep_label",
+    "input_scale",
+    "rest_input",
+    "virtual_input_names",
+]
+
+#: ``input_features``: the inputs themselves, with their smoothed magnitudes, or by the SSM's rule.
+INPUT_FEATURES = ("linear", "abs", "auto")
+#: The candidate creep sets the shared path compares by default (the SSM's ``creep_grid``).
+CREEP_GRID: tuple[tuple[float, ...], ...] = ((), (0.5, 3.0))
+
+
+def check_input_features(value: Any) -> str:
+    """``input_features`` as given, or a ValueError naming it."""
+    if not (isinstance(value, str) and value in INPUT_FEATURES):
+        raise ValueError(f"`input_features` must be one of {list(INPUT_FEATURES)}; received {value!r}")
+    return value
+
+
+def check_creep_time_constants(value: Any, name: str = "creep_time_constants") -> tuple[float, ...]:
+    """Distinct finite time constants (s) > 0 as a tuple of floats, or a ValueError naming ``name``."""
+    numbers = (int, float, np.integer, np.floating)
+    ok = not isinstance(value, str) and isinstance(value, Sequence | np.ndarray)
+    ok = ok and all(
+        isinstance(v, numbers) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in value
+    )
+    ok = ok and len({float(v) for v in value}) == len(value)
+    if not ok:
+        raise ValueError(
+            f"`{name}` must be a sequence of distinct finite time constants (s) > 0; received {value!r}"
+        )
+    return tuple(float(v) for v in value)
+
+
+def creep_label(taus: Sequence[float]) -> str:
+    """``"()"``, ``"(0.5, 3)"``: a creep set as the reports key it."""
+    return "(" + ", ".join(f"{t:g}" for t in taus) + ")"
+
+
+def rest_input(decays: Sequence[Trajectory], n_input: int) -> np.ndarray:
+    """The rest input every kind uses: the mean input of the decays (zeros if they have none)."""
+    with_inputs = [t.inputs for t in decays if t.inputs is not None and t.n_samples]
+    return np.mean(np.vstack(with_inputs), axis=0) if with_inputs else np.zeros(n_input)
+
+
+def input_scale(forced: Sequence[Trajectory], rest: np.ndarray) -> np.ndarray:
+    """Per input, the largest deviation from ``rest`` in the forced runs (1 where there is none)."""
+    runs = [t.inputs for t in forced if t.inputs is not None and t.n_samples]
+    if not runs:
+        return np.ones(np.size(rest))
+    scale = np.max(np.abs(np.vstack(runs) - rest), axis=0)
+    return np.where(scale > 0, scale, 1.0)
+
+
+def choose_input_features(
+    requested: str, forced: Sequence[Trajectory], rest: np.ndarray, scale: np.ndarray
+) -> str:
+    """``requested``, with ``"auto"`` resolved by the SSM's rule: ``"abs"`` when every input swings
+    both ways about rest by at least ``SIGNED_FRACTION`` of its largest deviation, else ``"linear"``."""
+    check_input_features(requested)
+    if requested != "auto":
+        return requested
+    runs = [t.inputs for t in forced if t.inputs is not None and t.n_samples]
+    if not runs or not np.size(rest):
+        return "linear"
+    du = (np.vstack(runs) - rest) / scale
+    signed = np.all(np.max(du, axis=0) >= SIGNED_FRACTION) and np.all(-np.min(du, axis=0) >= SIGNED_FRACTION)
+    return "abs" if signed else "linear"
+
+
+def virtual_input_names(names: Sequence[str], features: str, taus: Sequence[float]) -> tuple[str, ...]:
+    """``name``, ``|name|`` (with ``"abs"``) and ``creep<tau>s(<feature>)`` per time constant."""
+    feature_names = [*names, *(f"|{n}|" for n in names)] if features == "abs" else list(names)
+    return tuple(feature_names) + tuple(f"creep{t:g}s({n})" for t in taus for n in feature_names)
+
+
+class PathRun(NamedTuple):
+    """The path over an input sequence (T, m) held per step: ``virtual`` (T, n_virtual) the inner
+    model's inputs, ``lag`` / ``creep`` the states at the start of each step (T, m) / (T, n_creep),
+    ``lag_end`` / ``creep_end`` after the last step."""
+
+    virtual: np.ndarray
+    lag: np.ndarray
+    creep: np.ndarray
+    lag_end: np.ndarray
+    creep_end: np.ndarray
+
+
+def _filter(signal: np.ndarray, decay: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """(T + 1, c) the held first-order filters ``s+ = signal + (s - signal) decay`` from ``start``."""
+    out = np.empty((signal.shape[0] + 1, signal.shape[1]))
+    out[0] = start
+    for value in np.unique(decay):  # one lfilter per distinct decay (a lag, or one creep bank)
+        cols = np.flatnonzero(decay == value)
+        if value == 0:
+            out[1:, cols] = signal[:, cols]
+            continue
+        ends, _ = scipy.signal.lfilter(
+            [1.0 - value], [1.0, -value], signal[:, cols], axis=0, zi=(value * start[cols])[None, :]
+        )
+        out[1:, cols] = ends
+    return out
+
+
+@dataclass(frozen=True)
+class PathFilters:
+    """The fitted path's filters: lag ``input_lag`` (s, 0: none), ``features``, creep time constants
+    ``taus`` (s), about ``rest`` with ``scale`` (both (m,))."""
+
+    input_lag: float
+    features: str
+    taus: tuple[float, ...]
+    rest: np.ndarray
+    scale: np.ndarray
+
+    @property
+    def n_input(self) -> int:
+        return int(np.size(self.rest))
+
+    @property
+    def n_features(self) -> int:
+        return self.n_input * (2 if self.features == "abs" else 1)
+
+    @property
+    def n_creep(self) -> int:
+        return len(self.taus) * self.n_features
+
+    @property
+    def n_virtual(self) -> int:
+        return self.n_features + self.n_creep
+
+    @property
+    def creep_taus(self) -> np.ndarray:
+        """(n_creep,) the time constant of every creep state."""
+        return np.repeat(np.asarray(self.taus, dtype=float), self.n_features)
+
+    def scaled(self, u: Any) -> Any:
+        return (u - self.rest) / self.scale
+
+    def g(self, v: np.ndarray) -> np.ndarray:
+        """The features (..., n_features) of scaled inputs (..., m)."""
+        return input_feature_values(v, self.features)
+
+    def g_jacobian(self, v: np.ndarray) -> np.ndarray:
+        """d g / d v: (..., n_features, m)."""
+        return input_feature_jacobian(v, self.features)
+
+    def g_symbolic(self, v: Any) -> Any:
+        import casadi
+
+        if self.features == "linear":
+            return v
+        return casadi.vertcat(v, casadi.sqrt(v * v + ABS_SMOOTHING**2) - ABS_SMOOTHING)
+
+    def coefficients(self, dt: float) -> tuple[float, float, np.ndarray, np.ndarray]:
+        """``(e, c)`` of the lag and ``(e_i, c_i)`` (n_creep,) of the creep states over one step."""
+        e = math.exp(-dt / self.input_lag) if self.input_lag > 0 else 0.0
+        c = self.input_lag / dt * (1.0 - e) if self.input_lag > 0 else 0.0
+        taus = self.creep_taus
+        ec = np.exp(-dt / taus)
+        return e, c, ec, taus / dt * (1.0 - ec)
+
+    def run(
+        self,
+        inputs: np.ndarray,
+        dt: float,
+        lag_start: np.ndarray | None = None,
+        creep_start: np.ndarray | None = None,
+    ) -> PathRun:
+        """The path over ``inputs`` (T >= 1, m) held per step of ``dt``, from ``lag_start`` /
+        ``creep_start`` or at rest on the first input (lag at it, creep at its features)."""
+        u = np.atleast_2d(np.asarray(inputs, dtype=float))
+        if u.shape[0] == 0:
+            raise ValueError("the shared input path's states need at least one input; received none")
+        e, c, ec, cc = self.coefficients(dt)
+        us = self.scaled(u)
+        if self.input_lag > 0:
+            a0 = u[0] if lag_start is None else np.asarray(lag_start, dtype=float)
+            lag = _filter(u, np.full(self.n_input, e), a0)
+            average = u + (lag[:-1] - u) * c
+            drive = self.scaled(average)
+        else:
+            lag = np.vstack([u[:1], u])  # no lag states; kept for a uniform layout
+            drive = us
+        parts = [self.g(drive)]
+        if self.taus:
+            G = np.tile(self.g(us), len(self.taus))
+            c0 = G[0] if creep_start is None else np.asarray(creep_start, dtype=float)
+            creep = _filter(G, ec, c0)
+            parts.append(G + (creep[:-1] - G) * cc)
+        else:
+            creep = np.zeros((u.shape[0] + 1, 0))
+        return PathRun(np.concatenate(parts, axis=1), lag[:-1], creep[:-1], lag[-1], creep[-1])
