@@ -7,7 +7,9 @@ hyper-parameters (:data:`ssmpc.models.defaults.FIT_DEFAULTS`) and dead-time sear
 ``--set key=value`` overrides a hyper-parameter (the value is parsed as JSON when it can be, e.g.
 ``--set n_state=4``, ``--set order='"cv"'`` or simply ``--set order=cv``). ``--input-path shared``
 wraps the model in the shared input path (:class:`ssmpc.models.input_path.InputPathModel`; the
-file's kind is then ``input_path``, its inner kind KIND).
+file's kind is then ``input_path``, its inner kind KIND); ``--path-features`` and ``--path-creep``
+give that path |u| features and creep filters (``--path-features auto --path-creep cv``: the
+features by the SSM's rule, the creep set chosen by held-out prediction).
 """
 
 from __future__ import annotations
@@ -54,6 +56,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "shared input path (a first-order actuator lag in front of the model, dead time and lag "
         "chosen together by held-out forced-run prediction; needs two or more forced runs)",
     )
+    fit.add_argument(
+        "--path-features",
+        default=None,
+        choices=("linear", "abs", "auto"),
+        help="with --input-path shared: the inputs themselves ('linear', default), with their "
+        "magnitudes |u| ('abs'), or 'abs' when every input swings both ways about rest ('auto')",
+    )
+    fit.add_argument(
+        "--path-creep",
+        default=None,
+        type=_path_creep,
+        metavar="none|cv|TAU,...",
+        help="with --input-path shared: creep filters of the inputs, time constants in s ('0.5,3'), "
+        "'cv' (none or 0.5,3 s, chosen by held-out prediction) or 'none' (default)",
+    )
     fit.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     fit.set_defaults(handler=run_fit)
 
@@ -82,6 +99,41 @@ def _input_delay(text: str) -> int | str:
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected 'auto' or an integer >= 0; received {text!r}")
     return value
+
+
+def _path_creep(text: str) -> tuple[float, ...] | str:
+    if text in ("cv", "none"):
+        return text if text == "cv" else ()
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if not values or not all(np.isfinite(v) and v > 0 for v in values) or len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(
+            "expected 'none', 'cv' or distinct time constants in s > 0 separated by commas; "
+            f"received {text!r}"
+        )
+    return values
+
+
+def _path_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``fit_model``'s ``path_options`` from ``--path-features`` and ``--path-creep``."""
+    given = {
+        "--path-features": args.path_features,
+        "--path-creep": args.path_creep,
+    }
+    used = [flag for flag, value in given.items() if value is not None]
+    if used and args.input_path != "shared":
+        raise CommandError(
+            f"`{used[0]}` sets an option of the shared input path and needs `--input-path shared`; "
+            f"received --input-path {args.input_path}"
+        )
+    options: dict[str, Any] = {}
+    if args.path_features is not None:
+        options["input_features"] = args.path_features
+    if args.path_creep is not None:
+        options["creep_time_constants"] = args.path_creep
+    return options
 
 
 def parse_settings(settings: list[str], kind: str) -> dict[str, Any]:
@@ -126,6 +178,7 @@ def run_fit(args: argparse.Namespace) -> int:
         raise CommandError(f"`--out` must end in .npz; received {out.name!r}")
     # the reproduce's hyper-parameters, then the user's changes on top
     config = fit_defaults(args.kind) | parse_settings(args.settings, args.kind)
+    path_options = _path_options(args)
     decays = _read(args.decays, "decays")
     forced = _read(args.forced, "forced")
     start = time.perf_counter()
@@ -139,7 +192,13 @@ def run_fit(args: argparse.Namespace) -> int:
             "`--input-path shared` takes the inner kind (ssm, koopman, cc); received input_path"
         )
     model, delay_report = fit_model(
-        args.kind, decays, forced, config, input_delay=args.input_delay, input_path=args.input_path
+        args.kind,
+        decays,
+        forced,
+        config,
+        input_delay=args.input_delay,
+        input_path=args.input_path,
+        path_options=path_options,
     )
     seconds = time.perf_counter() - start
     save_model(out, model)

@@ -13,23 +13,37 @@ model kind.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel, delay_inputs
+from ssmpc.models.path_inputs import (
+    CREEP_GRID,
+    check_creep_time_constants,
+    check_input_features,
+    choose_input_features,
+    creep_label,
+    input_scale,
+    rest_input,
+)
+from ssmpc.models.ssm.configuration import CREEP_HELDOUT_PARSIMONY
 
 __all__ = [
     "INPUT_LAG_GRID",
     "INPUT_PATHS",
     "MAX_INPUT_DELAY",
+    "PATH_OPTIONS",
+    "check_path_options",
     "delay_inputs",
     "fit_model",
     "fit_with_input_delay",
+    "parsimonious_choice",
     "select_input_delay",
     "select_input_path",
+    "shared_path_config",
 ]
 
 #: The longest dead time the search widens to (samples; 0.3 s at the tracker's 40 Hz).
@@ -39,6 +53,14 @@ INPUT_LAG_GRID = (0.0, 0.025, 0.05, 0.1, 0.15)
 #: ``fit_model``'s input paths: the kind's own (dead time only, plus whatever the kind builds in) or
 #: the shared one (:class:`ssmpc.models.input_path.InputPathModel`, dead time and lag chosen together).
 INPUT_PATHS = ("own", "shared")
+#: ``fit_model``'s ``path_options`` (the shared path's |u| features and creep filters): their names
+#: and defaults (the path without them). ``creep_time_constants`` is a set of time constants (s) or
+#: ``"cv"``: the set chosen from ``creep_grid`` by held-out prediction.
+PATH_OPTIONS: dict[str, Any] = {
+    "input_features": "linear",
+    "creep_time_constants": (),
+    "creep_grid": CREEP_GRID,
+}
 
 
 def _folds(forced: list[Trajectory]) -> list[tuple[list[Trajectory], list[Trajectory]]]:
@@ -69,7 +91,6 @@ def _fold_score(
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             errors.append(float("inf"))
     return float(np.mean(errors))
-
 
 
 def fit_with_input_delay(
@@ -141,6 +162,35 @@ def _check_candidates(candidates: Sequence[int]) -> None:
         raise ValueError(f"`candidates` must be integers >= 0; received {list(candidates)!r}")
 
 
+def parsimonious_choice(
+    sets: Sequence[Sequence[float]], scores: Sequence[float], margin: float = CREEP_HELDOUT_PARSIMONY
+) -> int:
+    """Index of the smallest set whose score is within ``margin`` of the best (among those, the
+    lowest score); non-finite scores count as inf, and the first set wins when none is finite.
+
+    The SSM's creep rule (:meth:`~ssmpc.models.ssm.model.SSMModel`'s ``_choose_creep``): 5 %
+    (``CREEP_HELDOUT_PARSIMONY``) for held-out scores, the only kind the shared path uses (even with
+    one training run its folds are the run's two halves). The SSM's in-sample variant (one forced
+    run scored on itself, where a larger set always fits better) uses 60 % (``CREEP_PARSIMONY``).
+    """
+    if len(sets) != len(scores) or not sets:
+        raise ValueError(
+            f"`sets` and `scores` must be as long and not empty; received {len(sets)} and {len(scores)}"
+        )
+    costs = [float(c) if np.isfinite(c) else np.inf for c in scores]
+    best = min(costs)
+    if not np.isfinite(best):
+        return 0
+    near = [i for i, cost in enumerate(costs) if cost <= (1.0 + margin) * best]
+    return min(near, key=lambda i: (len(sets[i]), costs[i]))
+
+
+def _check_grid(grid: Any) -> tuple[tuple[float, ...], ...]:
+    if isinstance(grid, str) or not isinstance(grid, Sequence) or len(grid) == 0:
+        raise ValueError(f"`creep_grid` must hold at least one set of time constants (s); received {grid!r}")
+    return tuple(check_creep_time_constants(taus, "creep_grid") for taus in grid)
+
+
 def select_input_path(
     kind: str,
     config: dict[str, Any],
@@ -151,8 +201,11 @@ def select_input_path(
     horizon: float | None = 1.0,
     max_delay: int = MAX_INPUT_DELAY,
     folds: Sequence[tuple[Sequence[Trajectory], Sequence[Trajectory]]] | None = None,
+    input_features: str = "linear",
+    creep_grid: Sequence[Sequence[float]] = ((),),
 ) -> tuple[SurrogateModel, dict[str, Any]]:
-    """The shared input path: dead time and lag chosen **together** by held-out forced-run prediction.
+    """The shared input path: dead time and lag chosen **together** by held-out forced-run
+    prediction, then the input features and the creep filters.
 
     Every pair (dead time ``d`` in ``candidates``, lag ``tau`` in ``lags``) is scored with the folds
     and scoring of :func:`select_input_delay` (``folds`` replaces its every-other-run split, e.g.
@@ -162,8 +215,17 @@ def select_input_path(
     :class:`~ssmpc.models.input_path.InputPathModel`; the best pair is refitted on everything.
     A whole-sample dead time followed by a first-order lag approximates a dead time that is not a
     whole number of samples (the lag's phase at low frequency is that of a delay of ``tau``).
+
+    At the chosen pair, ``input_features`` (``"auto"``: the SSM's rule, no fitting) and then the
+    creep set: every set of ``creep_grid`` is scored the same way and the smallest within 5 % of
+    the best wins (:func:`parsimonious_choice`); a single set is taken as it is. Options the inner
+    kind cannot take (CC: no virtual inputs) are scored inf and reported under ``unavailable``.
+    The defaults (linear features, no creep) are the lag-only path.
+
     Returns the model and a report (``input_delay``, ``input_lag``, ``scores_mm`` keyed
-    ``"d=<samples>,tau=<s>"``, ``horizon_s``, ``input_path``).
+    ``"d=<samples>,tau=<s>"``, ``input_features``, ``creep_time_constants``, ``creep_scores_mm``
+    keyed like ``"(0.5, 3)"`` (empty for a single set), ``unavailable`` (option -> reason, when
+    any), ``horizon_s``, ``input_path``).
     """
     from ssmpc.models.input_path import InputPathModel, check_lag
 
@@ -174,6 +236,8 @@ def select_input_path(
     if not lags:
         raise ValueError("`lags` must hold at least one lag time constant; received none")
     _check_candidates(candidates)
+    check_input_features(input_features)
+    grid = _check_grid(creep_grid)
     forced = list(forced)
     folds = _folds(forced) if folds is None else list(folds)
     inner = InputPathModel(kind, dict(config)).fit(list(decays), forced).inner_
@@ -191,14 +255,137 @@ def select_input_path(
     while best[0] == max(d for d, _ in scores) and best[0] < max_delay and np.isfinite(scores[best]):
         add(best[0] + 1)  # the optimum sits at the longest dead time: look one sample further
         best = min(scores, key=lambda p: scores[p])
-    model = fit_with_input_delay(InputPathModel(kind, dict(config), best[1]), decays, forced, best[0])
+    steps, tau = best
+    extras = _path_extras(
+        kind, fixed, decays, forced, folds, best, horizon, input_features, grid, scores[best]
+    )
+    features, taus = extras["input_features"], tuple(extras["creep_time_constants"])
+    model = fit_with_input_delay(
+        InputPathModel(kind, dict(config), tau, features, taus), decays, forced, steps
+    )
     return model, {
         "input_path": "shared",
-        "input_delay": best[0],
-        "input_lag": best[1],
+        "input_delay": steps,
+        "input_lag": tau,
         "scores_mm": {f"d={d},tau={t:g}": v for (d, t), v in sorted(scores.items())},
+        **extras,
         "horizon_s": horizon,
     }
+
+
+def _path_extras(
+    kind: str,
+    fixed: dict[str, Any],
+    decays: Sequence[Trajectory],
+    forced: list[Trajectory],
+    folds: Sequence[tuple[Sequence[Trajectory], Sequence[Trajectory]]],
+    best: tuple[int, float],
+    horizon: float | None,
+    requested: str,
+    grid: tuple[tuple[float, ...], ...],
+    best_score: float,
+) -> dict[str, Any]:
+    """The features (by the rule) and the creep set (by the held-out score) at the chosen dead time
+    and lag ``best`` (whose lag-only score is ``best_score``)."""
+    from ssmpc.models.input_path import InputPathModel, virtual_inputs_reason
+
+    reason = virtual_inputs_reason(kind)
+    unavailable: dict[str, str] = {}
+    rest = rest_input(decays, forced[0].n_inputs if forced else 0)
+    features = choose_input_features(requested, forced, rest, input_scale(forced, rest))
+    if features != "linear" and reason is not None:
+        unavailable["input_features"] = f"{features!r} (requested {requested!r}) for {kind}: {reason}"
+        features = "linear"
+    steps, tau = best
+    scores: dict[tuple[float, ...], float] = {}
+    for taus in grid:
+        if taus and reason is not None:
+            scores[taus] = float("inf")
+            unavailable["creep_time_constants"] = f"{[list(t) for t in grid if t]} for {kind}: {reason}"
+        elif len(grid) == 1:
+            scores[taus] = float("nan")  # a single set is taken as it is: not scored
+        elif not taus and features == "linear":
+            scores[taus] = best_score  # the lag-only path, scored above
+        else:
+            make = lambda taus=taus: InputPathModel(kind, fixed, tau, features, taus)  # noqa: E731
+            scores[taus] = _fold_score(make, decays, folds, steps, horizon)
+    if len(grid) == 1:
+        chosen = () if np.isinf(scores[grid[0]]) else grid[0]
+    else:
+        chosen = grid[parsimonious_choice(grid, [scores[t] for t in grid])]
+    report: dict[str, Any] = {
+        "input_features": features,
+        "creep_time_constants": list(chosen),
+        "creep_scores_mm": {} if len(grid) == 1 else {creep_label(t): scores[t] for t in grid},
+    }
+    if unavailable:
+        report["unavailable"] = unavailable
+    return report
+
+
+def check_path_options(options: Mapping[str, Any] | None) -> tuple[str, tuple[tuple[float, ...], ...]]:
+    """(input features, candidate creep sets) from ``fit_model``'s ``path_options`` (see
+    :data:`PATH_OPTIONS`), or a ValueError naming the option."""
+    options = {} if options is None else options
+    if not isinstance(options, Mapping):
+        raise ValueError(f"`path_options` must be a mapping of {list(PATH_OPTIONS)}; received {options!r}")
+    unknown = sorted(set(options) - set(PATH_OPTIONS))
+    if unknown:
+        raise ValueError(
+            f"`path_options` keys must be among {list(PATH_OPTIONS)}; received unknown {unknown}"
+        )
+    features = check_input_features(options.get("input_features", "linear"))
+    creep = options.get("creep_time_constants", ())
+    if isinstance(creep, str):
+        if creep != "cv":
+            raise ValueError(
+                "`creep_time_constants` must be 'cv' or a sequence of time constants (s) > 0; "
+                f"received {creep!r}"
+            )
+        return features, _check_grid(options.get("creep_grid", CREEP_GRID))
+    if "creep_grid" in options:
+        raise ValueError(
+            f"`creep_grid` needs `creep_time_constants`='cv'; received creep_time_constants={creep!r}"
+        )
+    return features, (check_creep_time_constants(creep),)
+
+
+def shared_path_config(
+    kind: str, config: Mapping[str, Any], path_options: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """The inner model's configuration behind the shared input path: its own lag 0 (an SSM's
+    ``input_lag``) and, with |u| features or creep filters in ``path_options``, its own creep
+    filters off and its features linear (an SSM's ``creep_time_constants=()``,
+    ``input_features="linear"``): the path supplies them, and two in series are not identifiable.
+    Other explicit values are errors naming the field."""
+    from ssmpc.models.io import model_class
+
+    if kind == "input_path":
+        raise ValueError(f"`kind` must be the inner kind with input_path='shared'; received {kind!r}")
+    config = dict(config)
+    defaults = model_class(kind)().get_config()
+    features, grid = check_path_options(path_options)
+    if "input_lag" in defaults:  # the SSM's own lag: two lags in series are not identifiable
+        if config.get("input_lag", 0.0) not in (0, 0.0):
+            raise ValueError(
+                "`input_lag` of the inner model must be 0 with input_path='shared' (the shared path "
+                f"supplies the lag); received {config['input_lag']!r}"
+            )
+        config["input_lag"] = 0.0
+    if features == "linear" and not any(grid):
+        return config
+    for name, value_off in (("creep_time_constants", ()), ("input_features", "linear")):
+        if name not in defaults:
+            continue
+        value = config.get(name, value_off)
+        same = tuple(value) == value_off if isinstance(value, list | tuple) else value == value_off
+        if not same:
+            raise ValueError(
+                f"`{name}` of the inner model must be {value_off!r} with the shared path's |u| features "
+                f"or creep filters (the path supplies them); received {value!r}"
+            )
+        config[name] = value_off
+    return config
 
 
 def fit_model(
@@ -208,6 +395,7 @@ def fit_model(
     config: dict[str, Any] | None = None,
     input_delay: int | str = "auto",
     input_path: str = "own",
+    path_options: Mapping[str, Any] | None = None,
 ) -> tuple[SurrogateModel, dict[str, Any]]:
     """Fit a surrogate of ``kind`` the way every controller's model is fitted.
 
@@ -219,30 +407,36 @@ def fit_model(
     together (:func:`select_input_path`; an integer ``input_delay`` fixes the dead time and only the
     lag is chosen); needs two or more forced runs. The inner model's own lag (the SSM's
     ``input_lag``) is then 0: the shared path supplies it (an explicit non-zero value is an error).
+    ``path_options`` (shared path only, :data:`PATH_OPTIONS`): ``input_features`` (``"linear"``,
+    ``"abs"``, ``"auto"``) and ``creep_time_constants`` (a set, or ``"cv"``: chosen from
+    ``creep_grid``); with either, the inner model's own creep filters and features are off (an
+    SSM's ``creep_time_constants=()``, ``input_features="linear"``; other explicit values are errors).
     """
     from ssmpc.models.defaults import fit_defaults
     from ssmpc.models.io import model_class
 
     if input_path not in INPUT_PATHS:
         raise ValueError(f"`input_path` must be one of {list(INPUT_PATHS)}; received {input_path!r}")
+    features, grid = check_path_options(path_options)
+    extended = features != "linear" or any(grid)
+    if extended and input_path != "shared":
+        raise ValueError(
+            f"`path_options` with |u| features or creep filters need input_path='shared'; "
+            f"received input_path={input_path!r}"
+        )
     cls = model_class(kind)
     config = fit_defaults(kind) if config is None else dict(config)
     if input_path == "shared":
-        if kind == "input_path":
-            raise ValueError(f"`kind` must be the inner kind with input_path='shared'; received {kind!r}")
-        if "input_lag" in cls().get_config():  # the SSM's own lag: two lags in series are not identifiable
-            if config.get("input_lag", 0.0) not in (0, 0.0):
-                raise ValueError(
-                    "`input_lag` of the inner model must be 0 with input_path='shared' (the shared path "
-                    f"supplies the lag); received {config['input_lag']!r}"
-                )
-            config["input_lag"] = 0.0
+        config = shared_path_config(kind, config, path_options)
+        options: dict[str, Any] = {"input_features": features, "creep_grid": grid}
         if input_delay == "auto":
-            return select_input_path(kind, config, decays, forced)
+            return select_input_path(kind, config, decays, forced, **options)
         if not (isinstance(input_delay, int) and not isinstance(input_delay, bool) and input_delay >= 0):
             raise ValueError(f"`input_delay` must be 'auto' or an integer >= 0; received {input_delay!r}")
         fixed = (input_delay,)
-        return select_input_path(kind, config, decays, forced, candidates=fixed, max_delay=input_delay)
+        return select_input_path(
+            kind, config, decays, forced, candidates=fixed, max_delay=input_delay, **options
+        )
     if input_delay == "auto":
         if len(forced) >= 2:
             return select_input_delay(lambda: cls(**config), decays, forced)
