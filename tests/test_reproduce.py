@@ -165,12 +165,17 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
     extra = [t for t in tasks if t.name not in plain]
     assert {t.name: t.key for t in tasks if t.name in plain} == plain
     variants = ["SSM-MPC-plain", "SSM-MPC-plain+path", "LK-MPC+path", "CC-MPC+path"]
+    variants += ["SSM-MPC-plain+path+creep", "LK-MPC+path+creep", "CC-MPC+path+creep"]
     assert [t.controller for t in extra] == variants * 3
     config = extra[0].params["model_config"]
     assert config == {"reference_encoder": "embedding", "input_lag": 0.0, "control_fit": "derivative"}
     SSMModel(**config)  # a valid configuration
     assert extra[1].params["model_config"] == config and extra[1].params["input_path"] == "shared"
     assert "input_path" not in extra[0].params
+    # the full path: the same options for every kind; the lag-only rows keep their parameters
+    full = {"input_features": "auto", "creep_time_constants": "cv"}
+    assert [t.params.get("path_options") for t in extra[:7]] == [None] * 4 + [full] * 3
+    assert extra[4].params["model_config"] == config and extra[4].params["input_path"] == "shared"
     assert extra[2].params["model_config"] == ReproduceConfig().model_config("koopman")
     with pytest.raises(ValueError, match="`ablation` must be true or false"):
         ReproduceConfig(ablation="yes")
@@ -188,17 +193,45 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
 
     shared = record(0.4)
     shared["result"]["input_delay"] = {"input_delay": 2, "input_lag": 0.05, "input_path": "shared"}
+    full_path = record(0.3)
+    full_path["result"]["input_delay"] = {
+        "input_delay": 1,
+        "input_lag": 0.1,
+        "input_path": "shared",
+        "input_features": "abs",
+        "creep_time_constants": [0.5, 3.0],
+    }
+    cc_path = record(0.6)
+    cc_path["result"]["input_delay"] = {
+        "input_delay": 1,
+        "input_lag": 0.0,
+        "input_path": "shared",
+        "input_features": "linear",
+        "creep_time_constants": [],
+        "unavailable": {"input_features": "'abs' for cc: ...", "creep_time_constants": "... for cc: ..."},
+    }
     rows = _ablation(
         {"SSM-MPC": record(0.2), "LK-MPC": record(0.25)},
-        {"SSM-MPC-plain": record(0.5), "LK-MPC+path": shared},
+        {
+            "SSM-MPC-plain": record(0.5),
+            "LK-MPC+path": shared,
+            "LK-MPC+path+creep": full_path,
+            "CC-MPC+path+creep": cc_path,
+        },
     )
+    assert rows["LK-MPC+path+creep"]["input_features"] == "abs"
+    assert rows["LK-MPC+path+creep"]["creep_time_constants_s"] == [0.5, 3.0]
+    assert rows["LK-MPC+path"]["input_features"] is None and rows["SSM-MPC"]["path_unavailable"] is None
     assert rows["SSM-MPC-plain"]["minus_ssm_mpc_mm"] == pytest.approx(0.3)
     assert rows["LK-MPC+path"]["input_path"] == "shared" and rows["LK-MPC+path"]["input_lag_s"] == 0.05
     assert rows["SSM-MPC"]["input_path"] == "own" and rows["SSM-MPC"]["input_lag_s"] is None
     assert rows["LK-MPC"]["p95_error_mm"] == pytest.approx(0.5) and rows["SSM-MPC"]["input_delay"] == 1
     text = render_markdown(ablation_blocks({"d": rows}))
     assert "## Ablation" in text and "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 | — |" in text
-    assert "| d | LK-MPC+path | 0.400 | 0.800 | 1.000 | 2 | 0.200 | 50 |" in text
+    assert "| d | LK-MPC+path | 0.400 | 0.800 | 1.000 | 2 | 0.200 | 50 | — |" in text
+    full_row = "| d | LK-MPC+path+creep | 0.300 | 0.600 | 1.000 | 1 | 0.100 | 100 | abs(u), creep 0.5/3 s |"
+    assert full_row in text
+    assert "| CC-MPC+path+creep |" in text and "| 0 | n/a: creep_time_constants, input_features |" in text
     ssm_row = next(line for line in text.splitlines() if line.startswith("| d | SSM-MPC |"))
     assert ssm_row.endswith("| own |")  # the default SSM has its own lag and creep states
 

@@ -33,6 +33,20 @@ def _lag(controller: str, row: Mapping[str, Any]) -> str:
     return "own" if controller == "SSM-MPC" else "—"
 
 
+def _extras(controller: str, row: Mapping[str, Any]) -> str:
+    """The shared path's |u| features and creep set ("abs(u), creep 0.5/3 s": no pipes in a table
+    cell); "own" for the default SSM; "—" for none (the lag-only path, the other controllers)."""
+    if row.get("input_path", "own") != "shared":
+        return "own" if controller == "SSM-MPC" else "—"
+    parts = ["abs(u)"] if row.get("input_features") == "abs" else []
+    taus = row.get("creep_time_constants_s") or []
+    if taus:
+        parts.append("creep " + "/".join(f"{t:g}" for t in taus) + " s")
+    if row.get("path_unavailable"):
+        parts.append("n/a: " + ", ".join(sorted(row["path_unavailable"])))
+    return ", ".join(parts) or "—"
+
+
 def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
     """The ablation table: the default controllers and the variants, same data and tuning."""
     rows = [
@@ -45,6 +59,7 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
             str(v.get("input_delay")),
             fmt(v.get("minus_ssm_mpc_mm")),
             _lag(controller, v),
+            _extras(controller, v),
         ]
         for design, controllers in ablation.items()
         for controller, v in controllers.items()
@@ -58,6 +73,7 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
         "dead time",
         "- SSM-MPC (mm)",
         "lag (ms)",
+        "abs(u), creep",
     ]
     return [
         ("h2", "Ablation"),
@@ -70,7 +86,11 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
             "shared input path in front of the paper-plain SSM, the Koopman and the constant-curvature "
             "model: dead time (samples) and a first-order actuator lag (ms) chosen together by held-out "
             "forced-run prediction, the same search for each; 'own' marks the default SSM's own lag "
-            "and creep states, — no lag (the default Koopman and CC, the paper-plain SSM).",
+            "and creep states, — no lag (the default Koopman and CC, the paper-plain SSM). The "
+            "+path+creep rows add the path's abs(u) features (when every input swings both ways about "
+            "rest) and creep filters (none or 0.5/3 s, chosen by the same held-out prediction) to "
+            "the same three models; 'n/a' lists the options a model cannot take (CC: its input map "
+            "comes from the cable names, one gain per bending plane).",
         ),
     ]
 

@@ -165,8 +165,8 @@ def _ablation(
     control: Mapping[str, Mapping[str, Any]], variants: Mapping[str, Mapping[str, Any]]
 ) -> dict[str, Any]:
     """One design's ablation rows: every controller's mean / p95 tip error over the references,
-    its laser spot, model configuration, input path (dead time; the shared path's lag) and the
-    difference to SSM-MPC."""
+    its laser spot, model configuration, input path (dead time; the shared path's lag, features and
+    creep set) and the difference to SSM-MPC."""
     rows: dict[str, Any] = {}
     for controller, record in {**control, **variants}.items():
         entry = record["result"]
@@ -179,6 +179,9 @@ def _ablation(
             "input_delay": entry["input_delay"].get("input_delay"),
             "input_path": entry["input_delay"].get("input_path", "own"),
             "input_lag_s": entry["input_delay"].get("input_lag"),
+            "input_features": entry["input_delay"].get("input_features"),
+            "creep_time_constants_s": entry["input_delay"].get("creep_time_constants"),
+            "path_unavailable": entry["input_delay"].get("unavailable"),
             "settings": entry["settings"],
         }
     reference = rows.get("SSM-MPC", {}).get("mean_error_mm")

@@ -3,7 +3,8 @@
 1. Data: the paper's Step 1 and Step 3 datasets of the design (``ssmpc collect``).
 2. Models: each kind fitted by :func:`ssmpc.models.delay.fit_model` (input dead time chosen by
    held-out forced-run prediction, the same procedure for all) with the configuration in
-   :data:`MODEL_CONFIGS`; the ablation's ``+path`` variants with the shared input path.
+   :data:`MODEL_CONFIGS`; the ablation's ``+path`` variants with the shared input path (the
+   ``+path+creep`` ones also with its |u| features and creep filters).
 3. Tuning: :func:`ssmpc.closed_loop.tune_controller` on the tuning reference (a 3 s circle that
    is not evaluated), same grid, duration and seed for every controller.
 4. Evaluation: closed-loop tracking of every evaluation reference; the mean / p95 true-tip error
@@ -15,6 +16,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, NamedTuple
 
 from ssmpc.closed_loop import track, tune_controller, tuning_reference
@@ -27,10 +29,12 @@ __all__ = [
     "ABLATION_VARIANTS",
     "CONTROLLERS",
     "MODEL_CONFIGS",
+    "FULL_PATH",
     "AblationVariant",
     "compare_controllers",
     "controller_input_path",
     "controller_kind",
+    "controller_path_options",
 ]
 
 #: The closed-loop figures kept per controller and reference.
@@ -49,14 +53,18 @@ CONTROLLERS = {"SSM-MPC": "ssm", "LK-MPC": "koopman", "CC-MPC": "cc"}
 
 class AblationVariant(NamedTuple):
     """An ablation controller: its model ``kind``, ``changes`` to that kind's shared
-    hyper-parameters, and the input path it is fitted with (``"own"`` or ``"shared"``, see
-    :func:`ssmpc.models.delay.fit_model`)."""
+    hyper-parameters, the input path it is fitted with (``"own"`` or ``"shared"``) and that path's
+    ``path_options`` (|u| features, creep filters; see :func:`ssmpc.models.delay.fit_model`)."""
 
     kind: str
     changes: dict[str, Any]
     input_path: str = "own"
+    path_options: Mapping[str, Any] = MappingProxyType({})
 
 
+#: The full shared input path: the |u| features by the SSM's rule (signed inputs) and the creep set
+#: chosen from the SSM's grid ((), (0.5, 3.0) s) by held-out prediction, the same for every kind.
+FULL_PATH: Mapping[str, Any] = MappingProxyType({"input_features": "auto", "creep_time_constants": "cv"})
 #: The paper's SSM: no input-lag state, C_r by ridge regression on the derivative residual (which also
 #: means no creep states and linear input features).
 _PLAIN_SSM = {"input_lag": 0.0, "control_fit": "derivative"}
@@ -64,12 +72,17 @@ _PLAIN_SSM = {"input_lag": 0.0, "control_fit": "derivative"}
 #: dead-time search, reference encoder and tuning as every controller. ``SSM-MPC-plain`` is the
 #: paper's SSM; the ``+path`` variants put the shared input path (dead time and a first-order lag
 #: chosen together, :class:`ssmpc.models.input_path.InputPathModel`) in front of the paper-plain
-#: SSM, the Koopman and the constant-curvature model.
+#: SSM, the Koopman and the constant-curvature model; the ``+path+creep`` variants the full path
+#: (:data:`FULL_PATH`) in front of the same three (CC cannot take its |u| features and creep
+#: states, the selection reports them unavailable, so its row is the lag-only path's).
 ABLATION_VARIANTS: dict[str, AblationVariant] = {
     "SSM-MPC-plain": AblationVariant("ssm", _PLAIN_SSM),
     "SSM-MPC-plain+path": AblationVariant("ssm", _PLAIN_SSM, "shared"),
     "LK-MPC+path": AblationVariant("koopman", {}, "shared"),
     "CC-MPC+path": AblationVariant("cc", {}, "shared"),
+    "SSM-MPC-plain+path+creep": AblationVariant("ssm", _PLAIN_SSM, "shared", FULL_PATH),
+    "LK-MPC+path+creep": AblationVariant("koopman", {}, "shared", FULL_PATH),
+    "CC-MPC+path+creep": AblationVariant("cc", {}, "shared", FULL_PATH),
 }
 
 
@@ -89,6 +102,14 @@ def controller_input_path(controller: str) -> str:
     controller_kind(controller)  # validates the name
     variant = ABLATION_VARIANTS.get(controller)
     return "own" if variant is None else variant.input_path
+
+
+def controller_path_options(controller: str) -> dict[str, Any]:
+    """The shared input path's options of a controller's model (``{}``: the lag-only path, or the
+    controller's own input path)."""
+    controller_kind(controller)  # validates the name
+    variant = ABLATION_VARIANTS.get(controller)
+    return {} if variant is None else dict(variant.path_options)
 
 
 #: Model hyper-parameters used for every design (:data:`ssmpc.models.defaults.FIT_DEFAULTS`, shared
@@ -140,7 +161,12 @@ def compare_controllers(
         started = time.perf_counter()
         model_config = dict((model_configs or {}).get(kind, MODEL_CONFIGS[kind]))
         model, delay_report = fit_model(
-            kind, decays, forced, model_config, input_path=controller_input_path(controller)
+            kind,
+            decays,
+            forced,
+            model_config,
+            input_path=controller_input_path(controller),
+            path_options=controller_path_options(controller),
         )
         fit_s = time.perf_counter() - started
         started = time.perf_counter()

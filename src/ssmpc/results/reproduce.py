@@ -48,6 +48,7 @@ from ssmpc.results.comparison import (
     MODEL_CONFIGS,
     controller_input_path,
     controller_kind,
+    controller_path_options,
 )
 from ssmpc.results.schema import SCHEMA_VERSION
 from ssmpc.threads import limit_blas_threads
@@ -131,7 +132,8 @@ class ReproduceConfig:
     controllers : some of :data:`ssmpc.results.comparison.CONTROLLERS`.
     seed : base seed; every task derives its own seeds from it.
     ablation : also run :data:`ssmpc.results.comparison.ABLATION_VARIANTS` (the paper-plain SSM,
-        and it, LK and CC with the shared input path), reported in ``results["ablation"]`` beside
+        and it, LK and CC with the shared input path: lag only, and with its |u| features and
+        creep filters), reported in ``results["ablation"]`` beside
         the default controllers.
     seeds : how many seeds to run (``seed .. seed + seeds - 1``; data, plant and tracker noise all
         change). The tables are the base seed's; ``results["seeds"]`` adds every figure's mean and
@@ -348,6 +350,8 @@ def plan_tasks(config: ReproduceConfig) -> list[Task]:
                 }
                 if controller_input_path(controller) != "own":  # the default tasks keep their keys
                     control["input_path"] = controller_input_path(controller)
+                if controller_path_options(controller):  # so do the lag-only path's
+                    control["path_options"] = controller_path_options(controller)
                 if seed != config.seed:
                     control["label"] = label
                 tasks.append(

@@ -31,7 +31,9 @@ the frozen records of :mod:`ssmpc.report.records`.
     ablation variants (:data:`ssmpc.results.comparison.ABLATION_VARIANTS`): ``mean_error_mm``,
     ``p95_error_mm`` (over the references), ``laser_spot_mm``, ``model_config``, ``input_delay``,
     ``input_path`` (``own`` or ``shared``), ``input_lag_s`` (the shared path's lag, else None),
-    ``settings``, ``minus_ssm_mpc_mm``.
+    ``input_features`` and ``creep_time_constants_s`` (the shared path's features, ``linear`` or
+    ``abs``, and creep set; else None), ``path_unavailable`` (path options the model kind cannot
+    take -> why, else None), ``settings``, ``minus_ssm_mpc_mm``.
 ``seeds`` (only with ``seeds`` > 1, :mod:`ssmpc.results.seeds`) : ``seeds`` (the list), ``level``
     (0.95) and ``designs[design]`` with ``controllers[c]`` (``mean_error_mm``, ``references[ref]``,
     ``laser_spot_mm``, ``laser_spot_predicted_mm``: each ``{"mean", "low", "high", "n", "values"}``
