@@ -20,12 +20,19 @@ Splits (the bundled real data, ssmpc/data/sorolaser_real; decays 0-7 always in t
   :func:`ssmpc.models.delay.select_input_path` with the run's two halves as the folds (fit on one
   half, predict the other, and the reverse), then a refit on the whole run. ARX cannot restart
   from a measured state, so its halves are scored open loop over the whole half (the surrogates:
-  restarted every 1 s, as in the reproduce's search).
+  restarted every 1 s, as in the reproduce's search). The ``+path+creep`` rows (the same four
+  models) add the full path's |u| features (by the SSM's rule: every input swings both ways about
+  rest) and creep filters (none or 0.5/3 s: the smallest set within 5 % of the best score on the
+  same halves) at the chosen dead time and lag (:data:`ssmpc.results.comparison.FULL_PATH`). CC
+  cannot take either (its input map comes from the input names); its row reports them unavailable.
 
 Models: the default ``SSMModel``; ``ARXBaseline()`` (linear, one delay: the issue's yardstick);
 ``ARXBaseline(creep_time_constants=(0.5, 3.0))`` (the same input features as the SSM's creep).
 
-    python benchmarks/bench_real_holdout.py [--data DIR] [--ablation] [--json]
+    python benchmarks/bench_real_holdout.py [--data DIR] [--ablation [--path-only]] [--json]
+
+``--path-only`` keeps only the ablation's ``+path`` and ``+path+creep`` rows (and skips the other
+splits).
 """
 
 from __future__ import annotations
@@ -43,8 +50,22 @@ from ssmpc.models import model_class, prediction_errors
 from ssmpc.models.arx import ARXBaseline
 from ssmpc.models.base import delay_inputs
 from ssmpc.models.defaults import fit_defaults
-from ssmpc.models.delay import INPUT_LAG_GRID, MAX_INPUT_DELAY, select_input_path
-from ssmpc.models.input_path import lag_trajectory
+from ssmpc.models.delay import (
+    INPUT_LAG_GRID,
+    MAX_INPUT_DELAY,
+    check_path_options,
+    parsimonious_choice,
+    select_input_path,
+    shared_path_config,
+)
+from ssmpc.models.input_path import lag_trajectory, path_trajectory
+from ssmpc.models.path_inputs import (
+    PathFilters,
+    choose_input_features,
+    creep_label,
+    input_scale,
+    rest_input,
+)
 from ssmpc.models.ssm import SSMModel
 
 REAL = real_data_path()
@@ -92,17 +113,21 @@ def _halves(run: Trajectory) -> list[tuple[list[Trajectory], list[Trajectory]]]:
 
 class _PathARX:
     """The plain ARX model behind the shared input path's dead time and lag (its inputs delayed,
-    then lagged); both chosen on the halves of the training run."""
+    then lagged); both chosen on the halves of the training run. With ``path_options`` (the full
+    path) the features follow the rule and the creep set is chosen on the same halves afterwards,
+    as :func:`ssmpc.models.delay.select_input_path` does for the surrogates."""
 
-    def __init__(self, run: Trajectory) -> None:
-        def fit(train: Trajectory, steps: int, tau: float) -> ARXBaseline:
-            return ARXBaseline().fit([lag_trajectory(delay_inputs(train, steps), tau)])
+    def __init__(
+        self, run: Trajectory, decays: list[Trajectory] | None = None, path_options: dict | None = None
+    ) -> None:
+        def fit(train: Trajectory, steps: int, tau: float, path: PathFilters | None) -> ARXBaseline:
+            return ARXBaseline().fit([self._inputs(train, steps, tau, path)])
 
-        def score(steps: int, tau: float) -> float:
+        def score(steps: int, tau: float, path: PathFilters | None = None) -> float:
             errors = []
             for (train,), (test,) in _halves(run):
-                arx = fit(train, steps, tau)
-                predicted = arx.predict(lag_trajectory(delay_inputs(test, steps), tau))
+                arx = fit(train, steps, tau, path)
+                predicted = arx.predict(self._inputs(test, steps, tau, path))
                 errors.append(prediction_errors([test], [predicted], skip=SKIP)["mean_error_mm"])
             return float(np.mean(errors))
 
@@ -112,41 +137,92 @@ class _PathARX:
             scores |= {(best[0] + 1, tau): score(best[0] + 1, tau) for tau in INPUT_LAG_GRID}
             best = min(scores, key=lambda p: scores[p])
         self.input_delay_, self.input_lag = best
-        self.arx = fit(run, *best)
+        self.path: PathFilters | None = None
+        self.choice: dict[str, Any] = {}
+        if path_options:
+            requested, grid = check_path_options(path_options)
+            rest = rest_input(decays or [], run.n_inputs)
+            scale = input_scale([run], rest)
+            features = choose_input_features(requested, [run], rest, scale)
+            paths = [PathFilters(self.input_lag, features, taus, rest, scale) for taus in grid]
+            creep_scores = [
+                scores[best] if features == "linear" and not p.taus else score(*best, p) for p in paths
+            ]
+            self.path = paths[parsimonious_choice(grid, creep_scores)]
+            self.choice = {
+                "input_features": features,
+                "creep_time_constants": list(self.path.taus),
+                "creep_scores_mm": {creep_label(t): v for t, v in zip(grid, creep_scores, strict=True)},
+            }
+        self.arx = fit(run, *best, self.path)
+
+    @staticmethod
+    def _inputs(trajectory: Trajectory, steps: int, tau: float, path: PathFilters | None) -> Trajectory:
+        shifted = delay_inputs(trajectory, steps)
+        if path is None or (path.features == "linear" and not path.taus):
+            return lag_trajectory(shifted, tau)
+        return path_trajectory(shifted, path)
 
     def predict(self, trajectory: Trajectory) -> Trajectory:
-        shifted = lag_trajectory(delay_inputs(trajectory, self.input_delay_), self.input_lag)
+        shifted = self._inputs(trajectory, self.input_delay_, self.input_lag, self.path)
         return self.arx.predict(shifted).replace(inputs=trajectory.inputs)
 
 
-def _path_models(decays: list[Trajectory], run: Trajectory) -> dict[str, Any]:
-    """The ``+path`` rows: the paper-plain SSM, Koopman, CC and ARX with the shared input path."""
-    from ssmpc.results.comparison import ABLATION_VARIANTS
+def _path_models(decays: list[Trajectory], run: Trajectory) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ``+path`` and ``+path+creep`` rows: the paper-plain SSM, Koopman, CC and ARX with the
+    shared input path (lag only, and the full path); returns the models and each one's choices."""
+    from ssmpc.results.comparison import ABLATION_VARIANTS, FULL_PATH
 
     models: dict[str, Any] = {}
-    for name, (kind, changes, _) in {
+    choices: dict[str, Any] = {}
+    for name, variant in {
         "ssm_plain+path": ABLATION_VARIANTS["SSM-MPC-plain+path"],
         "koopman+path": ABLATION_VARIANTS["LK-MPC+path"],
         "cc+path": ABLATION_VARIANTS["CC-MPC+path"],
+        "ssm_plain+path+creep": ABLATION_VARIANTS["SSM-MPC-plain+path+creep"],
+        "koopman+path+creep": ABLATION_VARIANTS["LK-MPC+path+creep"],
+        "cc+path+creep": ABLATION_VARIANTS["CC-MPC+path+creep"],
     }.items():
-        config = fit_defaults(kind) | changes
-        models[name], _ = select_input_path(kind, config, decays, [run], folds=_halves(run))
-    models["arx+path"] = _PathARX(run)
-    return models
+        # the configuration fit_model uses behind the shared path (the SSM's own lag and creep off)
+        config = shared_path_config(
+            variant.kind, fit_defaults(variant.kind) | variant.changes, variant.path_options
+        )
+        features, grid = check_path_options(variant.path_options)
+        models[name], report = select_input_path(
+            variant.kind, config, decays, [run], folds=_halves(run), input_features=features, creep_grid=grid
+        )
+        choices[name] = {"input_delay": report["input_delay"], "input_lag_s": report["input_lag"]}
+        if variant.path_options:
+            keys = ("input_features", "creep_time_constants", "creep_scores_mm", "unavailable")
+            choices[name] |= {k: report[k] for k in keys if k in report}
+    for name, arx in {
+        "arx+path": _PathARX(run),
+        "arx+path+creep": _PathARX(run, decays, dict(FULL_PATH)),
+    }.items():
+        models[name] = arx
+        choices[name] = {"input_delay": arx.input_delay_, "input_lag_s": arx.input_lag, **arx.choice}
+    return models, choices
 
 
-def _path_choice(model: Any) -> dict[str, Any]:
-    return {"input_delay": int(model.input_delay_), "input_lag_s": float(model.input_lag)}
-
-
-def run(data: Path, ablation: bool = False) -> dict[str, Any]:
+def run(data: Path, ablation: bool = False, path_only: bool = False) -> dict[str, Any]:
     decays, forced = read_real_npz(data / "decays.npz"), read_real_npz(data / "forced.npz")
     if len(decays) < 10 or len(forced) < 2:
         raise ValueError(
             f"{data}: expected 10 decays and 2 forced runs; received {len(decays)}, {len(forced)}"
         )
+    if path_only and not ablation:
+        raise ValueError("`path_only` selects rows of the ablation; pass `ablation` too")
     out: dict[str, Any] = {"run_held_out": {}, "half_held_out": {}}
     start = time.perf_counter()
+    if path_only:
+        out = {"ablation": {}}
+        for held in (1, 0):
+            test = forced[held]
+            models, choices = _path_models(decays[:8], forced[1 - held])
+            scores = {name: _scores(test, m.predict(test)) | choices[name] for name, m in models.items()}
+            out["ablation"][f"run{held}"] = scores
+        out["seconds"] = time.perf_counter() - start
+        return out
     for held in (1, 0):
         test = forced[held]
         models = _models(decays[:8], [forced[1 - held]])
@@ -168,11 +244,11 @@ def run(data: Path, ablation: bool = False) -> dict[str, Any]:
         for held in (1, 0):
             test = forced[held]
             models = _ablation_models(decays[:8], [forced[1 - held]])
-            models |= _path_models(decays[:8], forced[1 - held])
-            scores = {name: _scores(test, m.predict(test)) for name, m in models.items()}
-            for name, model in models.items():
-                if name.endswith("+path"):
-                    scores[name] |= _path_choice(model)
+            path_models, choices = _path_models(decays[:8], forced[1 - held])
+            models |= path_models
+            scores = {
+                name: _scores(test, m.predict(test)) | choices.get(name, {}) for name, m in models.items()
+            }
             out["ablation"][f"run{held}"] = scores
     held_decays = decays[8:]
     out["decays_held_out"] = prediction_errors(held_decays, [ssm.predict(d) for d in held_decays], skip=SKIP)
@@ -188,9 +264,16 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also every model kind, the paper-plain SSM and the shared input path's rows (slower)",
     )
+    parser.add_argument(
+        "--path-only",
+        action="store_true",
+        help="with --ablation: only the shared input path's rows (+path, +path+creep)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    result = run(args.data, ablation=args.ablation)
+    if args.path_only and not args.ablation:
+        parser.error("--path-only needs --ablation")
+    result = run(args.data, ablation=args.ablation, path_only=args.path_only)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
@@ -206,12 +289,16 @@ def main(argv: list[str] | None = None) -> int:
                     if "input_lag_s" in s
                     else ""
                 )
+                if "input_features" in s:
+                    creep = "/".join(f"{t:g}" for t in s["creep_time_constants"]) or "none"
+                    path += f", {s['input_features']}, creep {creep}"
                 print(
                     f"  {case:<18} {name:<18} {s['mean_error_mm']:.3f} ({s['nmte_percent']:.1f} %)"
                     f" | {s['debiased_mean_error_mm']:.3f} | {bias}{path}"
                 )
-    d = result["decays_held_out"]
-    print(f"decays 8, 9 held out (SSM): {d['mean_error_mm']:.3f} mm, NMTE {d['nmte_percent']:.1f} %")
+    if "decays_held_out" in result:
+        d = result["decays_held_out"]
+        print(f"decays 8, 9 held out (SSM): {d['mean_error_mm']:.3f} mm, NMTE {d['nmte_percent']:.1f} %")
     print(f"({result['seconds']:.0f} s)")
     return 0
 
