@@ -165,7 +165,7 @@ class _PathARX:
 
     def predict(self, trajectory: Trajectory) -> Trajectory:
         shifted = self._inputs(trajectory, self.input_delay_, self.input_lag, self.path)
-        return self.arx.predict(shifted).replace(inputs=trajectory.inputs)
+        return self.arx.predict(shifted).replace(inputs=trajectory.inputs, input_names=trajectory.input_names)
 
 
 def _path_models(decays: list[Trajectory], run: Trajectory) -> tuple[dict[str, Any], dict[str, Any]]:
