@@ -96,7 +96,8 @@ def _models(decays: list[Trajectory], forced: list[Trajectory]) -> dict[str, Any
 def _ablation_models(decays: list[Trajectory], forced: list[Trajectory]) -> dict[str, Any]:
     from ssmpc.results.comparison import ABLATION_VARIANTS
 
-    kind, changes, _ = ABLATION_VARIANTS["SSM-MPC-plain"]
+    plain = ABLATION_VARIANTS["SSM-MPC-plain"]
+    kind, changes = plain.kind, plain.changes
     models = {k: model_class(k)(**fit_defaults(k)).fit(decays, forced) for k in ("ssm", "koopman", "cc")}
     models["ssm_plain"] = model_class(kind)(**(fit_defaults(kind) | changes)).fit(decays, forced)
     return models | {
