@@ -377,3 +377,50 @@ def test_the_cli_offers_the_path_options(tmp_path: Path, capsys: pytest.CaptureF
         result["config"]["creep_time_constants"] == [0.5] and result["input_delay"]["input_features"] == "abs"
     )
     assert result["summary"]["n_creep"] == 4 and load_model(tmp_path / "m.npz").n_creep_ == 4
+
+
+def test_the_loop_carries_the_paths_creep_states_beyond_its_input_memory(data: tuple) -> None:
+    """The full path around Koopman on its own plant: after 20 s the loop's state holds the plant's
+    lag and creep states (carried as memory, one command at a time), which the remembered 1 s of
+    inputs cannot give; it tracks a reachable circle."""
+    from ssmpc.closed_loop import ModelPlant, TrackingSettings, track
+
+    decays, forced = data
+    model = InputPathModel("koopman", {"basis": "none"}, 0.05, "abs", (0.5, 3.0)).fit(decays, forced)
+    n = model.n_lag_ + model.n_creep_
+    x0 = model.encode(decays[0].measurements[-1:])  # at rest: the lag at the rest input, creep 0
+    states: list[np.ndarray] = []
+
+    class RecordingPlant(ModelPlant):
+        def step(self, command: np.ndarray) -> np.ndarray:
+            out = super().step(command)
+            states.append(self.x.copy())
+            return out
+
+    dt, period = model.dt_, 4.0
+    t = np.arange(int(round(3 * period / dt))) * dt  # three periods: the last one is periodic
+    phase = 2 * np.pi * t / period
+    u = model.input_rest_ + 500.0 * np.column_stack([np.sin(phase), np.cos(phase)])
+    last = slice(2 * t.size // 3, None)
+    reference = Trajectory(
+        t[last] - t[last][0],
+        model.decode(model.simulate(x0, u, dt))[last],
+        u[last],
+        model.measurement_names_,
+        model.input_names_,
+        metadata={"name": "circle_4s", "period_s": period},
+    )
+    plant = RecordingPlant(model, dt, np.full(2, -1100.0), np.full(2, 1100.0), x0=x0)
+    result = track(
+        plant, model, reference, TrackingSettings(r_weight=1e-3, horizon=10, cost="tip"), duration=20.0
+    )
+    estimate = result.log.channels([f"x{i}" for i in range(model.n_state_)])[1:, -n:]
+    truth = np.array(states[:-1])[:, -n:]  # the plant's state at each measurement after the first
+    scale = np.max(np.abs(truth[:, model.n_lag_ :]))
+    assert scale > 0.05  # the creep states moved
+    np.testing.assert_allclose(estimate[-200:], truth[-200:], atol=1e-6 * max(scale, 1.0))
+    remembered = model.memory_states(np.asarray(result.log.inputs)[-40:])[-model.n_creep_ :]
+    assert np.max(np.abs(remembered - truth[-1, model.n_lag_ :])) > 0.01 * scale
+    # measured 0.007 mm on a circle of 13 mm (the state cost, which weighs the nearly still axial
+    # coordinate by its tiny variance, chases it with |u| at the bounds: 1.1 mm)
+    assert result.metrics["mean_error_mm"] < 0.05 and result.metrics["bound_violations"] == 0
