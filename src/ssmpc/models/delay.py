@@ -168,7 +168,7 @@ def parsimonious_choice(
     """Index of the smallest set whose score is within ``margin`` of the best (among those, the
     lowest score); non-finite scores count as inf, and the first set wins when none is finite.
 
-    The SSM's creep rule (:meth:`~ssmpc.models.ssm.model.SSMModel`'s ``_choose_creep``): 5 %
+    The SSM's creep rule (:class:`~ssmpc.models.ssm.model.SSMModel`'s ``_choose_creep``): 5 %
     (``CREEP_HELDOUT_PARSIMONY``) for held-out scores, the only kind the shared path uses (even with
     one training run its folds are the run's two halves). The SSM's in-sample variant (one forced
     run scored on itself, where a larger set always fits better) uses 60 % (``CREEP_PARSIMONY``).
