@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from ssmpc.datasets import Trajectory, read_real_npz, real_data_path
+from ssmpc.io import to_jsonable
 from ssmpc.models import model_class, prediction_errors
 from ssmpc.models.arx import ARXBaseline
 from ssmpc.models.base import delay_inputs
@@ -276,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--path-only needs --ablation")
     result = run(args.data, ablation=args.ablation, path_only=args.path_only)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(to_jsonable(result), indent=2))  # inf scores as null: strict JSON
         return 0
     for split in ("run_held_out", "half_held_out", "ablation"):
         if split not in result:

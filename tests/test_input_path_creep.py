@@ -216,6 +216,9 @@ def test_memory_encode_and_reference_states_carry_the_creep_states(data: tuple) 
     np.testing.assert_array_equal(reference[:, -2:], 0.0)  # the creep states at rest
     with pytest.raises(ValueError, match=r"`initial` must have shape \(2,\) \(the memory states\)"):
         model.memory_states(history, initial=np.zeros(3))
+    for wrong in (np.zeros(1), np.zeros(3)):
+        with pytest.raises(ValueError, match=r"`memory` must have shape \(2,\) \(the memory states\)"):
+            model.encode_with_memory(window, history[-5:], wrong)
 
 
 # ------------------------------------------------------------------------------- files
@@ -288,6 +291,12 @@ def test_cc_cannot_take_virtual_inputs_and_the_selection_says_so(data: tuple) ->
     assert set(report["unavailable"]) == {"input_features", "creep_time_constants"}
     assert "one gain per bending plane" in report["unavailable"]["creep_time_constants"]
     assert model.inner_.kind == "cc" and model.n_creep_ == 0
+    # asked for explicitly (not by a rule or the score), an option the kind cannot take is an error
+    explicit = {"lags": (0.0,), "candidates": (0,), "max_delay": 0}
+    with pytest.raises(ValueError, match=r"`input_features` must be 'linear' or 'auto' for inner kind 'cc'"):
+        select_input_path("cc", {"refine": False}, decays, forced, input_features="abs", **explicit)
+    with pytest.raises(ValueError, match=r"`creep_time_constants` must be \(\) or chosen by cross-valid"):
+        select_input_path("cc", {"refine": False}, decays, forced, creep_grid=((0.5,),), **explicit)
 
 
 # ------------------------------------------------------------------------------ options

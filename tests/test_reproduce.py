@@ -175,7 +175,8 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
     # the full path: the same options for every kind; the lag-only rows keep their parameters
     full = {"input_features": "auto", "creep_time_constants": "cv"}
     assert [t.params.get("path_options") for t in extra[:7]] == [None] * 4 + [full] * 3
-    assert extra[4].params["model_config"] == config and extra[4].params["input_path"] == "shared"
+    behind_full_path = config | {"creep_time_constants": (), "input_features": "linear"}
+    assert extra[4].params["model_config"] == behind_full_path and extra[4].params["input_path"] == "shared"
     assert extra[2].params["model_config"] == ReproduceConfig().model_config("koopman")
     with pytest.raises(ValueError, match="`ablation` must be true or false"):
         ReproduceConfig(ablation="yes")
@@ -227,13 +228,14 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
     assert rows["SSM-MPC"]["input_path"] == "own" and rows["SSM-MPC"]["input_lag_s"] is None
     assert rows["LK-MPC"]["p95_error_mm"] == pytest.approx(0.5) and rows["SSM-MPC"]["input_delay"] == 1
     text = render_markdown(ablation_blocks({"d": rows}))
-    assert "## Ablation" in text and "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 | — |" in text
-    assert "| d | LK-MPC+path | 0.400 | 0.800 | 1.000 | 2 | 0.200 | 50 | — |" in text
+    lines = text.splitlines()
+    assert "## Ablation" in text and "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 | — | — |" in lines
+    assert "| d | LK-MPC+path | 0.400 | 0.800 | 1.000 | 2 | 0.200 | 50 | — |" in text.splitlines()
     full_row = "| d | LK-MPC+path+creep | 0.300 | 0.600 | 1.000 | 1 | 0.100 | 100 | abs(u), creep 0.5/3 s |"
-    assert full_row in text
+    assert full_row in text.splitlines()
     assert "| CC-MPC+path+creep |" in text and "| 0 | n/a: creep_time_constants, input_features |" in text
-    ssm_row = next(line for line in text.splitlines() if line.startswith("| d | SSM-MPC |"))
-    assert ssm_row.endswith("| own |")  # the default SSM has its own lag and creep states
+    # the default SSM has its own lag, creep states and features
+    assert "| d | SSM-MPC | 0.200 | 0.400 | 1.000 | 1 | 0.000 | own | own |" in text.splitlines()
 
 
 def test_cache_keys_follow_the_code(monkeypatch) -> None:

@@ -222,6 +222,16 @@ def run_fit(args: argparse.Namespace) -> int:
             f"on {len(decays)} decays and {len(forced)} forced runs "
             f"in {seconds:.2f} s"
         )
+        if delay_report.get("input_path") == "shared":
+            creep = delay_report.get("creep_time_constants") or []
+            features = delay_report.get("input_features", "linear")
+            print(
+                f"  input path: dead time {delay_report['input_delay']} samples, lag "
+                f"{1000 * delay_report['input_lag']:g} ms, features {features}, "
+                f"creep {', '.join(f'{t:g} s' for t in creep) if creep else 'none'}"
+            )
+            for option, why in delay_report.get("unavailable", {}).items():
+                print(f"  {option}: not used ({why})")
         print(f"  state dimension {model.n_state_}, wrote {out}")
     return 0
 

@@ -169,9 +169,10 @@ def parsimonious_choice(
     lowest score); non-finite scores count as inf, and the first set wins when none is finite.
 
     The SSM's creep rule (:class:`~ssmpc.models.ssm.model.SSMModel`'s ``_choose_creep``): 5 %
-    (``CREEP_HELDOUT_PARSIMONY``) for held-out scores, the only kind the shared path uses (even with
-    one training run its folds are the run's two halves). The SSM's in-sample variant (one forced
-    run scored on itself, where a larger set always fits better) uses 60 % (``CREEP_PARSIMONY``).
+    (``CREEP_HELDOUT_PARSIMONY``) for held-out scores, the only kind the shared path uses (its folds
+    split the forced runs, or are the caller's, e.g. the two halves of a single run). The SSM's
+    in-sample variant (one forced run scored on itself, where a larger set always fits better) uses
+    60 % (``CREEP_PARSIMONY``).
     """
     if len(sets) != len(scores) or not sets:
         raise ValueError(
@@ -219,7 +220,9 @@ def select_input_path(
     At the chosen pair, ``input_features`` (``"auto"``: the SSM's rule, no fitting) and then the
     creep set: every set of ``creep_grid`` is scored the same way and the smallest within 5 % of
     the best wins (:func:`parsimonious_choice`); a single set is taken as it is. Options the inner
-    kind cannot take (CC: no virtual inputs) are scored inf and reported under ``unavailable``.
+    kind cannot take (CC: no virtual inputs) are left out when a rule or the score chooses them
+    (``"auto"`` features fall back to linear, creep sets score inf) and reported under
+    ``unavailable``; requested explicitly (``"abs"``, a single non-empty creep set) they are an error.
     The defaults (linear features, no creep) are the lag-only path.
 
     Returns the model and a report (``input_delay``, ``input_lag``, ``scores_mm`` keyed
@@ -290,6 +293,17 @@ def _path_extras(
     from ssmpc.models.input_path import InputPathModel, virtual_inputs_reason
 
     reason = virtual_inputs_reason(kind)
+    if reason is not None:  # an explicit request the kind cannot take is an error, not a fallback
+        if requested == "abs":
+            raise ValueError(
+                f"`input_features` must be 'linear' or 'auto' for inner kind {kind!r} ({reason}); "
+                f"received {requested!r}"
+            )
+        if len(grid) == 1 and grid[0]:
+            raise ValueError(
+                f"`creep_time_constants` must be () or chosen by cross-validation for inner kind "
+                f"{kind!r} ({reason}); received {list(grid[0])!r}"
+            )
     unavailable: dict[str, str] = {}
     rest = rest_input(decays, forced[0].n_inputs if forced else 0)
     features = choose_input_features(requested, forced, rest, input_scale(forced, rest))

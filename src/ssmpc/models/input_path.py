@@ -583,6 +583,10 @@ class InputPathModel(SurrogateModel):
         if not self.n_memory_ or memory is None or not np.size(memory):
             return super().encode_with_memory(window, inputs, memory)
         memory = np.asarray(memory, dtype=float)
+        if memory.shape != (self.n_memory_,):
+            raise ValueError(
+                f"`memory` must have shape ({self.n_memory_},) (the memory states); received {memory.shape}"
+            )
         nm = self.n_memory_ - self.n_lag_ - self.n_creep_
         v, _ = self._path(inputs)
         xi = np.asarray(self.inner_.encode_with_memory(window, v, memory[:nm]), float)

@@ -68,6 +68,9 @@ FULL_PATH: Mapping[str, Any] = MappingProxyType({"input_features": "auto", "cree
 #: The paper's SSM: no input-lag state, C_r by ridge regression on the derivative residual (which also
 #: means no creep states and linear input features).
 _PLAIN_SSM = {"input_lag": 0.0, "control_fit": "derivative"}
+#: The paper-plain SSM behind the full path: its own creep and |u| features off whatever the model
+#: settings say (the path supplies them; two of each in series are not identifiable).
+_PLAIN_SSM_BEHIND_FULL_PATH = _PLAIN_SSM | {"creep_time_constants": (), "input_features": "linear"}
 #: The ablation's extra controllers (``ssmpc reproduce --ablation``), each with the same data,
 #: dead-time search, reference encoder and tuning as every controller. ``SSM-MPC-plain`` is the
 #: paper's SSM; the ``+path`` variants put the shared input path (dead time and a first-order lag
@@ -80,7 +83,7 @@ ABLATION_VARIANTS: dict[str, AblationVariant] = {
     "SSM-MPC-plain+path": AblationVariant("ssm", _PLAIN_SSM, "shared"),
     "LK-MPC+path": AblationVariant("koopman", {}, "shared"),
     "CC-MPC+path": AblationVariant("cc", {}, "shared"),
-    "SSM-MPC-plain+path+creep": AblationVariant("ssm", _PLAIN_SSM, "shared", FULL_PATH),
+    "SSM-MPC-plain+path+creep": AblationVariant("ssm", _PLAIN_SSM_BEHIND_FULL_PATH, "shared", FULL_PATH),
     "LK-MPC+path+creep": AblationVariant("koopman", {}, "shared", FULL_PATH),
     "CC-MPC+path+creep": AblationVariant("cc", {}, "shared", FULL_PATH),
 }
