@@ -229,7 +229,8 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
     assert rows["LK-MPC"]["p95_error_mm"] == pytest.approx(0.5) and rows["SSM-MPC"]["input_delay"] == 1
     text = render_markdown(ablation_blocks({"d": rows}))
     lines = text.splitlines()
-    assert "## Ablation" in text and "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 | — | — |" in lines
+    assert "## Ablation" in text
+    assert "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 | — | — |" in lines
     assert "| d | LK-MPC+path | 0.400 | 0.800 | 1.000 | 2 | 0.200 | 50 | — |" in text.splitlines()
     full_row = "| d | LK-MPC+path+creep | 0.300 | 0.600 | 1.000 | 1 | 0.100 | 100 | abs(u), creep 0.5/3 s |"
     assert full_row in text.splitlines()
