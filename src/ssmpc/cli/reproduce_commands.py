@@ -61,7 +61,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--ablation",
         action="store_true",
         help="also run the paper-plain SSM-MPC (no input lag, ridge C_r) and it, LK-MPC and CC-MPC with "
-        "the shared input path (dead time and lag chosen together), and report them beside the others",
+        "the shared input path (dead time and lag chosen together; +path) and with the full shared path "
+        "(also |u| features and creep filters where chosen; +path+creep), and report them beside the "
+        "others",
     )
     parser.add_argument(
         "--seeds",
