@@ -19,9 +19,8 @@ from ssmpc.models.input_path import InputPathModel
 from ssmpc.models.path_inputs import PathFilters, choose_input_features, virtual_input_names
 
 DATA = Path(__file__).parent / "data"
-#: small, search-free SSM (its own lag and creep off: the path supplies them)
-SSM = {"n_state": 4, "order": 2, "alpha": 1e-3, "input_lag": 0.0, "creep_time_constants": ()}
-SSM |= {"input_features": "linear", "control_fit": "derivative"}
+#: small, search-free SSM
+SSM = {"n_state": 4, "order": 2, "alpha": 1e-3, "control_fit": "derivative"}
 
 
 @pytest.fixture(autouse=True)
@@ -108,7 +107,7 @@ def test_the_parsimony_rule_takes_the_smallest_set_within_five_percent() -> None
     assert parsimonious_choice([(0.5,), (3.0,)], [0.91, 0.90]) == 1  # same size: the lower score
     assert parsimonious_choice(sets, [np.inf, np.nan, 1.0]) == 2
     assert parsimonious_choice(sets, [np.inf, np.nan, np.inf]) == 0
-    assert parsimonious_choice(sets, [1.0, 0.45, 0.3], margin=0.6) == 1  # the SSM's in-sample margin
+    assert parsimonious_choice(sets, [1.0, 0.45, 0.3], margin=0.6) == 1  # a wider margin
     with pytest.raises(ValueError, match="`sets` and `scores` must be as long and not empty"):
         parsimonious_choice(sets, [1.0])
 
@@ -291,19 +290,17 @@ def test_cc_cannot_take_virtual_inputs_and_the_selection_says_so(data: tuple) ->
 
 
 # ------------------------------------------------------------------------------ options
-def test_fit_model_takes_the_path_options_and_turns_the_ssms_own_creep_off(data: tuple) -> None:
+def test_fit_model_takes_the_path_options(data: tuple) -> None:
     decays, forced = data
-    config = {k: v for k, v in SSM.items() if k not in ("creep_time_constants", "input_features")}
     options = {"input_features": "abs", "creep_time_constants": (0.5,)}
-    model, report = fit_model("ssm", decays, forced, config, 1, "shared", options)
+    model, report = fit_model("ssm", decays, forced, SSM, 1, "shared", options)
     assert model.kind == "input_path" and model.input_delay_ == 1
     assert report["input_features"] == "abs" and report["creep_time_constants"] == [0.5]
     assert report["creep_scores_mm"] == {}  # a single set is taken as it is
-    assert model.inner_.creep_time_constants == () and model.inner_.input_features == "linear"
-    with pytest.raises(
-        ValueError, match=r"`creep_time_constants` of the inner model must be \(\) with the shared"
-    ):
-        fit_model("ssm", decays, forced, config | {"creep_time_constants": "cv"}, 1, "shared", options)
+    assert model.inner_.n_state_ == 4 and model.inner_.n_input_ == 2 * 2 + 4  # [u_s, |u_s|], their creep
+    # the SSM's former own creep option is gone: the path is the only place for it
+    with pytest.raises(TypeError, match="creep_time_constants"):
+        fit_model("ssm", decays, forced, SSM | {"creep_time_constants": "cv"}, 1, "shared", options)
     # the defaults are the lag-only path: the report says so and nothing is scored
     _, report = fit_model("koopman", decays, forced, {"basis": "none"}, 1, "shared")
     assert (report["input_features"], report["creep_time_constants"], report["creep_scores_mm"]) == (

@@ -23,16 +23,9 @@ from ssmpc.datasets import Trajectory
 from ssmpc.models import MODEL_KINDS, discretize, load_model, save_model
 from ssmpc.models.delay import fit_model
 
-#: small, search-free configurations (seconds to fit); the SSM's also carries lag and creep states
+#: small, search-free configurations (seconds to fit)
 CONFIGS: dict[str, dict[str, Any]] = {
-    "ssm": {
-        "n_state": 4,
-        "order": 2,
-        "alpha": 1e-3,
-        "input_lag": 0.05,
-        "creep_time_constants": (0.5, 3.0),
-        "control_fit": "derivative",
-    },
+    "ssm": {"n_state": 4, "order": 2, "alpha": 1e-3, "control_fit": "derivative"},
     "koopman": {"basis": "none"},
     "cc": {"refine": False},
 }
@@ -42,13 +35,9 @@ _FULL = {"input_lag": 0.05, "input_features": "abs", "creep_time_constants": (0.
 WRAPPED: dict[str, dict[str, Any]] = {
     "ssm+path": {"inner": "ssm", "inner_config": CONFIGS["ssm"], "input_lag": 0.05},
     "cc+path": {"inner": "cc", "inner_config": CONFIGS["cc"], "input_lag": 0.05},
-    # the full path; the SSM's own lag and creep off (the path supplies them)
+    # the full path (the SSM's default input path)
     "koopman+path+creep": {"inner": "koopman", "inner_config": CONFIGS["koopman"], **_FULL},
-    "ssm+path+creep": {
-        "inner": "ssm",
-        "inner_config": CONFIGS["ssm"] | {"input_lag": 0.0, "creep_time_constants": ()},
-        **_FULL,
-    },
+    "ssm+path+creep": {"inner": "ssm", "inner_config": CONFIGS["ssm"], **_FULL},
 }
 DELAY = 1
 
@@ -69,7 +58,10 @@ def fitted(request: pytest.FixtureRequest, data: tuple) -> Any:
     if request.param in WRAPPED:
         model, report = fit_model("input_path", decays, forced, WRAPPED[request.param], input_delay=DELAY)
     else:
-        model, report = fit_model(request.param, decays, forced, CONFIGS[request.param], input_delay=DELAY)
+        # each registered kind as it is (the SSM's default input path is the shared one: WRAPPED)
+        config = CONFIGS[request.param]
+        model, report = fit_model(request.param, decays, forced, config, input_delay=DELAY, input_path="own")
+        assert model.kind == request.param
     assert report["input_delay"] == DELAY
     if model.kind == "input_path":
         n_creep = 0 if request.param in ("input_path", "ssm+path", "cc+path") else 2 * 2 * model.n_input_
@@ -163,16 +155,15 @@ def test_memory_states_are_carried_through_one_interface(fitted: Any, data: tupl
     np.testing.assert_allclose(
         fitted.encode_with_memory(window, history, stepped), fitted.encode(window, inputs=history), atol=1e-9
     )
-    if fitted.n_memory_ == 0:
+    if fitted.n_memory_ == 0:  # every kind on its own; the shared path with a lag alone
+        assert fitted.kind != "input_path" or fitted.n_creep_ == 0
         with pytest.raises(ValueError, match="carries no memory states; received `memory` of shape"):
             fitted.encode_with_memory(window, history, np.ones(2))
-    elif fitted.kind == "input_path":  # the inner model's memory, the lag and creep states beside it
+    else:  # the shared path's creep states (with the lag states and any inner memory beside them)
+        assert fitted.kind == "input_path" and fitted.n_creep_ > 0
         assert fitted.n_memory_ == fitted.inner_.n_memory_ + fitted.n_lag_ + fitted.n_creep_
-        assert fitted.inner_.kind == "ssm" or fitted.n_creep_
         driven = fitted.encode(window, inputs=history)[fitted.n_inner_ :]
         np.testing.assert_allclose(stepped[-driven.size :], driven)
-    else:
-        assert fitted.kind == "ssm" and fitted.n_memory_ == fitted.n_creep_ > 0
 
 
 def test_one_mpc_step_stays_in_bounds_and_pulls_towards_the_rest_input(fitted: Any, data: tuple) -> None:

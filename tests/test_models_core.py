@@ -173,11 +173,9 @@ def test_unfitted_models_say_so() -> None:
 
 class _DelayProbe:
     """A stand-in model for select_input_delay: its prediction error is smallest at a dead time of
-    2 samples, unless its lag (a hyper-parameter that can imitate a dead time) is left at the value
-    chosen without delay. Records the configurations it is built with."""
+    2 samples. Records the configurations it is built with."""
 
     built: list[dict[str, Any]] = []
-    delay_coupled_parameters: tuple[str, ...] = ("lag",)
 
     def __init__(self, lag: Any = "cv", order: Any = "cv") -> None:
         self.lag, self.order = lag, order
@@ -196,9 +194,7 @@ class _DelayProbe:
         return {"lag": self.lag_, "order": self.order_}
 
     def predict(self, trajectory: Trajectory, horizon: float | None = None) -> Trajectory:
-        delay = getattr(self, "input_delay_", 0)
-        # the lag chosen at zero delay (0.1) makes delay 0 look best; re-chosen ("cv"), delay 2 wins
-        error = 0.1 * abs(delay - (0 if self.lag == 0.1 else 2)) + 0.01
+        error = 0.1 * abs(getattr(self, "input_delay_", 0) - 2) + 0.01
         return trajectory.replace(measurements=trajectory.measurements + error)
 
 
@@ -213,22 +209,18 @@ def _probe_runs() -> list[Trajectory]:
     ]
 
 
-def test_input_delay_search_reopens_the_hyper_parameters_coupled_to_the_delay() -> None:
+def test_input_delay_search_holds_the_searched_hyper_parameters_fixed_and_refits_at_the_best() -> None:
+    """Every delay is compared with the configuration searched once on all data; the final model is
+    searched again (the class's own "cv" values) at the chosen delay."""
     from ssmpc.models.delay import select_input_delay
 
     _DelayProbe.built.clear()
     model, report = select_input_delay(_DelayProbe, [], _probe_runs(), candidates=(0, 1, 2, 3))
     assert report["input_delay"] == 2 and model.input_delay_ == 2
-    compared = _DelayProbe.built[1:-1]  # between the first search and the final refit
-    assert len(compared) == 8 and all(c == {"lag": "cv", "order": 3} for c in compared)
-
-    class Uncoupled(_DelayProbe):
-        delay_coupled_parameters = ()
-
-    Uncoupled.built = []
-    _, report = select_input_delay(Uncoupled, [], _probe_runs(), candidates=(0, 1, 2, 3))
-    assert report["input_delay"] == 0  # the lag fixed at 0.1 hides the dead time
-    assert all(c == {"lag": 0.1, "order": 3} for c in Uncoupled.built[1:-1])
+    assert sorted(report["scores_mm"]) == [0, 1, 2, 3]
+    first, *compared, final = _DelayProbe.built
+    assert first == final == {"lag": "cv", "order": "cv"}
+    assert len(compared) == 8 and all(c == {"lag": 0.1, "order": 3} for c in compared)
 
 
 def test_input_delay_search_widens_past_the_edge_of_its_candidates() -> None:
@@ -238,7 +230,6 @@ def test_input_delay_search_widens_past_the_edge_of_its_candidates() -> None:
     from ssmpc.models.delay import select_input_delay
 
     class LongDelay(_DelayProbe):
-        delay_coupled_parameters = ()
         target = 6
 
         def predict(self, trajectory: Trajectory, horizon: float | None = None) -> Trajectory:

@@ -15,20 +15,16 @@ from ssmpc.models.ssm import SSMModel, delay_embed
 
 @pytest.fixture(scope="module")
 def model(real_data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
-    """The paper's model: no input lag, C_r from the derivative residual."""
+    """The paper's model: C_r from the derivative residual."""
     decays, forced = real_data
-    return SSMModel(n_state=4, order=2, alpha=1e-6, input_lag=0.0, control_fit="derivative").fit(
-        decays, forced[:1]
-    )
+    return SSMModel(n_state=4, order=2, alpha=1e-6, control_fit="derivative").fit(decays, forced[:1])
 
 
 @pytest.fixture(scope="module")
-def lagged(real_data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
+def refined(real_data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
+    """The default control fit: C_r refined on the forced run's simulation error."""
     decays, forced = real_data
-    # the lag alone (no creep states, linear C_r u): the automatic choices would add both here
-    return SSMModel(
-        n_state=4, order=2, alpha=1e-6, input_lag=0.1, creep_time_constants=(), input_features="linear"
-    ).fit(decays, forced[:1])
+    return SSMModel(n_state=4, order=2, alpha=1e-6).fit(decays, forced[:1])
 
 
 def test_dimensions_and_offsets(model: SSMModel) -> None:
@@ -155,9 +151,7 @@ def test_data_are_checked() -> None:
         SSMModel(n_state=2).fit([_decay(3), _decay(2)])
     with pytest.raises(ValueError, match=r"`forced\[0\]` must have inputs"):
         SSMModel(n_state=2).fit([_decay()], [_decay()])
-    with pytest.raises(
-        ValueError, match=r"`sample_period` must agree within 10 % .*; received periods from"
-    ):
+    with pytest.raises(ValueError, match=r"`sample_period` must agree within 10 % .*; received periods from"):
         SSMModel(n_state=2).fit([_decay(), _decay(period=0.01)])
     with pytest.raises(ValueError, match="`n_state` must be <= the embedding dimension 6"):
         SSMModel(n_state=7).fit([_decay()])
@@ -202,84 +196,34 @@ def test_invalid_options_list_the_allowed_values(field: str, value: object, mess
         SSMModel(**{field: value}).fit([_decay()])
 
 
-def _lagged_states(model: SSMModel, rng: np.random.Generator, batch: int) -> np.ndarray:
-    chart = rng.normal(size=(batch, model.n_chart_)) * model.state_scale_ * 0.5
-    return np.hstack([chart, rng.uniform(-0.5, 0.5, size=(batch, model.n_input_))])
-
-
-def test_input_lag_states(lagged: SSMModel) -> None:
-    assert (lagged.n_chart_, lagged.n_state_, lagged.input_lag_) == (4, 6, 0.1)
-    rng = np.random.default_rng(2)
-    x = _lagged_states(lagged, rng, 5)
-    u = rng.uniform(-500, 500, size=(5, 2))
-    f = lagged.rhs(x, u)
-    assert f.shape == (5, 6)
-    # the lag states relax to the scaled input deviation with time constant 0.1 s
-    np.testing.assert_allclose(f[:, 4:], ((u - lagged.input_offset_) / lagged.input_scale_ - x[:, 4:]) / 0.1)
-    A, B = lagged.rhs_jacobians(x, u)
-    for j in range(6):
-        e = np.zeros(6)
-        e[j] = 1e-6 * (lagged.state_scale_[j] if j < 4 else 1.0)
-        numeric = (lagged.rhs(x + e, u) - lagged.rhs(x - e, u)) / (2 * e[j])
-        np.testing.assert_allclose(A[:, :, j], numeric, rtol=1e-5, atol=1e-6 * np.abs(numeric).max())
-    numeric = np.stack([(lagged.rhs(x, u + d) - lagged.rhs(x, u - d)) / 2 for d in np.eye(2)], axis=-1)
-    np.testing.assert_allclose(B, numeric, rtol=1e-8, atol=1e-12)
-    casadi = pytest.importorskip("casadi", reason="casadi is an optional test dependency")
-    xs, us = casadi.SX.sym("x", 6), casadi.SX.sym("u", 2)
-    fun = casadi.Function("f", [xs, us], [lagged.rhs_symbolic(xs, us)])
-    np.testing.assert_allclose(np.array(fun(x[0], u[0])).ravel(), f[0], rtol=1e-10, atol=1e-10)
-
-
-def test_lag_states_from_known_inputs(
-    lagged: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
+def test_the_state_is_the_chart_and_the_inputs_act_directly(
+    model: SSMModel, refined: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
-    history = np.vstack([np.zeros((40, 2)), np.full((1, 2), 600.0)])
-    a = lagged.lag_states(history)
-    # one sample of a step: a = (1 - exp(-dt / tau)) * step (scaled)
-    expected = (1 - np.exp(-lagged.dt_ / 0.1)) * 600.0 / lagged.input_scale_
-    np.testing.assert_allclose(a, expected, rtol=1e-12)
+    """No input states of its own (the shared input path supplies lag, |u| features and creep):
+    ``x' = r(x) + C_r (u - u_rest)``, no memory, the inputs do not change the encoded state."""
     z = real_data[1][0].measurements[100:102]
-    x = lagged.encode(z, inputs=history)
-    np.testing.assert_allclose(x[4:], a)
-    np.testing.assert_allclose(x[:4], lagged.encode(z)[:4])
-    # a free decay (no inputs) is predicted with the lag states at rest: same as the unlagged chart
-    decay = real_data[0][0]
-    predicted = lagged.predict(decay)
-    assert np.all(np.isfinite(predicted.measurements))
-    error = np.mean(np.linalg.norm(predicted.measurements - decay.measurements, axis=1))
-    assert error < 1.0
+    history = real_data[1][0].inputs[:102]
+    for ssm in (model, refined):
+        assert ssm.n_state_ == ssm.n_chart_ == 4 and ssm.n_memory_ == 0
+        np.testing.assert_array_equal(ssm.tracking_mask(), np.ones(4))
+        np.testing.assert_array_equal(ssm.encode(z, inputs=history), ssm.encode(z))
+        x = ssm.encode(z)
+        u = np.array([300.0, -200.0])
+        np.testing.assert_allclose(
+            ssm.rhs(x, u) - ssm.rhs(x, ssm.input_rest_), ssm.control_matrix_ @ (u - ssm.input_rest_)
+        )
+        assert "input_lag" not in ssm.get_config() and "creep_time_constants" not in ssm.fitted_config()
 
 
-@pytest.mark.parametrize("lag", [0.0, 0.1])
-def test_abs_input_features_jacobians_and_symbolic(
-    real_data: tuple[list[Trajectory], list[Trajectory]], lag: float
-) -> None:
-    decays, forced = real_data
-    model = SSMModel(
-        n_state=4, order=1, alpha=1e-6, input_lag=lag, input_features="abs", creep_time_constants=()
-    ).fit(decays, forced[:1])
-    assert model.control_coefficients_.shape == (4, 4) and model.control_matrix_.shape == (4, 2)
-    rng = np.random.default_rng(3)
-    n = model.n_state_
-    x = np.hstack([rng.normal(size=(4, 4)) * model.state_scale_ * 0.5, rng.uniform(-0.5, 0.5, (4, n - 4))])
-    u = rng.uniform(-600, 600, size=(4, 2))
-    A, B = model.rhs_jacobians(x, u)
-    for j in range(n):
-        e = np.zeros(n)
-        e[j] = 1e-6 * (model.state_scale_[j] if j < 4 else 1.0)
-        numeric = (model.rhs(x + e, u) - model.rhs(x - e, u)) / (2 * e[j])
-        np.testing.assert_allclose(A[:, :, j], numeric, rtol=1e-5, atol=1e-6 * np.abs(numeric).max())
-    numeric = np.stack([(model.rhs(x, u + d) - model.rhs(x, u - d)) / 2 for d in 1e-3 * np.eye(2)], -1) / 1e-3
-    np.testing.assert_allclose(B, numeric, rtol=1e-5, atol=1e-9)
-    casadi = pytest.importorskip("casadi", reason="casadi is an optional test dependency")
-    xs, us = casadi.SX.sym("x", n), casadi.SX.sym("u", 2)
-    fun = casadi.Function("f", [xs, us], [model.rhs_symbolic(xs, us)])
-    np.testing.assert_allclose(
-        np.array(fun(x[1], u[1])).ravel(), model.rhs(x[1], u[1]), rtol=1e-10, atol=1e-10
-    )
+@pytest.mark.parametrize(
+    "removed", ["input_lag", "input_lag_grid", "creep_time_constants", "creep_grid", "input_features"]
+)
+def test_the_former_input_options_are_gone(removed: str) -> None:
+    with pytest.raises(TypeError, match=removed):
+        SSMModel(**{removed: 0.0})
 
 
-@pytest.mark.parametrize("which", ["model", "lagged"])
+@pytest.mark.parametrize("which", ["model", "refined"])
 def test_fused_rhs_and_jacobians_equal_the_separate_calls(which: str, request: pytest.FixtureRequest) -> None:
     ssm = request.getfixturevalue(which)
     rng = np.random.default_rng(3)
@@ -292,10 +236,10 @@ def test_fused_rhs_and_jacobians_equal_the_separate_calls(which: str, request: p
     np.testing.assert_allclose(B, B2, rtol=1e-12, atol=1e-12)
 
 
-def test_lagged_prediction_checks_its_trajectory_like_every_model(
-    model: SSMModel, lagged: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
+def test_prediction_checks_its_trajectory_like_every_model(
+    model: SSMModel, real_data: tuple[list[Trajectory], list[Trajectory]]
 ) -> None:
-    """The lag states' own prediction path refuses what predict_trajectory refuses, in its words."""
+    """The SSM's prediction refuses what predict_trajectory refuses, in its words."""
     run = real_data[1][0]
     bad = {
         "trajectory channels must match": run.replace(measurement_names=("a", "b", "c")),
@@ -304,6 +248,5 @@ def test_lagged_prediction_checks_its_trajectory_like_every_model(
         "prediction needs uniformly sampled data": run.replace(time=run.time**1.01),
     }
     for message, trajectory in bad.items():
-        for ssm in (model, lagged):
-            with pytest.raises(ValueError, match=message):
-                ssm.predict(trajectory)
+        with pytest.raises(ValueError, match=message):
+            model.predict(trajectory)

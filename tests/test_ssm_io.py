@@ -13,14 +13,13 @@ from ssmpc.datasets import Trajectory
 from ssmpc.models import ModelFormatError, load_model, save_model
 from ssmpc.models.ssm import SSMModel
 
+DATA = Path(__file__).parent / "data"
+
 
 @pytest.fixture(scope="module")
 def model(real_data: tuple[list[Trajectory], list[Trajectory]]) -> SSMModel:
     decays, forced = real_data
-    # 4 chart coordinates + 2 lag states + 8 creep states (2 time constants x [v, |v|] of 2 inputs)
-    return SSMModel(
-        n_state=4, order="cv", alpha=1e-6, order_grid=(1, 2), creep_time_constants=(0.5, 3.0)
-    ).fit(decays, forced[:1])
+    return SSMModel(n_state=4, order="cv", alpha=1e-6, order_grid=(1, 2)).fit(decays, forced[:1])
 
 
 def test_round_trip_is_exact(
@@ -30,11 +29,9 @@ def test_round_trip_is_exact(
     loaded = load_model(path)
     assert isinstance(loaded, SSMModel) and loaded.get_config() == model.get_config()
     assert loaded.summary() == json.loads(json.dumps(model.summary()))
-    assert model.n_state_ == 14 and model.input_lag_ > 0 and model.n_creep_ == 8
-    np.testing.assert_array_equal(loaded.creep_time_constants_, model.creep_time_constants_)
-    assert loaded.input_features_ == model.input_features_ == "abs"
+    assert model.n_state_ == loaded.n_state_ == 4
     rng = np.random.default_rng(0)
-    x = rng.normal(size=(6, 14)) * np.concatenate([model.state_scale_, np.full(10, 0.5)])
+    x = rng.normal(size=(6, 4)) * model.state_scale_
     u = rng.uniform(-500, 500, size=(6, 2))
     np.testing.assert_array_equal(loaded.rhs(x, u), model.rhs(x, u))
     for a, b in zip(loaded.rhs_jacobians(x, u), model.rhs_jacobians(x, u), strict=True):
@@ -58,8 +55,8 @@ def test_file_has_no_pickle_and_a_documented_manifest(model: SSMModel, tmp_path:
         assert all(archive[name].dtype != object for name in archive.files)
     assert manifest["kind"] == "ssm" and manifest["schema_version"] == 1
     assert set(manifest["arrays"]) == set(SSMModel._ARRAYS)
-    assert manifest["values"]["n_chart_"] == 4 and manifest["values"]["n_state_"] == 14
-    assert manifest["values"]["creep_time_constants_"] == [0.5, 3.0]
+    assert manifest["values"]["n_chart_"] == 4 and manifest["values"]["n_state_"] == 4
+    assert not {"input_lag_", "creep_time_constants_", "input_features_"} & set(manifest["values"])
 
 
 def _rewrite(path: Path, out: Path, edit) -> Path:
@@ -118,24 +115,93 @@ def test_inconsistent_arrays_are_refused(model: SSMModel) -> None:
         SSMModel(**model.get_config()).load_fitted(values2, arrays2)
 
 
-def test_files_without_creep_entries_still_load(real_data: tuple[list[Trajectory], list[Trajectory]]) -> None:
-    """Files written before creep states and fitted input features hold neither entry."""
+# ------------------------------------------------------------- files of the previous version
+# Written by the version before the SSM's own input lag, creep states and |u| features moved to the
+# shared input path (branch path-creep, e1cd300), on the first 3 real decays and the first 400
+# samples of both forced runs:
+# * ssm_v1_plain.npz: SSMModel(n_state=4, order=1, alpha=1e-6, input_lag=0.0,
+#   control_fit="derivative"), dead time 1 (its configuration still says input_features="auto",
+#   creep_time_constants="cv": with the derivative fit they chose nothing);
+# * ssm_v1_lag_creep.npz: SSMModel(n_state=4, order=1, alpha=1e-6, input_lag=0.1,
+#   input_features="abs", creep_time_constants=(0.5, 3.0)): 14 states;
+# * input_path_v1_ssm.npz: InputPathModel("ssm", {n_state 4, order 1, alpha 1e-6, input_lag 0,
+#   creep_time_constants (), input_features "linear"}, 0.05, "abs", (0.5, 3.0)), dead time 1.
+
+
+def _small_data(real_data: tuple[list[Trajectory], list[Trajectory]]) -> tuple[list, list]:
     decays, forced = real_data
-    old = SSMModel(
-        n_state=4, order=1, alpha=1e-6, input_lag=0.1, creep_time_constants=(), input_features="linear"
-    ).fit(decays[:4], forced[:1])
-    values, arrays = old.fitted_arrays()
-    del values["creep_time_constants_"], values["input_features_"]
-    loaded = SSMModel(**old.get_config())
-    loaded.load_fitted(values, arrays)
-    assert loaded.n_state_ == 6 and loaded.n_creep_ == 0
-    x = np.concatenate([old.state_scale_ * 0.3, [0.1, -0.2]])
-    np.testing.assert_array_equal(
-        loaded.rhs(x, np.array([100.0, -50.0])), old.rhs(x, np.array([100.0, -50.0]))
+    return decays[:3], [run.slice(0, 400) for run in forced[:2]]
+
+
+def test_a_plain_ssm_file_of_the_previous_version_loads_and_predicts_as_today(
+    real_data: tuple[list[Trajectory], list[Trajectory]],
+) -> None:
+    from ssmpc.models.io import read_manifest
+
+    path = DATA / "ssm_v1_plain.npz"
+    manifest = read_manifest(path)
+    assert manifest["config"]["input_lag"] == 0.0 and manifest["config"]["creep_time_constants"] == "cv"
+    assert manifest["values"]["input_lag_"] == 0.0 and manifest["values"]["input_features_"] == "linear"
+    old = load_model(path, kind="ssm")
+    assert "input_lag" not in old.get_config() and old.n_state_ == 4 and old.input_delay_ == 1
+    decays, forced = _small_data(real_data)
+    today = SSMModel(n_state=4, order=1, alpha=1e-6, control_fit="derivative").fit(
+        decays, forced, input_delay=1
     )
-    values["creep_time_constants_"] = [-1.0]
-    with pytest.raises(ValueError, match="creep_time_constants_"):
-        SSMModel(**old.get_config()).load_fitted(values, arrays)
-    values["creep_time_constants_"] = [5.0]  # creep states the arrays do not hold
-    with pytest.raises(ValueError, match="control_coefficients_"):
-        SSMModel(**old.get_config()).load_fitted(values, arrays)
+    run = forced[1].slice(0, 150)
+    np.testing.assert_array_equal(
+        old.predict(run, horizon=1.0).measurements, today.predict(run, horizon=1.0).measurements
+    )
+
+
+def test_an_ssm_file_with_its_own_lag_creep_or_abs_features_is_refused_by_name(tmp_path: Path) -> None:
+    path = DATA / "ssm_v1_lag_creep.npz"
+    with pytest.raises(ModelFormatError) as raised:
+        load_model(path)
+    message = str(raised.value)
+    assert "value `input_lag_` must be 0 (this version's SSM has no input lag of its own)" in message
+    assert "the file has 0.1" in message and "refit the model (`ssmpc fit ssm" in message
+
+    def edit(values: dict) -> Path:
+        with np.load(DATA / "ssm_v1_plain.npz", allow_pickle=False) as archive:
+            members = {name: archive[name] for name in archive.files}
+        manifest = json.loads(str(members["manifest"]))
+        manifest["values"] |= values
+        members["manifest"] = np.array(json.dumps(manifest))
+        out = tmp_path / f"edited{len(list(tmp_path.iterdir()))}.npz"
+        np.savez(out, **members)
+        return out
+
+    refused = {
+        "value `creep_time_constants_` must be \\[\\] .*; the file has \\[0.5, 3.0\\]": {
+            "creep_time_constants_": [0.5, 3.0]
+        },
+        "value `input_features_` must be 'linear' .*; the file has 'abs': refit": {"input_features_": "abs"},
+        "value `input_lag_` must be 0 .*; the file has 'cv'": {"input_lag_": "cv"},
+    }
+    for pattern, values in refused.items():
+        with pytest.raises(ModelFormatError, match=pattern):
+            load_model(edit(values))
+    loaded = load_model(edit({"input_lag_": 0, "creep_time_constants_": [], "input_features_": "linear"}))
+    assert loaded.n_state_ == 4
+
+
+def test_a_shared_path_file_around_the_previous_versions_ssm_loads_and_predicts_as_today(
+    real_data: tuple[list[Trajectory], list[Trajectory]],
+) -> None:
+    """Its inner configuration holds the SSM's former own options (off behind the path)."""
+    from ssmpc.models.input_path import InputPathModel
+    from ssmpc.models.io import read_manifest
+
+    path = DATA / "input_path_v1_ssm.npz"
+    assert read_manifest(path)["config"]["inner_config"]["input_lag"] == 0.0
+    old = load_model(path)
+    assert old.inner_.kind == "ssm" and "input_lag" not in old.inner_.get_config()
+    assert (old.n_state_, old.n_creep_, old.input_features_) == (4 + 2 + 8, 8, "abs")
+    decays, forced = _small_data(real_data)
+    inner = {"n_state": 4, "order": 1, "alpha": 1e-6}
+    today = InputPathModel("ssm", inner, 0.05, "abs", (0.5, 3.0)).fit(decays, forced, input_delay=1)
+    run = forced[1].slice(0, 150)
+    np.testing.assert_array_equal(
+        old.predict(run, horizon=1.0).measurements, today.predict(run, horizon=1.0).measurements
+    )

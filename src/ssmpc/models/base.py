@@ -43,9 +43,9 @@ class SurrogateModel(abc.ABC):
     ``input_rest_`` ((n_input_,) the input at rest, N: what an MPC's input cost pulls towards and
     what a loop holds before its first command) and ``input_delay_`` (dead time, samples).
 
-    Input memory the caller must carry (states too slow for a short input history, e.g. an SSM's
-    creep filters): :attr:`n_memory_` of them, advanced by :meth:`memory_states` and handed to
-    :meth:`encode_with_memory`. Models without such states keep the defaults (none).
+    Input memory the caller must carry (states too slow for a short input history, e.g. the shared
+    input path's creep filters): :attr:`n_memory_` of them, advanced by :meth:`memory_states` and
+    handed to :meth:`encode_with_memory`. Models without such states keep the defaults (none).
 
     Subclasses implement :meth:`_fit`; the public :meth:`fit` applies the dead time around it.
     """
@@ -225,6 +225,14 @@ class SurrogateModel(abc.ABC):
     @abc.abstractmethod
     def load_fitted(self, values: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
         """Restore the fitted state written by :meth:`fitted_arrays`."""
+
+    @classmethod
+    def upgrade_config(cls, config: dict[str, Any]) -> dict[str, Any]:
+        """A model file's configuration in this version's terms (default: as it is). A kind whose
+        hyper-parameters changed drops or converts those of earlier versions here (its
+        :meth:`load_fitted` checks what was fitted with them); what it cannot take raises a
+        ValueError naming the field."""
+        return dict(config)
 
     def fitted_config(self) -> dict[str, Any]:
         """Hyper-parameters with every cross-validated choice replaced by the value chosen.

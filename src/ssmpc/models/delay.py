@@ -29,9 +29,9 @@ from ssmpc.models.path_inputs import (
     input_scale,
     rest_input,
 )
-from ssmpc.models.ssm.configuration import CREEP_HELDOUT_PARSIMONY
 
 __all__ = [
+    "CREEP_PARSIMONY",
     "INPUT_LAG_GRID",
     "INPUT_PATHS",
     "MAX_INPUT_DELAY",
@@ -41,18 +41,23 @@ __all__ = [
     "fit_model",
     "fit_with_input_delay",
     "parsimonious_choice",
+    "run_halves",
     "select_input_delay",
     "select_input_path",
-    "shared_path_config",
 ]
 
 #: The longest dead time the search widens to (samples; 0.3 s at the tracker's 40 Hz).
 MAX_INPUT_DELAY = 12
 #: Lag time constants (s) the shared input path compares (0: no lag).
 INPUT_LAG_GRID = (0.0, 0.025, 0.05, 0.1, 0.15)
-#: ``fit_model``'s input paths: the kind's own (dead time only, plus whatever the kind builds in) or
-#: the shared one (:class:`ssmpc.models.input_path.InputPathModel`, dead time and lag chosen together).
+#: ``fit_model``'s input paths: the kind's own (the dead time only) or the shared one
+#: (:class:`ssmpc.models.input_path.InputPathModel`: dead time and lag chosen together, optionally
+#: |u| features and creep filters). Which one a kind takes by default:
+#: :data:`ssmpc.models.defaults.INPUT_PATH_DEFAULTS`.
 INPUT_PATHS = ("own", "shared")
+#: The creep set's parsimony margin: the smallest set whose held-out score is within this fraction
+#: of the best wins (:func:`parsimonious_choice`).
+CREEP_PARSIMONY = 0.05
 #: ``fit_model``'s ``path_options`` (the shared path's |u| features and creep filters): their names
 #: and defaults (the path without them). ``creep_time_constants`` is a set of time constants (s) or
 #: ``"cv"``: the set chosen from ``creep_grid`` by held-out prediction.
@@ -66,10 +71,27 @@ PATH_OPTIONS: dict[str, Any] = {
 def _folds(forced: list[Trajectory]) -> list[tuple[list[Trajectory], list[Trajectory]]]:
     if len(forced) < 2:
         raise ValueError(
-            "choosing the input delay or the shared input path's lag by held-out prediction needs at "
-            f"least 2 forced runs; received {len(forced)}"
+            "choosing the input delay by held-out prediction needs at least 2 forced runs; "
+            f"received {len(forced)}"
         )
     return [(forced[0::2], forced[1::2]), (forced[1::2], forced[0::2])]
+
+
+def run_halves(run: Trajectory) -> list[tuple[list[Trajectory], list[Trajectory]]]:
+    """The two folds of a single forced run: fit on its first half and predict the second, and the
+    reverse."""
+    n = run.n_samples // 2
+    first, second = run.slice(0, n), run.slice(n)
+    return [([first], [second]), ([second], [first])]
+
+
+def _path_folds(forced: list[Trajectory]) -> list[tuple[list[Trajectory], list[Trajectory]]]:
+    """The shared path's folds: every other run, or the halves of a single run."""
+    if not forced:
+        raise ValueError(
+            "choosing the shared input path by held-out prediction needs at least 1 forced run; received 0"
+        )
+    return run_halves(forced[0]) if len(forced) == 1 else _folds(forced)
 
 
 def _fold_score(
@@ -86,8 +108,9 @@ def _fold_score(
     for train, test in folds:
         try:
             model = fit_with_input_delay(make(), decays, train, int(steps))
-            predicted = [model.predict(t, horizon=horizon) for t in test]
-            errors.append(prediction_errors(list(test), predicted)["mean_error_mm"])
+            with np.errstate(over="ignore", invalid="ignore"):  # a diverging candidate scores inf
+                predicted = [model.predict(t, horizon=horizon) for t in test]
+                errors.append(prediction_errors(list(test), predicted)["mean_error_mm"])
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             errors.append(float("inf"))
     return float(np.mean(errors))
@@ -120,15 +143,13 @@ def select_input_delay(
     The forced runs are split in two halves (every other run); each candidate is fitted on one
     half and scored on the other (open loop, restarted every ``horizon`` s), and the reverse.
     Returns the model refitted on everything with the best delay and a report of the scores.
-    Hyper-parameters the model class lists in ``delay_coupled_parameters`` are searched anew for
-    every candidate delay; the others are fixed at their values chosen on all data.
+    The model's own hyper-parameter searches are done once (on all data, no delay) and held fixed
+    while the delays are compared; the final model is searched again at the chosen delay.
     """
     forced = list(forced)
     folds = _folds(forced)
-    # Hyper-parameter searches are done once (on all data, no delay) and held fixed while the
-    # delays are compared; the final model is searched again at the chosen delay.
     first = make_model().fit(list(decays), forced)
-    config = _searched_once(first)
+    config = first.fitted_config()
 
     def score(steps: int) -> float:
         return _fold_score(lambda: type(first)(**config), decays, folds, steps, horizon)
@@ -144,17 +165,6 @@ def select_input_delay(
     return model, {"input_delay": best, "scores_mm": scores, "horizon_s": horizon}
 
 
-def _searched_once(first: SurrogateModel) -> dict[str, Any]:
-    """``first``'s fitted configuration, except the hyper-parameters that can stand in for a dead
-    time (an SSM's input lag, ``delay_coupled_parameters``): those are searched anew per delay, or
-    the lag chosen at zero delay absorbs the dead time and the delay is never picked."""
-    config = first.fitted_config()
-    requested = first.get_config()
-    for name in getattr(type(first), "delay_coupled_parameters", ()):
-        config[name] = requested[name]
-    return config
-
-
 def _check_candidates(candidates: Sequence[int]) -> None:
     if not candidates or any(
         isinstance(c, bool) or not isinstance(c, int | np.integer) or c < 0 for c in candidates
@@ -163,15 +173,13 @@ def _check_candidates(candidates: Sequence[int]) -> None:
 
 
 def parsimonious_choice(
-    sets: Sequence[Sequence[float]], scores: Sequence[float], margin: float = CREEP_HELDOUT_PARSIMONY
+    sets: Sequence[Sequence[float]], scores: Sequence[float], margin: float = CREEP_PARSIMONY
 ) -> int:
     """Index of the smallest set whose score is within ``margin`` of the best (among those, the
     lowest score); non-finite scores count as inf, and the first set wins when none is finite.
 
-    The SSM's creep rule (:class:`~ssmpc.models.ssm.model.SSMModel`'s ``_choose_creep``): 5 %
-    (``CREEP_HELDOUT_PARSIMONY``) for held-out scores, the only kind the shared path uses (even with
-    one training run its folds are the run's two halves). The SSM's in-sample variant (one forced
-    run scored on itself, where a larger set always fits better) uses 60 % (``CREEP_PARSIMONY``).
+    The scores are held-out ones (with one training run the folds are its two halves), which do not
+    favour larger sets; an in-sample score would, and would need a much wider margin.
     """
     if len(sets) != len(scores) or not sets:
         raise ValueError(
@@ -208,16 +216,17 @@ def select_input_path(
     prediction, then the input features and the creep filters.
 
     Every pair (dead time ``d`` in ``candidates``, lag ``tau`` in ``lags``) is scored with the folds
-    and scoring of :func:`select_input_delay` (``folds`` replaces its every-other-run split, e.g.
-    the halves of a single run); the dead time widens by one sample while the best pair sits at the
-    longest one tried (up to ``max_delay``). The model of ``kind`` (``config``; its own searches
-    done once on all data and held fixed, as there) is wrapped in
-    :class:`~ssmpc.models.input_path.InputPathModel`; the best pair is refitted on everything.
+    and scoring of :func:`select_input_delay` (``folds`` replaces its every-other-run split; with a
+    single forced run the default folds are its halves, :func:`run_halves`); the dead time widens by
+    one sample while the best pair sits at the longest one tried (up to ``max_delay``). The model of
+    ``kind`` (``config``; its own searches done once on all data and held fixed, as there) is
+    wrapped in :class:`~ssmpc.models.input_path.InputPathModel`; the best pair is refitted on
+    everything.
     A whole-sample dead time followed by a first-order lag approximates a dead time that is not a
     whole number of samples (the lag's phase at low frequency is that of a delay of ``tau``).
 
-    At the chosen pair, ``input_features`` (``"auto"``: the SSM's rule, no fitting) and then the
-    creep set: every set of ``creep_grid`` is scored the same way and the smallest within 5 % of
+    At the chosen pair, ``input_features`` (``"auto"``: the signed-inputs rule, no fitting) and then
+    the creep set: every set of ``creep_grid`` is scored the same way and the smallest within 5 % of
     the best wins (:func:`parsimonious_choice`); a single set is taken as it is. Options the inner
     kind cannot take (CC: no virtual inputs) are scored inf and reported under ``unavailable``.
     The defaults (linear features, no creep) are the lag-only path.
@@ -239,9 +248,9 @@ def select_input_path(
     check_input_features(input_features)
     grid = _check_grid(creep_grid)
     forced = list(forced)
-    folds = _folds(forced) if folds is None else list(folds)
+    folds = _path_folds(forced) if folds is None else list(folds)
     inner = InputPathModel(kind, dict(config)).fit(list(decays), forced).inner_
-    fixed = _searched_once(inner)
+    fixed = inner.fitted_config()
     scores: dict[tuple[int, float], float] = {}
 
     def add(steps: int) -> None:
@@ -350,71 +359,46 @@ def check_path_options(options: Mapping[str, Any] | None) -> tuple[str, tuple[tu
     return features, (check_creep_time_constants(creep),)
 
 
-def shared_path_config(
-    kind: str, config: Mapping[str, Any], path_options: Mapping[str, Any] | None = None
-) -> dict[str, Any]:
-    """The inner model's configuration behind the shared input path: its own lag 0 (an SSM's
-    ``input_lag``) and, with |u| features or creep filters in ``path_options``, its own creep
-    filters off and its features linear (an SSM's ``creep_time_constants=()``,
-    ``input_features="linear"``): the path supplies them, and two in series are not identifiable.
-    Other explicit values are errors naming the field."""
-    from ssmpc.models.io import model_class
-
-    if kind == "input_path":
-        raise ValueError(f"`kind` must be the inner kind with input_path='shared'; received {kind!r}")
-    config = dict(config)
-    defaults = model_class(kind)().get_config()
-    features, grid = check_path_options(path_options)
-    if "input_lag" in defaults:  # the SSM's own lag: two lags in series are not identifiable
-        if config.get("input_lag", 0.0) not in (0, 0.0):
-            raise ValueError(
-                "`input_lag` of the inner model must be 0 with input_path='shared' (the shared path "
-                f"supplies the lag); received {config['input_lag']!r}"
-            )
-        config["input_lag"] = 0.0
-    if features == "linear" and not any(grid):
-        return config
-    for name, value_off in (("creep_time_constants", ()), ("input_features", "linear")):
-        if name not in defaults:
-            continue
-        value = config.get(name, value_off)
-        same = tuple(value) == value_off if isinstance(value, list | tuple) else value == value_off
-        if not same:
-            raise ValueError(
-                f"`{name}` of the inner model must be {value_off!r} with the shared path's |u| features "
-                f"or creep filters (the path supplies them); received {value!r}"
-            )
-        config[name] = value_off
-    return config
-
-
 def fit_model(
     kind: str,
     decays: Sequence[Trajectory],
     forced: Sequence[Trajectory],
     config: dict[str, Any] | None = None,
     input_delay: int | str = "auto",
-    input_path: str = "own",
+    input_path: str | None = None,
     path_options: Mapping[str, Any] | None = None,
 ) -> tuple[SurrogateModel, dict[str, Any]]:
     """Fit a surrogate of ``kind`` the way every controller's model is fitted.
 
     ``config=None`` uses the shared hyper-parameters :data:`ssmpc.models.defaults.FIT_DEFAULTS`
     (those of the reproduce); a mapping is used as it is (``{}``: the class defaults).
-    ``input_delay="auto"`` chooses the dead time by :func:`select_input_delay` (needs two or more
-    forced runs; without forced runs the delay is 0); an integer fixes it.
+    ``input_path=None`` takes the kind's default input path
+    (:data:`ssmpc.models.defaults.INPUT_PATH_DEFAULTS`: the SSM behind the full shared path, the
+    other kinds their own); ``path_options`` then update that path's options. Without forced runs
+    there is no input path to choose: the default is then the kind's own.
+    ``input_path="own"``: the kind's own input handling, the dead time only; ``input_delay="auto"``
+    chooses it by :func:`select_input_delay` (needs two or more forced runs; with fewer the delay
+    is 0); an integer fixes it.
     ``input_path="shared"`` wraps the model in the shared input path and chooses dead time and lag
     together (:func:`select_input_path`; an integer ``input_delay`` fixes the dead time and only the
-    lag is chosen); needs two or more forced runs. The inner model's own lag (the SSM's
-    ``input_lag``) is then 0: the shared path supplies it (an explicit non-zero value is an error).
-    ``path_options`` (shared path only, :data:`PATH_OPTIONS`): ``input_features`` (``"linear"``,
+    lag is chosen); needs a forced run (one run: its halves are the folds). ``path_options``
+    (:data:`PATH_OPTIONS`, default none: the lag-only path): ``input_features`` (``"linear"``,
     ``"abs"``, ``"auto"``) and ``creep_time_constants`` (a set, or ``"cv"``: chosen from
-    ``creep_grid``); with either, the inner model's own creep filters and features are off (an
-    SSM's ``creep_time_constants=()``, ``input_features="linear"``; other explicit values are errors).
+    ``creep_grid``).
+
+    Returns the model and a report: ``input_delay``, ``scores_mm``, ``horizon_s`` and, for the
+    shared path, ``input_path`` and what :func:`select_input_path` chose.
     """
-    from ssmpc.models.defaults import fit_defaults
+    from ssmpc.models.defaults import default_input_path, fit_defaults
     from ssmpc.models.io import model_class
 
+    if input_path is None:
+        input_path, options = default_input_path(kind)
+        if input_path == "shared" and not forced:
+            input_path, options = "own", {}  # nothing to choose the path on
+        if path_options is not None:
+            options |= dict(path_options)
+        path_options = options
     if input_path not in INPUT_PATHS:
         raise ValueError(f"`input_path` must be one of {list(INPUT_PATHS)}; received {input_path!r}")
     features, grid = check_path_options(path_options)
@@ -427,15 +411,16 @@ def fit_model(
     cls = model_class(kind)
     config = fit_defaults(kind) if config is None else dict(config)
     if input_path == "shared":
-        config = shared_path_config(kind, config, path_options)
-        options: dict[str, Any] = {"input_features": features, "creep_grid": grid}
+        if kind == "input_path":
+            raise ValueError(f"`kind` must be the inner kind with input_path='shared'; received {kind!r}")
+        selection: dict[str, Any] = {"input_features": features, "creep_grid": grid}
         if input_delay == "auto":
-            return select_input_path(kind, config, decays, forced, **options)
+            return select_input_path(kind, config, decays, forced, **selection)
         if not (isinstance(input_delay, int) and not isinstance(input_delay, bool) and input_delay >= 0):
             raise ValueError(f"`input_delay` must be 'auto' or an integer >= 0; received {input_delay!r}")
         fixed = (input_delay,)
         return select_input_path(
-            kind, config, decays, forced, candidates=fixed, max_delay=input_delay, **options
+            kind, config, decays, forced, candidates=fixed, max_delay=input_delay, **selection
         )
     if input_delay == "auto":
         if len(forced) >= 2:

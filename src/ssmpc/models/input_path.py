@@ -22,8 +22,8 @@ by the physical inputs (CC: the bending-plane map from the input names, one gain
 take them (:attr:`~ssmpc.models.base.SurrogateModel.virtual_inputs_unsupported`).
 
 The lag and creep states are a function of the input history: :meth:`InputPathModel.encode`
-rebuilds them from ``inputs``; the creep states (and the inner model's own memory, an SSM's creep
-filters) are carried as memory states with the lag states beside them. The dead time stays the
+rebuilds them from ``inputs``; the creep states (and the inner model's own memory states, if it
+has any) are carried as memory states with the lag states beside them. The dead time stays the
 base class's ``input_delay_`` (the inputs are delayed first, then lagged). Dead time and lag, then
 the features and the creep set, are chosen by :func:`ssmpc.models.delay.select_input_path`.
 """
@@ -148,7 +148,7 @@ class InputPathModel(SurrogateModel):
         the lag explicitly).
     input_features : ``"linear"`` (the inputs themselves, default), ``"abs"`` (the scaled inputs and
         their smoothed magnitudes) or ``"auto"`` (``"abs"`` when every input swings both ways about
-        rest, the SSM's rule). Fitted: ``input_features_``.
+        rest, :func:`~ssmpc.models.path_inputs.choose_input_features`). Fitted: ``input_features_``.
     creep_time_constants : time constants (s) of creep filters of the scaled inputs' features, whose
         states the inner model gets as extra inputs; ``()`` (default) for none.
 
@@ -208,6 +208,17 @@ class InputPathModel(SurrogateModel):
             f"`input_features` must be 'linear' for inner kind {self.inner!r} ({reason}); "
             f"received {self.input_features!r}{chose}"
         )
+
+    @classmethod
+    def upgrade_config(cls, config: dict[str, Any]) -> dict[str, Any]:
+        """A file's configuration with the inner model's upgraded by the inner kind."""
+        from ssmpc.models.io import MODEL_KINDS, model_class
+
+        config = dict(config)
+        inner, inner_config = config.get("inner"), config.get("inner_config")
+        if inner in MODEL_KINDS and inner != cls.kind and isinstance(inner_config, dict):
+            config["inner_config"] = model_class(inner).upgrade_config(inner_config)
+        return config
 
     # -------------------------------------------------------------------- fit
     def _fit(self, decays: Sequence[Trajectory], forced: Sequence[Trajectory]) -> InputPathModel:

@@ -6,7 +6,9 @@ the shared input path names its inner kind in ``config["inner"]`` and ``summary[
 (hyper-parameters), ``values`` (fitted scalars and lists), ``summary``, ``arrays`` (name ->
 SHA-256 of the array's bytes). Every other member is a fitted array named ``a:<name>``. The
 archive is read with ``allow_pickle=False``; a wrong version, a missing array or a checksum
-mismatch raises :class:`ModelFormatError`.
+mismatch raises :class:`ModelFormatError`. A kind whose hyper-parameters changed reads earlier
+versions' files through its ``upgrade_config`` and ``load_fitted`` (the SSM's own input lag, creep
+states and |u| features, now the shared input path's: :mod:`ssmpc.models.ssm.files`).
 """
 
 from __future__ import annotations
@@ -166,7 +168,10 @@ def load_model(path: str | os.PathLike[str], kind: str | None = None) -> Surroga
     if kind is not None and found != kind:
         raise ModelFormatError(f"{path}: expected a {kind!r} model; received a {found!r} model")
     cls = model_class(found)
-    config = manifest.get("config", {})
+    try:
+        config = cls.upgrade_config(manifest.get("config", {}))
+    except ValueError as error:
+        raise ModelFormatError(f"{path}: cannot rebuild the {found} model ({error})") from error
     parameters = inspect.signature(cls).parameters
     known = set(parameters)
     open_ended = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values())

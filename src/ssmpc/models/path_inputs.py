@@ -8,8 +8,7 @@ inputs themselves but **virtual inputs** ``w = [g(a_s), c_1, ..., c_k]``:
   about the rest input, ``input_scale`` its largest deviation from rest in the forced runs;
 * ``g(v) = v`` (``"linear"``) or ``[v, |v|]`` (``"abs"``, the smoothed ``sqrt(v^2 + s^2) - s``);
 * ``c_i`` (``"creep"``): first-order filters ``c_i' = (g(u_s) - c_i) / tau_i`` of the features of
-  the scaled input ``u_s`` (not lagged), one bank per time constant (time constant major), the
-  SSM's creep states (:mod:`ssmpc.models.ssm.lag_creep`) moved in front of any model.
+  the scaled input ``u_s`` (not lagged), one bank per time constant (time constant major).
 
 For inputs held over each step of ``dt`` the filters are exact (zero-order hold): over a step the
 lag goes ``a+ = u + (a - u) e`` with step average ``u + (a - u) c`` (``e = exp(-dt / tau)``,
@@ -30,27 +29,56 @@ import numpy as np
 import scipy.signal
 
 from ssmpc.datasets.trajectory import Trajectory
-from ssmpc.models.ssm.configuration import ABS_SMOOTHING, SIGNED_FRACTION
-from ssmpc.models.ssm.input_path import input_feature_jacobian, input_feature_values
 
 __all__ = [
+    "ABS_SMOOTHING",
     "CREEP_GRID",
     "INPUT_FEATURES",
+    "SIGNED_FRACTION",
     "PathFilters",
     "PathRun",
     "check_creep_time_constants",
     "check_input_features",
     "choose_input_features",
     "creep_label",
+    "input_feature_jacobian",
+    "input_feature_values",
     "input_scale",
     "rest_input",
     "virtual_input_names",
 ]
 
-#: ``input_features``: the inputs themselves, with their smoothed magnitudes, or by the SSM's rule.
+#: ``input_features``: the inputs themselves, with their smoothed magnitudes, or by the signed-inputs
+#: rule (:func:`choose_input_features`).
 INPUT_FEATURES = ("linear", "abs", "auto")
-#: The candidate creep sets the shared path compares by default (the SSM's ``creep_grid``).
+#: ``"auto"``: ``"abs"`` when every input swings both ways about its rest value by at least this
+#: fraction of its largest deviation (signed commands of antagonistic cable pairs).
+SIGNED_FRACTION = 0.25
+#: Smoothing of ``|v|`` in the ``"abs"`` features: ``sqrt(v^2 + d^2) - d`` on scaled inputs.
+ABS_SMOOTHING = 0.05
+#: The candidate creep sets the shared path compares by default. It stops at 3 s: forced runs with
+#: zero-mean inputs (the real ones last 120 s) do not pin down the steady-state gain of slower
+#: filters; with 20 and 100 s filters an SSM fitted on the real data predicted the held-out run
+#: better (0.80 against 1.04 mm) while a 300-unit step moved its tip by 800-2600 mm after 120 s, and
+#: an MPC on that model diverged (86 mm on its own plant).
 CREEP_GRID: tuple[tuple[float, ...], ...] = ((), (0.5, 3.0))
+
+
+def input_feature_values(v: np.ndarray, kind: str) -> np.ndarray:
+    """The features (..., F) of scaled inputs ``v`` (..., m): ``v`` (``"linear"``) or ``[v, |v|]``
+    (``"abs"``, ``|v|`` smoothed by :data:`ABS_SMOOTHING`)."""
+    if kind == "linear":
+        return v
+    return np.concatenate([v, np.sqrt(v * v + ABS_SMOOTHING**2) - ABS_SMOOTHING], axis=-1)
+
+
+def input_feature_jacobian(v: np.ndarray, kind: str) -> np.ndarray:
+    """d features / d v: (..., F, m)."""
+    m = v.shape[-1]
+    eye = np.broadcast_to(np.eye(m), v.shape[:-1] + (m, m))
+    if kind == "linear":
+        return eye
+    return np.concatenate([eye, eye * (v / np.sqrt(v * v + ABS_SMOOTHING**2))[..., None, :]], axis=-2)
 
 
 def check_input_features(value: Any) -> str:
@@ -98,8 +126,10 @@ def input_scale(forced: Sequence[Trajectory], rest: np.ndarray) -> np.ndarray:
 def choose_input_features(
     requested: str, forced: Sequence[Trajectory], rest: np.ndarray, scale: np.ndarray
 ) -> str:
-    """``requested``, with ``"auto"`` resolved by the SSM's rule: ``"abs"`` when every input swings
-    both ways about rest by at least ``SIGNED_FRACTION`` of its largest deviation, else ``"linear"``."""
+    """``requested``, with ``"auto"`` resolved by the signed-inputs rule: ``"abs"`` when every input
+    swings both ways about rest by at least ``SIGNED_FRACTION`` of its largest deviation (pulling
+    either way shortens a manipulator driven by antagonistic cable pairs), else ``"linear"``
+    (one-sided tensions, where ``|v| = v`` would only duplicate the inputs)."""
     check_input_features(requested)
     if requested != "auto":
         return requested

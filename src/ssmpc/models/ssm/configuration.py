@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -12,28 +11,15 @@ import numpy as np
 from ssmpc.models.ssm.embedding import DERIVATIVE_METHODS
 from ssmpc.models.ssm.state import SSMState
 
-__all__ = ["SSMConfiguration", "check_int", "check_positive", "check_taus"]
+__all__ = ["SSMConfiguration", "check_int", "check_positive"]
 
 REFERENCE_ENCODERS = ("vz", "embedding")
 CV_METRICS = ("prediction", "derivative")
 CONTROL_FITS = ("simulation", "derivative")
 EQUILIBRIA = ("decay_ends", "zero")
-INPUT_FEATURES = ("linear", "abs", "auto")
 LINEAR_REFITS = ("none", "forced", "cv")
 #: linear_refit="cv": the refit must lower the held-out forced cost by more than this fraction
 LINEAR_REFIT_MARGIN = 0.05
-#: input_features="auto": "abs" when every input swings both ways about its rest value by at least
-#: this fraction of its largest deviation (signed commands of antagonistic cable pairs)
-SIGNED_FRACTION = 0.25
-#: smoothing of |v| in the "abs" input features: sqrt(v^2 + d^2) - d on scaled inputs
-ABS_SMOOTHING = 0.05
-#: creep "cv" with one forced run (its own cost, which always favours larger sets): the smallest set
-#: of time constants whose cost is within this of the best (the real robot's data: the bank of four
-#: filters lowers it by a factor 1.9-2.0; a synthetic system without creep: by 1.45)
-CREEP_PARSIMONY = 0.6
-#: the same with held-out forced runs (their costs do not favour larger sets)
-CREEP_HELDOUT_PARSIMONY = 0.05
-
 
 
 def check_int(name: str, value: Any, low: int, high: int | None = None) -> None:
@@ -52,21 +38,6 @@ def check_positive(name: str, value: Any, allow_zero: bool = True) -> None:
         raise ValueError(
             f"`{name}` must be a finite number {'>= 0' if allow_zero else '> 0'}; received {value!r}"
         )
-
-
-def check_taus(name: str, taus: Any) -> None:
-    ok = not isinstance(taus, str) and isinstance(taus, Sequence | np.ndarray)
-    ok = ok and all(
-        isinstance(v, int | float | np.floating | np.integer)
-        and not isinstance(v, bool)
-        and math.isfinite(v)
-        and v > 0
-        for v in taus
-    )
-    ok = ok and len(set(float(v) for v in taus)) == len(taus)
-    if not ok:
-        raise ValueError(f"`{name}` must hold distinct finite time constants (s) > 0; received {taus!r}")
-
 
 
 class SSMConfiguration(SSMState):
@@ -88,16 +59,7 @@ class SSMConfiguration(SSMState):
             "derivative": self.derivative,
             "control_fit": self.control_fit,
             "control_horizon": self.control_horizon,
-            "input_lag": self.input_lag,
-            "input_lag_grid": [float(v) for v in self.input_lag_grid],
             "decay_trim": self.decay_trim,
-            "input_features": self.input_features,
-            "creep_time_constants": (
-                self.creep_time_constants
-                if isinstance(self.creep_time_constants, str)
-                else [float(v) for v in self.creep_time_constants]
-            ),
-            "creep_grid": [[float(v) for v in taus] for taus in self.creep_grid],
             "linear_refit": self.linear_refit,
             "reference_encoder": self.reference_encoder,
             "cv_metric": self.cv_metric,
@@ -131,19 +93,7 @@ class SSMConfiguration(SSMState):
             )
         if self.control_horizon is not None:
             check_positive("control_horizon", self.control_horizon, allow_zero=False)
-        if self.input_lag != "cv":
-            check_positive("input_lag", self.input_lag)
-        if len(self.input_lag_grid) == 0:
-            raise ValueError(
-                f"`input_lag_grid` must hold at least one value; received {list(self.input_lag_grid)!r}"
-            )
-        for value in self.input_lag_grid:
-            check_positive("input_lag_grid", value)
         check_positive("decay_trim", self.decay_trim)
-        if self.input_features not in INPUT_FEATURES:
-            raise ValueError(
-                f"`input_features` must be one of {INPUT_FEATURES}; received {self.input_features!r}"
-            )
         if self.linear_refit not in LINEAR_REFITS:
             raise ValueError(
                 f"`linear_refit` must be one of {LINEAR_REFITS}; received {self.linear_refit!r}"
@@ -153,20 +103,6 @@ class SSMConfiguration(SSMState):
                 f"`linear_refit`={self.linear_refit!r} needs `control_fit`='simulation'; "
                 f"received control_fit={self.control_fit!r}"
             )
-        if isinstance(self.creep_time_constants, str):
-            if self.creep_time_constants != "cv":
-                raise ValueError(
-                    "`creep_time_constants` must be a sequence of time constants (s) > 0 or 'cv'; "
-                    f"received {self.creep_time_constants!r}"
-                )
-            if isinstance(self.creep_grid, str) or len(self.creep_grid) == 0:
-                raise ValueError(
-                    f"`creep_grid` must hold at least one set of time constants; received {self.creep_grid!r}"
-                )
-            for taus in self.creep_grid:
-                check_taus("creep_grid", taus)
-        else:
-            check_taus("creep_time_constants", self.creep_time_constants)
         if self.control_fit not in CONTROL_FITS:
             raise ValueError(f"`control_fit` must be one of {CONTROL_FITS}; received {self.control_fit!r}")
         if self.reference_encoder not in REFERENCE_ENCODERS:

@@ -1,5 +1,14 @@
-"""The SSM's fitted state in model files (``fitted_arrays`` / ``load_fitted``) and its summary:
-the files mixin of :class:`~ssmpc.models.ssm.model.SSMModel`."""
+"""The SSM's fitted state in model files (``fitted_arrays`` / ``load_fitted``), the files of earlier
+versions, and its summary: the files mixin of :class:`~ssmpc.models.ssm.model.SSMModel`.
+
+Earlier versions gave the SSM an input lag, creep states and |u| input features of its own (the
+hyper-parameters ``input_lag``, ``input_lag_grid``, ``creep_time_constants``, ``creep_grid``,
+``input_features``; the fitted ``input_lag_``, ``creep_time_constants_``, ``input_features_``). They
+are now the shared input path's (:class:`ssmpc.models.input_path.InputPathModel`). A file of such an
+SSM still loads when it fitted none of them (lag 0, no creep states, linear features: the paper's
+SSM); one that did raises an error naming the field: its states have no place in this version's
+SSM, and the equivalent model is a refit (``ssmpc fit ssm`` puts the SSM behind the shared path).
+"""
 
 from __future__ import annotations
 
@@ -7,11 +16,47 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ssmpc.models.ssm.configuration import check_taus
 from ssmpc.models.ssm.regression import max_real_eigenvalue
 from ssmpc.models.ssm.state import SSMState
 
-__all__ = ["SSMFiles"]
+__all__ = ["REMOVED_HYPER_PARAMETERS", "SSMFiles"]
+
+#: Hyper-parameters of earlier versions' SSM that the shared input path now supplies; a model file's
+#: configuration may hold them (whatever their values: what was fitted is checked in ``load_fitted``).
+REMOVED_HYPER_PARAMETERS = (
+    "input_lag",
+    "input_lag_grid",
+    "creep_time_constants",
+    "creep_grid",
+    "input_features",
+)
+#: How to get an equivalent of an SSM file with input add-ons of its own.
+_REFIT = (
+    "refit the model (`ssmpc fit ssm ...`, or `fit_model('ssm', decays, forced)`: the SSM behind the "
+    "shared input path, which supplies the lag, the creep filters and the |u| features)"
+)
+
+
+def _check_removed_values(values: dict[str, Any]) -> None:
+    """A ValueError naming the first fitted input add-on of an earlier version the file holds."""
+    lag = values.get("input_lag_", 0.0)
+    if not (isinstance(lag, int | float) and not isinstance(lag, bool) and lag == 0):
+        raise ValueError(
+            f"value `input_lag_` must be 0 (this version's SSM has no input lag of its own); the file "
+            f"has {lag!r}: {_REFIT}"
+        )
+    taus = values.get("creep_time_constants_", [])
+    if not (isinstance(taus, list) and not taus):
+        raise ValueError(
+            f"value `creep_time_constants_` must be [] (this version's SSM has no creep states of its "
+            f"own); the file has {taus!r}: {_REFIT}"
+        )
+    features = values.get("input_features_", "linear")
+    if features != "linear":
+        raise ValueError(
+            f"value `input_features_` must be 'linear' (this version's SSM takes its inputs as they "
+            f"are); the file has {features!r}: {_REFIT}"
+        )
 
 
 class SSMFiles(SSMState):
@@ -33,6 +78,12 @@ class SSMFiles(SSMState):
         "encoder_coefficients_",
     )
 
+    @classmethod
+    def upgrade_config(cls, config: dict[str, Any]) -> dict[str, Any]:
+        """A file's configuration without the hyper-parameters of earlier versions' own input
+        add-ons (:data:`REMOVED_HYPER_PARAMETERS`; the fitted values decide whether the file loads)."""
+        return {k: v for k, v in config.items() if k not in REMOVED_HYPER_PARAMETERS}
+
     def fitted_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         self._check_fitted()
         values = {
@@ -40,9 +91,6 @@ class SSMFiles(SSMState):
             "input_names_": list(self.input_names_),
             "n_state_": int(self.n_state_),
             "n_chart_": int(self.n_chart_),
-            "input_lag_": float(self.input_lag_),
-            "creep_time_constants_": [float(v) for v in self.creep_time_constants_],
-            "input_features_": self._feature_kind,
             "n_input_": int(self.n_input_),
             "n_history_": int(self.n_history_),
             "dt_": float(self.dt_),
@@ -54,6 +102,7 @@ class SSMFiles(SSMState):
         return values, {name: np.asarray(getattr(self, name)) for name in self._ARRAYS}
 
     def load_fitted(self, values: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        _check_removed_values(values)
         missing = [name for name in self._ARRAYS if name not in arrays]
         if missing:
             raise KeyError(f"fitted arrays {missing} are missing")
@@ -70,18 +119,10 @@ class SSMFiles(SSMState):
             setattr(self, name, np.asarray(arrays[name], dtype=float))
         n = int(values["n_chart_"])
         self.n_chart_ = n
-        self.input_lag_ = float(values["input_lag_"])
-        features = values.get("input_features_", self.input_features)  # absent in older files
-        if features not in ("linear", "abs"):
-            raise ValueError(f"`input_features_` must be 'linear' or 'abs'; received {features!r}")
-        self.input_features_ = features
-        taus = values.get("creep_time_constants_", [])  # absent in files written before creep states
-        check_taus("creep_time_constants_", taus)
-        self.creep_time_constants_ = np.array(taus, dtype=float)
         channels = len(self.measurement_names_)
         expected = {
             "basis_": (channels * self.n_history_, n),
-            "control_coefficients_": (n, self._n_features + self._n_creep),
+            "control_coefficients_": (n, self.n_input_),
             "equilibrium_": (channels,),
             "state_scale_": (n,),
         }
@@ -97,10 +138,11 @@ class SSMFiles(SSMState):
                 f"{(n, self._dynamics_lib.n_features)}; "
                 f"received {self.dynamics_coefficients_.shape}"
             )
-        total = n + self._n_lag + self._n_creep
-        if int(values["n_state_"]) != total:
-            raise ValueError(f"`n_state_` must be {total}; received {values['n_state_']}")
-        self.n_state_ = total
+        if int(values["n_state_"]) != n:
+            raise ValueError(
+                f"value `n_state_` must be {n} (the chart dimension); received {values['n_state_']}"
+            )
+        self.n_state_ = n
 
     def summary(self) -> dict[str, Any]:
         out = super().summary()
@@ -113,10 +155,6 @@ class SSMFiles(SSMState):
                 "stabilized": bool(self.fit_info_.get("stabilized", False)),
                 "linear_refit": bool(self.fit_info_.get("linear_refit", {}).get("chosen", False)),
                 "n_chart": int(self.n_chart_),
-                "input_lag_s": float(self.input_lag_),
-                "creep_time_constants_s": [float(v) for v in self.creep_time_constants_],
-                "n_creep": int(self._n_creep),
-                "input_features": self._feature_kind,
             }
         )
         return out

@@ -17,21 +17,9 @@ Pipeline (:meth:`SSMModel.fit`):
 4. **Control**: ``C_r`` by ridge regression of the residual ``x' - r(x)`` of the forced runs on
    ``u - u_rest`` (scaled), giving ``x' = r(x) + C_r (u - u_rest)`` (the paper). By default
    (``control_fit="simulation"``) that estimate is then refined by Gauss-Newton on the forced runs'
-   simulated measurement error over ``control_horizon`` segments (multiple shooting), and an
-   input lag (actuator dynamics, tracker latency) is chosen from ``input_lag_grid`` (0 = none):
-   with a lag ``tau`` the state is ``[x, a]`` with ``a' = (u_s - a) / tau`` and
-   ``x' = r(x) + C_r a`` (``u_s`` the scaled ``u - u_rest``). ``input_lag=0`` and
-   ``control_fit="derivative"`` give exactly the paper's model.
-   **Slow input states** ("creep": the silicone's and the cables' slow relaxation, hysteresis):
-   with ``creep_time_constants`` ``(tau_1, ..., tau_k)`` the state also holds ``c_i`` with
-   ``c_i' = (g(u_s) - c_i) / tau_i``, ``g`` the input features (``u_s`` or ``[u_s, |u_s|]``), and
-   ``x' = r(x) + C_r g(a) + sum_i C_i c_i``; ``C_i`` is fitted with ``C_r`` (same ridge and refinement).
-   ``"cv"`` picks the set from ``creep_grid`` by two-fold cross-validation over the forced runs
-   (or, with a single run, by its own simulation cost, as the input lag) with a parsimony rule.
-   The creep states are functions of the input history alone (:meth:`creep_states`).
-   ``input_features="auto"`` uses ``[u_s, |u_s|]`` for signed inputs.
-   The automatic choices (``"cv"`` creep, ``"auto"`` features) act with the simulation fit only, so
-   ``input_lag=0`` and ``control_fit="derivative"`` still give the paper's model.
+   simulated measurement error over ``control_horizon`` segments (multiple shooting);
+   ``control_fit="derivative"`` gives exactly the paper's model. Optionally (``linear_refit``) R1 is
+   refitted with C_r on the forced runs.
 5. **Decoder** (parametrisation): polynomial ``x -> y`` (current measurement), fitted on all data.
 6. **Encoder** ``v_z`` (the paper's Eq. 3): polynomial map from the current, non-delayed
    measurement to ``x``, fitted on all data.
@@ -43,17 +31,20 @@ in the paper, only for references (:meth:`encode_sequence` with ``reference_enco
 a reference is a path of positions, and ``v_z`` maps it to the state that rests on the manifold
 at that position. ``reference_encoder="embedding"`` uses the delay embedding for references too.
 
+The state is the chart (``n_state_ == n_chart_``) and the model takes its inputs as they are given:
+dead time, actuator lag, |u| features and creep filters are the shared input path's, the same for
+every kind (:class:`ssmpc.models.input_path.InputPathModel`; :func:`ssmpc.models.delay.fit_model`
+puts the SSM behind it by default). Its memory of past inputs is none (``n_memory_ = 0``).
+
 Layout: this module holds the estimator (hyper-parameters, :meth:`SSMModel.fit` as the sequence of
 steps above, the chart and the encoders/decoder); each step lives in its own module:
 :mod:`.measurements` (the training data's checks, the common sample rate, dropped-frame filling),
 :mod:`.chart` (the SVD chart), :mod:`.selection` (chart dimension and order/alpha by CV, as
 functions that return their choice and scores), :mod:`.regression` (the ridge, stabilised and
-Gauss-Newton fits), :mod:`.control_fit` (C_r, the input features, lag, creep and R1-refit choices),
-:mod:`.lag_creep` (the lag and creep states and their prediction), :mod:`.dynamics` (``rhs``, its
-Jacobians and CasADi copy), :mod:`.input_path` (input features, held filters),
-:mod:`.configuration` (the hyper-parameters' checks, ``get_config``) and :mod:`.files` (the model
-file). ``SSMModel`` combines the stateful steps as mixins: they share the fitted attributes, which
-:mod:`.state` declares for type checkers.
+Gauss-Newton fits), :mod:`.control_fit` (C_r and the R1 refit), :mod:`.dynamics` (``rhs``, its
+Jacobians and CasADi copy), :mod:`.configuration` (the hyper-parameters' checks, ``get_config``)
+and :mod:`.files` (the model file, and earlier versions' files). ``SSMModel`` combines the stateful
+steps as mixins: they share the fitted attributes, which :mod:`.state` declares for type checkers.
 """
 
 from __future__ import annotations
@@ -72,7 +63,6 @@ from ssmpc.models.ssm.dynamics import SSMDynamics
 from ssmpc.models.ssm.embedding import delay_embed, embed_window, time_derivative
 from ssmpc.models.ssm.features import PolynomialFeatures
 from ssmpc.models.ssm.files import SSMFiles
-from ssmpc.models.ssm.lag_creep import SSMInputStates
 from ssmpc.models.ssm.measurements import check_training_data, fill_window, on_rate
 from ssmpc.models.ssm.regression import (
     TrajectoryBlock,
@@ -84,7 +74,7 @@ from ssmpc.models.ssm.selection import choose_chart_dimension, order_alpha_candi
 
 __all__ = ["SSMModel"]
 
-class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDynamics, SurrogateModel):
+class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMDynamics, SurrogateModel):
     """Spectral-submanifold surrogate: delay embedding, SVD chart, polynomial reduced dynamics.
 
     Parameters
@@ -103,46 +93,22 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
         better when the forced response is slow and derivatives are noisy, as on the real robot).
     control_horizon : with ``control_fit="simulation"``, the length (s) of the segments simulated
         from measured states (multiple shooting, like the MPC's horizon); None: whole runs.
-    input_lag : time constant (s) of a first-order lag between the input and its effect (actuator
-        dynamics, tracker latency); 0 (the paper) applies ``u`` directly, ``"cv"`` picks it from
-        ``input_lag_grid`` by the forced runs' prediction error. With a lag the state is
-        ``[x, a]``: the chart coordinates and ``n_input_`` lagged scaled inputs
-        ``a' = ((u - u_rest) / input_scale_ - a) / input_lag`` (see :meth:`lag_states`).
     decay_trim : seconds dropped at the start of every decay before fitting (a release transient,
         e.g. the cable tension still relaxing, is not on the SSM).
-    input_features : ``"linear"`` (the paper: ``C_r u``) or ``"abs"``: ``C_r [v, |v|]`` with ``v`` the
-        (lagged) scaled input and ``|v|`` smoothed (``sqrt(v^2 + 0.05^2) - 0.05``); for signed
-        commands of antagonistic cable pairs, where pulling either way shortens the manipulator;
-        ``"auto"``: ``"abs"`` when every input of the forced runs swings both ways about its rest
-        value (each sign reaching 25 % of its largest deviation), else ``"linear"`` (one-sided
-        tensions, where ``|v| = v`` would only duplicate the regressors); with
-        ``control_fit="derivative"`` ``"auto"`` is ``"linear"`` (the paper). Fitted: ``input_features_``.
-    creep_time_constants : time constants (s) of slow first-order filters of the input features whose
-        outputs act on the dynamics like the input (creep / slow relaxation); ``()`` (the paper) for
-        none, or ``"cv"``: from ``creep_grid``, by the simulation cost of held-out forced runs (two
-        folds over the runs; the smallest set within 5 % of the best) or, with a single forced
-        run, by its own cost (the smallest set within 60 % of the best). State layout
-        ``[x, a, c_1, ..., c_k]``, each ``c_i`` with one entry per input feature (the lag states
-        ``a`` only with an input lag). With ``control_fit="derivative"`` ``"cv"`` means none.
-    creep_grid : candidate sets of time constants for ``creep_time_constants="cv"``. The default
-        stops at 3 s: forced runs with zero-mean inputs (the real ones last 120 s) do not pin down
-        the steady-state gain of slower filters, and with 20 and 100 s filters the fit on the real
-        data predicted the held-out run better (0.80 against 1.04 mm) while a 300-unit step moved the
-        tip by 800-2600 mm after 120 s, so an MPC on that model diverged (86 mm on its own plant).
     linear_refit : ``"none"`` (the paper: R1 from the decays alone), ``"forced"`` or ``"cv"``.
-        ``"forced"``: after C_r, the input lag and the creep states are chosen, R1 and C_r are
-        refitted together on the forced runs' simulation error (``control_horizon`` segments; the
-        nonlinear terms stay from the decays) and R1 is stabilised again; kept if it lowers the
-        forced cost. ``"cv"``: the same, only when it lowers the held-out forced cost (two folds
-        over the forced runs) by more than 5 %; with one forced run, none. For a manipulator whose
-        forced response the decay-learned R1 does not explain (e.g. damping that changes under
-        cable tension, or an input path the lag does not capture: on the testbed it is the 30 ms
-        lead-screw lag). Only with ``control_fit="simulation"``. Not the default: the refitted
-        model predicts free decays worse, and it is no longer the decays' SSM. On the testbed
-        (diamond_70A, seed 0, 12 decays and 4 forced runs, no dead-time search) ``"forced"`` cut
-        the held-out whole-run forced error from 1.46 to 0.94 mm while the held-out decays' NMTE
-        rose from 1.4 % to 11 %; without the lead-screw lag it gains nothing.
-        ``fit_info_["linear_refit"]`` records the choice and the costs.
+        ``"forced"``: after C_r, R1 and C_r are refitted together on the forced runs' simulation
+        error (``control_horizon`` segments; the nonlinear terms stay from the decays) and R1 is
+        stabilised again; kept if it lowers the forced cost. ``"cv"``: the same, only when it lowers
+        the held-out forced cost (two folds over the forced runs) by more than 5 %; with one forced
+        run, none. For a manipulator whose forced response the decay-learned R1 does not explain
+        (e.g. damping that changes under cable tension, or an input path the model does not
+        capture: on the testbed it is the 30 ms lead-screw lag). Only with
+        ``control_fit="simulation"``. Not the default: the refitted model predicts free decays
+        worse, and it is no longer the decays' SSM. On the testbed (diamond_70A, seed 0, 12 decays
+        and 4 forced runs, no dead-time search) ``"forced"`` cut the held-out whole-run forced error
+        from 1.46 to 0.94 mm while the held-out decays' NMTE rose from 1.4 % to 11 %; without the
+        lead-screw lag it gains nothing. Behind the shared input path the refit sees the path's
+        (lagged) inputs. ``fit_info_["linear_refit"]`` records the choice and the costs.
     reference_encoder : ``"vz"`` or ``"embedding"``; what :meth:`encode_sequence` uses.
     cv_metric : ``"prediction"`` (held-out open-loop simulation) or ``"derivative"``.
     energy : fraction of squared singular values for ``n_state="svd"``.
@@ -150,10 +116,8 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
         decays; the decays must come to rest) or ``"zero"`` (the data are already relative to it).
     equilibrium_samples : last samples of each decay averaged to estimate the equilibrium.
 
-    Fitted attributes (besides the base class's): ``n_chart_`` (chart dimension), ``input_lag_``
-    (s, 0 = none; then ``n_state_ = n_chart_``, else ``n_chart_ + n_input_``; plus ``n_creep_``),
-    ``creep_time_constants_`` (s, empty = none), ``n_creep_`` (creep states), ``order_``,
-    ``alpha_``, ``equilibrium_``, ``input_offset_``, ``basis_``, ``singular_values_``,
+    Fitted attributes (besides the base class's): ``n_chart_`` (chart dimension, ``== n_state_``),
+    ``order_``, ``alpha_``, ``equilibrium_``, ``input_offset_``, ``basis_``, ``singular_values_``,
     ``state_scale_``, ``input_scale_``, ``linear_part_`` (R1), ``control_matrix_`` (C_r),
     ``fit_info_`` (unconstrained and final largest real part of R1's eigenvalues, whether it was
     stabilised), ``cv_`` (cross-validation scores).
@@ -161,9 +125,6 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
 
     kind: ClassVar[str] = "ssm"
     time_domain: ClassVar[Literal["continuous", "discrete"]] = "continuous"
-    #: an input lag can imitate a dead time: chosen again for every dead time compared
-    #: (:func:`ssmpc.models.delay.select_input_delay`)
-    delay_coupled_parameters: ClassVar[tuple[str, ...]] = ("input_lag",)
 
     def __init__(
         self,
@@ -179,12 +140,7 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
         derivative: str = "fd4",
         control_fit: str = "simulation",
         control_horizon: float | None = 0.5,
-        input_lag: float | str = "cv",
-        input_lag_grid: Sequence[float] = (0.0, 0.025, 0.05, 0.1, 0.15),
         decay_trim: float = 0.0,
-        input_features: str = "auto",
-        creep_time_constants: Sequence[float] | str = "cv",
-        creep_grid: Sequence[Sequence[float]] = ((), (0.5, 3.0)),
         linear_refit: str = "none",
         reference_encoder: str = "vz",
         cv_metric: str = "prediction",
@@ -207,12 +163,7 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
         self.derivative = derivative
         self.control_fit = control_fit
         self.control_horizon = control_horizon
-        self.input_lag = input_lag
-        self.input_lag_grid = input_lag_grid
         self.decay_trim = decay_trim
-        self.input_features = input_features
-        self.creep_time_constants = creep_time_constants
-        self.creep_grid = creep_grid
         self.linear_refit = linear_refit
         self.reference_encoder = reference_encoder
         self.cv_metric = cv_metric
@@ -273,7 +224,7 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
         embed_dim = n_channels * self.n_history_
         self.cv_ = {}
         # a refit starts from scratch
-        for name in ("order_", "alpha_", "n_state_", "n_chart_", "input_lag_", "input_features_"):
+        for name in ("order_", "alpha_", "n_state_", "n_chart_"):
             if hasattr(self, name):
                 delattr(self, name)
         n_state: int | None
@@ -305,8 +256,6 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
         self.embedding_offset_ = offset
         self.singular_values_ = chart.singular_values_
         self.n_chart_ = chart.n_state_
-        self.input_lag_ = 0.0
-        self.creep_time_constants_ = np.zeros(0)
         decay_x = [self._chart(e) for e in decay_emb]
         forced_x = [self._chart(e) for e in forced_emb]
         finite_x = np.vstack([x[np.all(np.isfinite(x), axis=1)] for x in decay_x])
@@ -337,18 +286,16 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
                 "received none that long"
             )
         self.input_scale_ = self._input_scale(forced)
-        self.input_features_ = self._choose_input_features(forced)
         forced_data = self._forced_data(forced, forced_x) if (forced and self.n_input_) else []
         self._fit_dynamics(blocks, forced_data)
-        # 4. control: the input lag, the creep states and the R1 refit, each from its grid
-        creep_wanted = self._creep_wanted()
-        if forced_data and (self.control_fit == "simulation" or self.input_lag != 0 or creep_wanted):
-            cost = self._choose_input_lag(forced_data)
-            if creep_wanted:
-                self._choose_creep(forced_data, cost)
+        # 4. control: C_r refined on the simulation error, then the R1 refit
+        if forced_data and self.control_fit == "simulation":
+            self.control_coefficients_, _ = self._fit_control(
+                self._dynamics_lib, self.dynamics_coefficients_, forced_data
+            )
         if forced_data and self.linear_refit != "none":
             self._choose_linear_refit(forced_data)
-        self.n_state_ = self.n_chart_ + self._n_lag + self._n_creep
+        self.n_state_ = self.n_chart_
         self._build_libraries()
         return self
 
@@ -377,7 +324,7 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
                 forced_score = float(
                     np.mean(
                         [
-                            simulation_error(coefficients, library, xs, self.dt_, control, self._features(us))
+                            simulation_error(coefficients, library, xs, self.dt_, control, us)
                             for xs, us, _, _, _ in forced_data
                         ]
                     )
@@ -419,72 +366,33 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
 
     # ---------------------------------------------------------- encode/decode
     def fitted_config(self) -> dict[str, Any]:
-        """The configuration with the cross-validated choices (n, order, alpha, lag, creep, whether R1
-        was refitted) fixed."""
+        """The configuration with the cross-validated choices (n, order, alpha, whether R1 was
+        refitted) fixed."""
         self._check_fitted()
         return self.get_config() | {
             "n_state": int(self.n_chart_),
             "order": int(self.order_),
             "alpha": float(self.alpha_),
-            "input_lag": float(self.input_lag_),
-            "creep_time_constants": [float(v) for v in self.creep_time_constants_],
-            "input_features": self._feature_kind,
             "linear_refit": (
                 "forced" if self.fit_info_.get("linear_refit", {}).get("chosen", False) else "none"
             ),
         }
 
-    def tracking_mask(self) -> np.ndarray:
-        """The chart coordinates; the input-lag and creep states (if any) are not part of the pose."""
-        self._check_fitted()
-        mask = np.zeros(self.n_state_)
-        mask[: self.n_chart_] = 1.0
-        return mask
-
-    def encode(
-        self, window: np.ndarray, inputs: np.ndarray | None = None, creep: np.ndarray | None = None
-    ) -> np.ndarray:
-        """State from the latest ``n_history_`` measurements (..., n_history_, channels), oldest first.
-
-        The chart coordinates come from the causal delay embedding. The input-driven states (the
-        lag states and the creep states, if any) come from ``inputs`` (the inputs applied up to the
-        latest sample, oldest first, see :meth:`lag_states` and :meth:`creep_states`) when given, else
-        from the quasi-static estimate (the lagged inputs that would hold the chart state at rest).
-        ``creep`` (``n_creep_``,) gives the creep states directly (a controller that carries them
-        forward; a short input history cannot hold the slow ones). A dropped frame (NaN row) in a
-        window is replaced by the nearest complete row of that window.
+    def encode(self, window: np.ndarray, inputs: np.ndarray | None = None) -> np.ndarray:
+        """State from the latest ``n_history_`` measurements (..., n_history_, channels), oldest first:
+        the chart of the causal delay embedding (``inputs`` are not needed). A dropped frame (NaN
+        row) in a window is replaced by the nearest complete row of that window.
         """
         self._check_fitted()
         w = np.asarray(window, dtype=float)
         if w.ndim >= 2 and w.shape[-2] > 1 and not np.all(np.isfinite(w)):
             w = fill_window(w)
         embedded = embed_window(w, self.n_history_, len(self.measurement_names_))
-        chart = self._chart(embedded)
-        nl, ncr = self._n_lag, self._n_creep
-        if not (nl or ncr):
-            return chart
-        if inputs is None:
-            state = self._with_lag_states(chart)
-        else:
-            parts = [chart]
-            if nl:
-                parts.append(np.broadcast_to(self.lag_states(inputs), chart.shape[:-1] + (nl,)))
-            if ncr:
-                parts.append(np.broadcast_to(self.creep_states(inputs), chart.shape[:-1] + (ncr,)))
-            state = np.concatenate(parts, axis=-1)
-        if creep is not None and ncr:
-            creep = np.asarray(creep, dtype=float)
-            if creep.shape[-1:] != (ncr,):
-                raise ValueError(
-                    f"`creep` must end with the {ncr} creep states; received shape {creep.shape}"
-                )
-            state = np.array(state)
-            state[..., self.n_chart_ + nl :] = creep
-        return state
+        return self._chart(embedded)
 
     def encode_measurement(self, z: np.ndarray) -> np.ndarray:
         """The paper's v_z: the state from the current measurement(s) alone (..., channels); sees no
-        velocity (with an input lag, the lag states are the quasi-static ones)."""
+        velocity."""
         self._check_fitted()
         z = np.asarray(z, dtype=float)
         if z.shape[-1:] != (len(self.measurement_names_),):
@@ -494,8 +402,7 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
                 f"received shape {z.shape}"
             )
         zs = (z - self.equilibrium_) / self.measurement_scale_
-        chart = (self._encoder_lib.transform(zs) @ self.encoder_coefficients_.T) * self.state_scale_
-        return self._with_lag_states(chart)
+        return (self._encoder_lib.transform(zs) @ self.encoder_coefficients_.T) * self.state_scale_
 
     def encode_sequence(self, measurements: np.ndarray) -> np.ndarray:
         """States of a measurement sequence (samples, channels): v_z or the delay embedding
@@ -506,10 +413,10 @@ class SSMModel(SSMConfiguration, SSMFiles, SSMControlFit, SSMInputStates, SSMDyn
             return self.encode_measurement(z)
         h = self.n_history_
         padded = np.vstack([np.repeat(z[:1], h - 1, axis=0), z]) if h > 1 else z
-        return self._with_lag_states(self._chart(delay_embed(padded, h - 1)))
+        return self._chart(delay_embed(padded, h - 1))
 
     def decode(self, x: np.ndarray) -> np.ndarray:
         """Current measurements (..., channels) from states (..., n_state_)."""
         self._check_fitted()
-        xs = self._states(x)[0]
+        xs = self._states(x)
         return self.equilibrium_ + self._decoder_lib.transform(xs) @ self.decoder_coefficients_.T

@@ -37,12 +37,7 @@ class SSMState(_Base):
         derivative: str
         control_fit: str
         control_horizon: float | None
-        input_lag: float | str
-        input_lag_grid: Sequence[float]
         decay_trim: float
-        input_features: str
-        creep_time_constants: Sequence[float] | str
-        creep_grid: Sequence[Sequence[float]]
         linear_refit: str
         reference_encoder: str
         cv_metric: str
@@ -56,9 +51,6 @@ class SSMState(_Base):
         n_chart_: int
         order_: int
         alpha_: float
-        input_lag_: float
-        input_features_: str
-        creep_time_constants_: np.ndarray
         equilibrium_: np.ndarray
         basis_: np.ndarray
         embedding_offset_: np.ndarray
@@ -75,35 +67,15 @@ class SSMState(_Base):
         _dynamics_lib: PolynomialFeatures
         _decoder_lib: PolynomialFeatures
         _encoder_lib: PolynomialFeatures
-        _control_pinv: np.ndarray
 
         # methods one mixin calls on another
         @property
-        def _n_lag(self) -> int: ...
-        @property
-        def _n_creep(self) -> int: ...
-        @property
-        def _n_features(self) -> int: ...
-        @property
-        def _feature_kind(self) -> str: ...
-        @property
-        def _creep_rates(self) -> np.ndarray: ...
-        @property
         def linear_part_(self) -> np.ndarray: ...
-        def _features(self, v: np.ndarray) -> np.ndarray: ...
         def _inputs(self, u: np.ndarray) -> np.ndarray: ...
-        def _stages(self, us: np.ndarray, lag: float, creep: Sequence[float] | np.ndarray) -> np.ndarray: ...
-        def _lagged(self, us: np.ndarray, lag: float) -> np.ndarray: ...
-        def _creep_stages(
-            self, us: np.ndarray, taus: np.ndarray, initial: np.ndarray | None = None
-        ) -> np.ndarray: ...
         def _decode_scaled(self, xs: np.ndarray) -> np.ndarray: ...
         def _build_libraries(self) -> None: ...
         def _block(self, x: np.ndarray, keep_index: bool = False) -> Any: ...
         def _chart(self, embedded: np.ndarray) -> np.ndarray: ...
-        def encode(
-            self, window: np.ndarray, inputs: np.ndarray | None = None, creep: np.ndarray | None = None
-        ) -> np.ndarray: ...
         def linear_eigenvalues(self) -> np.ndarray: ...
         def _fit_control(
             self,
@@ -111,7 +83,5 @@ class SSMState(_Base):
             coefficients: np.ndarray,
             forced_data: list[Any],
             refine: bool = True,
-            lag: float = 0.0,
-            creep: Sequence[float] | np.ndarray = (),
         ) -> Any: ...
         def _forced_data(self, forced: Any, forced_x: list[np.ndarray]) -> list[Any]: ...
