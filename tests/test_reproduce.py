@@ -51,6 +51,10 @@ def test_to_dict_from_dict_round_trip_is_json() -> None:
         ({"model_settings": {"nn": {}}}, r"`model_settings` kinds must be some of .*; received 'nn'"),
         ({"model_settings": {"ssm": {"linear_refit": "x"}}}, r"`model_settings\['ssm'\]`: `linear_refit`"),
         ({"model_settings": {"ssm": {"nope": 1}}}, r"`model_settings\['ssm'\]`: .*nope"),
+        (  # the SSM's former own lag: now the shared input path's
+            {"model_settings": {"ssm": {"input_lag": 0.1}}},
+            r"`model_settings\['ssm'\]`: unknown hyper-parameter\(s\) \['input_lag'\]; expected some of",
+        ),
     ],
 )
 def test_bad_settings_name_the_field(changes, message) -> None:
@@ -168,13 +172,17 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
     variants += ["SSM-MPC-plain+path+creep", "LK-MPC+path+creep", "CC-MPC+path+creep"]
     assert [t.controller for t in extra] == variants * 3
     config = extra[0].params["model_config"]
-    assert config == {"reference_encoder": "embedding", "input_lag": 0.0, "control_fit": "derivative"}
+    assert config == {"reference_encoder": "embedding", "control_fit": "derivative"}
     SSMModel(**config)  # a valid configuration
     assert extra[1].params["model_config"] == config and extra[1].params["input_path"] == "shared"
-    assert "input_path" not in extra[0].params
-    # the full path: the same options for every kind; the lag-only rows keep their parameters
+    assert "input_path" not in extra[0].params  # the paper-plain SSM: its own path, the dead time only
+    # the full path: the same options for every kind, and SSM-MPC's; the lag-only rows keep theirs
     full = {"input_features": "auto", "creep_time_constants": "cv"}
     assert [t.params.get("path_options") for t in extra[:7]] == [None] * 4 + [full] * 3
+    default = {t.controller: t.params for t in tasks if t.design == "diamond_70A" and t.kind == "control"}
+    assert default["SSM-MPC"]["input_path"] == "shared" and default["SSM-MPC"]["path_options"] == full
+    assert default["SSM-MPC"]["model_config"] == {"reference_encoder": "embedding"}
+    assert "input_path" not in default["LK-MPC"] and "path_options" not in default["CC-MPC"]
     assert extra[4].params["model_config"] == config and extra[4].params["input_path"] == "shared"
     assert extra[2].params["model_config"] == ReproduceConfig().model_config("koopman")
     with pytest.raises(ValueError, match="`ablation` must be true or false"):
@@ -210,8 +218,10 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
         "creep_time_constants": [],
         "unavailable": {"input_features": "'abs' for cc: ...", "creep_time_constants": "... for cc: ..."},
     }
+    ssm = record(0.2)
+    ssm["result"]["input_delay"] = full_path["result"]["input_delay"]
     rows = _ablation(
-        {"SSM-MPC": record(0.2), "LK-MPC": record(0.25)},
+        {"SSM-MPC": ssm, "LK-MPC": record(0.25)},
         {
             "SSM-MPC-plain": record(0.5),
             "LK-MPC+path": shared,
@@ -224,7 +234,8 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
     assert rows["LK-MPC+path"]["input_features"] is None and rows["SSM-MPC"]["path_unavailable"] is None
     assert rows["SSM-MPC-plain"]["minus_ssm_mpc_mm"] == pytest.approx(0.3)
     assert rows["LK-MPC+path"]["input_path"] == "shared" and rows["LK-MPC+path"]["input_lag_s"] == 0.05
-    assert rows["SSM-MPC"]["input_path"] == "own" and rows["SSM-MPC"]["input_lag_s"] is None
+    assert rows["SSM-MPC"]["input_path"] == "shared" and rows["SSM-MPC"]["input_lag_s"] == 0.1
+    assert rows["SSM-MPC-plain"]["input_path"] == "own" and rows["SSM-MPC-plain"]["input_lag_s"] is None
     assert rows["LK-MPC"]["p95_error_mm"] == pytest.approx(0.5) and rows["SSM-MPC"]["input_delay"] == 1
     text = render_markdown(ablation_blocks({"d": rows}))
     assert "## Ablation" in text and "| d | SSM-MPC-plain | 0.500 | 1.000 | 1.000 | 1 | 0.300 | — |" in text
@@ -233,7 +244,7 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
     assert full_row in text
     assert "| CC-MPC+path+creep |" in text and "| 0 | n/a: creep_time_constants, input_features |" in text
     ssm_row = next(line for line in text.splitlines() if line.startswith("| d | SSM-MPC |"))
-    assert ssm_row.endswith("| own |")  # the default SSM has its own lag and creep states
+    assert ssm_row.endswith("| 100 | abs(u), creep 0.5/3 s |")  # the default SSM: the full shared path
 
 
 def test_cache_keys_follow_the_code(monkeypatch) -> None:

@@ -25,19 +25,19 @@ def _interval(v: Mapping[str, Any]) -> str:
     return f"{fmt(v.get('mean'))} [{fmt(v.get('low'))}, {fmt(v.get('high'))}]"
 
 
-def _lag(controller: str, row: Mapping[str, Any]) -> str:
-    """The shared path's lag in ms; "own" for the default SSM (its own lag and creep states); "—"
-    for no lag (Koopman and CC by default, the paper-plain SSM)."""
+def _lag(row: Mapping[str, Any]) -> str:
+    """The shared path's lag in ms; "—" for no lag (a model on its own input path: the default
+    Koopman and CC, the paper-plain SSM)."""
     if row.get("input_path", "own") == "shared" and row.get("input_lag_s") is not None:
         return f"{1e3 * row['input_lag_s']:.0f}"
-    return "own" if controller == "SSM-MPC" else "—"
+    return "—"
 
 
-def _extras(controller: str, row: Mapping[str, Any]) -> str:
+def _extras(row: Mapping[str, Any]) -> str:
     """The shared path's |u| features and creep set ("abs(u), creep 0.5/3 s": no pipes in a table
-    cell); "own" for the default SSM; "—" for none (the lag-only path, the other controllers)."""
+    cell); "—" for none (the lag-only path, a model on its own input path)."""
     if row.get("input_path", "own") != "shared":
-        return "own" if controller == "SSM-MPC" else "—"
+        return "—"
     parts = ["abs(u)"] if row.get("input_features") == "abs" else []
     taus = row.get("creep_time_constants_s") or []
     if taus:
@@ -58,8 +58,8 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
             fmt(v.get("laser_spot_mm")),
             str(v.get("input_delay")),
             fmt(v.get("minus_ssm_mpc_mm")),
-            _lag(controller, v),
-            _extras(controller, v),
+            _lag(v),
+            _extras(v),
         ]
         for design, controllers in ablation.items()
         for controller, v in controllers.items()
@@ -80,17 +80,17 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
         ("table", header, rows),
         (
             "p",
-            "SSM-MPC-plain is the paper's SSM (no input-lag state, C_r by ridge regression, hence no "
-            "creep states and linear input features), fitted on the same data with the same dead-time "
-            "search and tuned by the same procedure as the other controllers. The +path rows put the "
-            "shared input path in front of the paper-plain SSM, the Koopman and the constant-curvature "
-            "model: dead time (samples) and a first-order actuator lag (ms) chosen together by held-out "
-            "forced-run prediction, the same search for each; 'own' marks the default SSM's own lag "
-            "and creep states, — no lag (the default Koopman and CC, the paper-plain SSM). The "
-            "+path+creep rows add the path's abs(u) features (when every input swings both ways about "
-            "rest) and creep filters (none or 0.5/3 s, chosen by the same held-out prediction) to "
-            "the same three models; 'n/a' lists the options a model cannot take (CC: its input map "
-            "comes from the cable names, one gain per bending plane).",
+            "SSM-MPC is the SSM (C_r refined on the forced runs' simulation error) behind the full "
+            "shared input path: dead time (samples) and a first-order actuator lag (ms) chosen "
+            "together by held-out forced-run prediction, abs(u) features when every input swings both "
+            "ways about rest, and creep filters (none or 0.5/3 s, chosen by the same held-out "
+            "prediction). SSM-MPC-plain is the paper's SSM (C_r by ridge regression on the derivative "
+            "residual, its own input path: the dead time only), fitted on the same data with the same "
+            "dead-time search and tuned by the same procedure as the other controllers. The +path rows "
+            "put the lag-only shared path in front of the paper-plain SSM, the Koopman and the "
+            "constant-curvature model, the +path+creep rows the full path; — marks no lag (the default "
+            "Koopman and CC, the paper-plain SSM); 'n/a' lists the options a model cannot take (CC: "
+            "its input map comes from the cable names, one gain per bending plane).",
         ),
     ]
 

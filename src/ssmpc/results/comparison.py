@@ -3,8 +3,9 @@
 1. Data: the paper's Step 1 and Step 3 datasets of the design (``ssmpc collect``).
 2. Models: each kind fitted by :func:`ssmpc.models.delay.fit_model` (input dead time chosen by
    held-out forced-run prediction, the same procedure for all) with the configuration in
-   :data:`MODEL_CONFIGS`; the ablation's ``+path`` variants with the shared input path (the
-   ``+path+creep`` ones also with its |u| features and creep filters).
+   :data:`MODEL_CONFIGS` and the kind's default input path
+   (:data:`ssmpc.models.defaults.INPUT_PATH_DEFAULTS`: the SSM behind the full shared path, Koopman
+   and CC their own); the ablation's variants with the input path each names.
 3. Tuning: :func:`ssmpc.closed_loop.tune_controller` on the tuning reference (a 3 s circle that
    is not evaluated), same grid, duration and seed for every controller.
 4. Evaluation: closed-loop tracking of every evaluation reference; the mean / p95 true-tip error
@@ -22,7 +23,7 @@ from typing import Any, NamedTuple
 from ssmpc.closed_loop import track, tune_controller, tuning_reference
 from ssmpc.closed_loop.tuning import DEFAULT_GRID, PLANT_SEED_OFFSET, TUNING_BASE, TUNING_DURATION_S
 from ssmpc.datasets import Trajectory, read_trajectories
-from ssmpc.models.defaults import FIT_DEFAULTS
+from ssmpc.models.defaults import FIT_DEFAULTS, FULL_PATH, default_input_path
 from ssmpc.models.delay import fit_model
 
 __all__ = [
@@ -62,21 +63,20 @@ class AblationVariant(NamedTuple):
     path_options: Mapping[str, Any] = MappingProxyType({})
 
 
-#: The full shared input path: the |u| features by the SSM's rule (signed inputs) and the creep set
-#: chosen from the SSM's grid ((), (0.5, 3.0) s) by held-out prediction, the same for every kind.
-FULL_PATH: Mapping[str, Any] = MappingProxyType({"input_features": "auto", "creep_time_constants": "cv"})
-#: The paper's SSM: no input-lag state, C_r by ridge regression on the derivative residual (which also
-#: means no creep states and linear input features).
-_PLAIN_SSM = {"input_lag": 0.0, "control_fit": "derivative"}
+#: The paper's SSM: C_r by ridge regression on the derivative residual, its own input path (the dead
+#: time only).
+_PLAIN_SSM = {"control_fit": "derivative"}
 #: The ablation's extra controllers (``ssmpc reproduce --ablation``), each with the same data,
 #: dead-time search, reference encoder and tuning as every controller. ``SSM-MPC-plain`` is the
-#: paper's SSM; the ``+path`` variants put the shared input path (dead time and a first-order lag
-#: chosen together, :class:`ssmpc.models.input_path.InputPathModel`) in front of the paper-plain
-#: SSM, the Koopman and the constant-curvature model; the ``+path+creep`` variants the full path
-#: (:data:`FULL_PATH`) in front of the same three (CC cannot take its |u| features and creep
-#: states, the selection reports them unavailable, so its row is the lag-only path's).
+#: paper's SSM (no lag, no creep states, linear inputs: what SSM-MPC is without the shared path and
+#: the simulation fit of C_r); the ``+path`` variants put the lag-only shared input path (dead time
+#: and a first-order lag chosen together, :class:`ssmpc.models.input_path.InputPathModel`) in front
+#: of the paper-plain SSM, the Koopman and the constant-curvature model; the ``+path+creep`` variants
+#: the full path (:data:`~ssmpc.models.defaults.FULL_PATH`, SSM-MPC's path) in front of the same three
+#: (CC cannot take its |u| features and creep states, the selection reports them unavailable, so its
+#: row is the lag-only path's).
 ABLATION_VARIANTS: dict[str, AblationVariant] = {
-    "SSM-MPC-plain": AblationVariant("ssm", _PLAIN_SSM),
+    "SSM-MPC-plain": AblationVariant("ssm", _PLAIN_SSM, "own"),
     "SSM-MPC-plain+path": AblationVariant("ssm", _PLAIN_SSM, "shared"),
     "LK-MPC+path": AblationVariant("koopman", {}, "shared"),
     "CC-MPC+path": AblationVariant("cc", {}, "shared"),
@@ -97,19 +97,19 @@ def controller_kind(controller: str) -> str:
 
 
 def controller_input_path(controller: str) -> str:
-    """The input path a controller's model is fitted with: ``"own"`` (the default controllers) or
-    ``"shared"``."""
-    controller_kind(controller)  # validates the name
+    """The input path a controller's model is fitted with, ``"own"`` or ``"shared"``: an ablation
+    variant's, or the kind's default (:func:`ssmpc.models.defaults.default_input_path`)."""
+    kind = controller_kind(controller)  # validates the name
     variant = ABLATION_VARIANTS.get(controller)
-    return "own" if variant is None else variant.input_path
+    return default_input_path(kind)[0] if variant is None else variant.input_path
 
 
 def controller_path_options(controller: str) -> dict[str, Any]:
     """The shared input path's options of a controller's model (``{}``: the lag-only path, or the
-    controller's own input path)."""
-    controller_kind(controller)  # validates the name
+    kind's own input path): an ablation variant's, or the kind's default."""
+    kind = controller_kind(controller)  # validates the name
     variant = ABLATION_VARIANTS.get(controller)
-    return {} if variant is None else dict(variant.path_options)
+    return default_input_path(kind)[1] if variant is None else dict(variant.path_options)
 
 
 #: Model hyper-parameters used for every design (:data:`ssmpc.models.defaults.FIT_DEFAULTS`, shared

@@ -111,6 +111,13 @@ def _model_settings(value: Any) -> dict[str, dict[str, Any]]:
             raise ValueError(f"`model_settings` kinds must be some of {kinds}; received {kind!r}")
         if not isinstance(settings, Mapping):
             raise ValueError(f"`model_settings[{kind!r}]` must map names to values; received {settings!r}")
+        known = model_class(kind)().get_config()
+        unknown = sorted(set(settings) - set(known))
+        if unknown:
+            raise ValueError(
+                f"`model_settings[{kind!r}]`: unknown hyper-parameter(s) {unknown}; expected some of "
+                f"{sorted(known)}"
+            )
         config = dict(MODEL_CONFIGS[kind]) | dict(settings)
         try:
             model = model_class(kind)(**config)
@@ -133,8 +140,8 @@ class ReproduceConfig:
     seed : base seed; every task derives its own seeds from it.
     ablation : also run :data:`ssmpc.results.comparison.ABLATION_VARIANTS` (the paper-plain SSM,
         and it, LK and CC with the shared input path: lag only, and with its |u| features and
-        creep filters), reported in ``results["ablation"]`` beside
-        the default controllers.
+        creep filters as SSM-MPC has them), reported in ``results["ablation"]`` beside the
+        default controllers.
     seeds : how many seeds to run (``seed .. seed + seeds - 1``; data, plant and tracker noise all
         change). The tables are the base seed's; ``results["seeds"]`` adds every figure's mean and
         95 % interval over the seeds and the paired controller differences
@@ -348,9 +355,10 @@ def plan_tasks(config: ReproduceConfig) -> list[Task]:
                     "spot_seed": seed + SPOT_SEED_OFFSET,
                     "data_key": ckey,
                 }
-                if controller_input_path(controller) != "own":  # the default tasks keep their keys
+                # only a shared path is recorded: the own-path tasks keep the keys they had
+                if controller_input_path(controller) != "own":
                     control["input_path"] = controller_input_path(controller)
-                if controller_path_options(controller):  # so do the lag-only path's
+                if controller_path_options(controller):  # and the lag-only path's theirs
                     control["path_options"] = controller_path_options(controller)
                 if seed != config.seed:
                     control["label"] = label
