@@ -303,16 +303,16 @@ def test_long_closed_loop_at_n50_rti_tracks_converged(poly: PolynomialTestModel)
 @pytest.mark.slow
 def test_fitted_ssm_of_the_real_robot_plugs_in() -> None:
 
+    from ssmpc.control.benchmark import bench_model
     from ssmpc.control.casadi_reference import CasadiReference
-    from ssmpc.datasets import load_real_data
-    from ssmpc.models import model_class
 
-    # the default real-data model: [v, |v|] input features (smoothed |v|) and creep states. Without
-    # the single-shooting safeguard of the line search the converged SQP stalled here (cost 10.4
-    # against IPOPT's 3.43: the l1 merit cut every step short); with it, 47 iterations to tol 1e-6
-    model = model_class("ssm")().fit(*load_real_data())
+    # the default real-data model (`ssmpc bench mpc --model real`): the SSM behind the full shared
+    # input path, [v, |v|] features (smoothed |v|) and creep states. Without the single-shooting
+    # safeguard of the line search the converged SQP stalled on the SSM's former own add-ons (cost
+    # 10.4 against IPOPT's 3.43: the l1 merit cut every step short)
+    model = bench_model("real").model
     assert model.n_creep_ > 0 and model.input_features_ == "abs"
-    with pytest.warns(UserWarning, match="makes the stable ssm model unstable"):
+    with pytest.warns(UserWarning, match="makes the stable input_path model unstable"):
         MPCProblem(model, DT, horizon=10, u_min=-1100, u_max=1100, u_rest=0.0, method="euler")
     problem = MPCProblem(model, DT, horizon=10, u_min=-1100, u_max=1100, u_rest=0.0, R=1e-9, R_rate=1e-8)
     assert problem.stability().discrete_stable

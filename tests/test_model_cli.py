@@ -44,6 +44,8 @@ def fitted(tmp_path_factory: pytest.TempPathFactory) -> Path:
                 str(REAL / "forced.npz"),
                 "--out",
                 str(out),
+                "--input-path",  # the SSM alone (the paper's input handling): the dead time only
+                "own",
                 "--set",
                 "n_state=4",
                 "--set",
@@ -55,6 +57,7 @@ def fitted(tmp_path_factory: pytest.TempPathFactory) -> Path:
     finally:
         cli.COMMAND_MODULES = saved
     assert code == 0
+    assert load_model(out, kind="ssm").n_state_ == 4
     return out
 
 
@@ -70,6 +73,8 @@ def test_fit_json(run, tmp_path: Path) -> None:
         "--out",
         out,
         "--json",
+        "--input-delay",  # the lag, features and creep set are still chosen (the dead time: elsewhere)
+        "0",
         "--set",
         "n_state=4",
         "--set",
@@ -82,13 +87,20 @@ def test_fit_json(run, tmp_path: Path) -> None:
     assert code == 0, stderr
     result = json.loads(stdout)
     assert {"kind", "model", "fit_seconds", "n_decays", "n_forced", "config", "summary"} <= set(result)
-    assert result["kind"] == "ssm" and result["n_decays"] == 10 and result["n_forced"] == 2
-    assert result["config"]["n_state"] == 4 and result["config"]["order_grid"] == [1, 2]
+    # the SSM goes behind the full shared input path by default
+    assert result["kind"] == "input_path" and result["inner_kind"] == "ssm"
+    assert result["n_decays"] == 10 and result["n_forced"] == 2
+    config = result["config"]
+    assert config["inner_config"]["n_state"] == 4 and config["inner_config"]["order_grid"] == [1, 2]
+    assert (config["input_features"], config["creep_time_constants"]) == ("abs", [0.5, 3.0])
+    report = result["input_delay"]
+    assert report["input_path"] == "shared" and set(report["creep_scores_mm"]) == {"()", "(0.5, 3)"}
     summary = result["summary"]
-    assert summary["n_chart"] == 4 and summary["max_real_eigenvalue"] < 0
-    assert summary["n_state"] == 4 + 2 * (summary["input_lag_s"] > 0) + summary["n_creep"]
+    inner = summary["inner"]
+    assert inner["n_chart"] == inner["n_state"] == 4 and inner["max_real_eigenvalue"] < 0
+    assert summary["n_state"] == 4 + 2 * (summary["input_lag"] > 0) + summary["n_creep"]
     assert result["fit_seconds"] > 0  # speed is a benchmark figure (benchmarks/bench_fit.py), not a test
-    assert load_model(out).n_chart_ == 4
+    assert load_model(out).inner_.n_chart_ == 4
 
 
 def test_predict_json_whole_runs_and_horizon(run, fitted: Path, tmp_path: Path) -> None:
@@ -164,6 +176,12 @@ def test_fit_on_a_collected_style_hdf5(run, tmp_path: Path) -> None:
         (["--set", "bogus=1"], "`--set bogus`: unknown hyper-parameter of 'ssm'"),
         (["--set", "order"], "`--set` expects KEY=VALUE; received 'order'"),
         (["--set", "order=9"], "`order` must be an integer in [1, 7]; received 9"),
+        (["--set", "input_lag=0.1"], "`--set input_lag`: unknown hyper-parameter of 'ssm'"),
+        (
+            ["--input-path", "own", "--path-creep", "cv"],
+            "`--path-creep` sets an option of the shared input path and needs `--input-path shared`; "
+            "received --input-path own",
+        ),
     ],
 )
 def test_fit_errors_are_one_line(run, tmp_path: Path, argv: list[str], message: str) -> None:

@@ -20,9 +20,8 @@ from ssmpc.closed_loop import (
 from ssmpc.closed_loop.loop import STATUS_CODES
 from ssmpc.control.testing import PolynomialTestModel
 from ssmpc.datasets import Trajectory
-from ssmpc.models import discretize, save_model
-from ssmpc.models.delay import delay_inputs
-from ssmpc.models.ssm import SSMModel
+from ssmpc.models import SurrogateModel, discretize, save_model
+from ssmpc.models.delay import delay_inputs, fit_model
 
 DT = 0.025
 LOWER, UPPER = np.full(4, 0.5), np.full(4, 8.0)
@@ -247,15 +246,16 @@ def test_grid_keys_joined_by_plus_vary_fields_together() -> None:
 
 
 @pytest.fixture(scope="module")
-def real_ssm() -> SSMModel:
-    """The real robot's default SSM (input lag, |v| features, creep states)."""
+def real_ssm() -> SurrogateModel:
+    """The real robot's default SSM: behind the full shared input path (lag, |v| features and creep
+    states chosen on the run's halves; the dead time fixed at 0, the search's choice on these data)."""
     from ssmpc.datasets import load_real_data
 
     decays, forced = load_real_data()
-    return SSMModel().fit(decays[:8], forced[:1])
+    return fit_model("ssm", decays[:8], forced[:1], input_delay=0)[0]
 
 
-def model_circle(model: SSMModel, period: float, amplitude: float) -> Trajectory:
+def model_circle(model: SurrogateModel, period: float, amplitude: float) -> Trajectory:
     """A reachable reference: the model's own response to a circle of motor commands."""
     dt = model.dt_
     t = np.arange(int(round(period / dt))) * dt
@@ -271,12 +271,12 @@ def model_circle(model: SSMModel, period: float, amplitude: float) -> Trajectory
     )
 
 
-def test_the_loop_carries_slow_creep_states_beyond_its_input_memory(real_ssm: SSMModel) -> None:
+def test_the_loop_carries_slow_creep_states_beyond_its_input_memory(real_ssm: SurrogateModel) -> None:
     """A creep model (real data: filters of 0.5 and 3 s) on its own plant: after 30 s the loop's
     state estimate holds the plant's creep states, which the remembered 1 s of inputs cannot give."""
     creep_model = real_ssm
     k = creep_model.n_creep_
-    assert k > 0
+    assert k > 0 and creep_model.inner_.kind == "ssm"
     states: list[np.ndarray] = []
 
     class RecordingPlant(ModelPlant):
@@ -296,11 +296,11 @@ def test_the_loop_carries_slow_creep_states_beyond_its_input_memory(real_ssm: SS
     scale = np.max(np.abs(truth[:, -k:]))
     assert scale > 0.05  # the creep states moved
     assert np.max(creep_error[-200:]) < 1e-3 * max(scale, 1.0)
-    remembered = creep_model.creep_states(np.asarray(result.log.inputs)[-40:])  # what 1 s would give
+    remembered = creep_model.memory_states(np.asarray(result.log.inputs)[-40:])[-k:]  # what 1 s would give
     assert np.max(np.abs(remembered - truth[-1, -k:])) > 10 * np.max(creep_error[-1])
 
 
-def test_the_real_data_default_model_is_trackable_on_itself(real_ssm: SSMModel) -> None:
+def test_the_real_data_default_model_is_trackable_on_itself(real_ssm: SurrogateModel) -> None:
     """The real robot's default SSM drives its own plant onto a reachable 4 s circle: a guard
     against fits that predict well but control badly (with 20/100 s creep filters this loop
     wandered off by 86 mm)."""
@@ -310,7 +310,7 @@ def test_the_real_data_default_model_is_trackable_on_itself(real_ssm: SSMModel) 
     plant = ModelPlant(model, model.dt_, np.full(2, -1100.0), np.full(2, 1100.0))
     settings = TrackingSettings(r_weight=1e-3, horizon=20, cost="tip")
     result = track(plant, model, reference, settings, duration=16.0)
-    assert result.metrics["mean_error_mm"] < 0.3  # measured 0.171 mm on a circle of ~10 mm
+    assert result.metrics["mean_error_mm"] < 0.3  # measured 0.167 mm on a circle of ~10 mm
     assert result.metrics["fallbacks"] == 0 and result.metrics["bound_violations"] == 0
 
 

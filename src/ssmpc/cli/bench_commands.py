@@ -81,7 +81,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--model",
         default="ssm",
         help="'ssm' (default: an SSM fitted in memory on a quick seeded testbed collection of --design, "
-        "~10 s), 'real' (the SSM fitted on the bundled real measurements, 14 states), 'synthetic' (the "
+        "~10 s), 'real' (the SSM behind the shared input path fitted on the bundled real measurements, 14 "
+        "states, ~20 s), 'synthetic' (the "
         "3-state polynomial test model) or a model file (.npz from `ssmpc fit`)",
     )
     mpc.add_argument(

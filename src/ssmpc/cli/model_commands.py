@@ -3,13 +3,17 @@
 Datasets are anything :func:`ssmpc.datasets.read_trajectories` reads: a file written by
 ``ssmpc collect`` (.h5/.hdf5/.csv) or the real robot's NPZ files (resampled to the tracker rate).
 ``fit`` works for every kind in :data:`ssmpc.models.MODEL_KINDS` and starts from the reproduce's
-hyper-parameters (:data:`ssmpc.models.defaults.FIT_DEFAULTS`) and dead-time search;
-``--set key=value`` overrides a hyper-parameter (the value is parsed as JSON when it can be, e.g.
-``--set n_state=4``, ``--set order='"cv"'`` or simply ``--set order=cv``). ``--input-path shared``
-wraps the model in the shared input path (:class:`ssmpc.models.input_path.InputPathModel`; the
-file's kind is then ``input_path``, its inner kind KIND); ``--path-features`` and ``--path-creep``
-give that path |u| features and creep filters (``--path-features auto --path-creep cv``: the
-features by the SSM's rule, the creep set chosen by held-out prediction).
+hyper-parameters (:data:`ssmpc.models.defaults.FIT_DEFAULTS`), input path
+(:data:`ssmpc.models.defaults.INPUT_PATH_DEFAULTS`) and dead-time search; ``--set key=value``
+overrides a hyper-parameter (the value is parsed as JSON when it can be, e.g. ``--set n_state=4``,
+``--set order='"cv"'`` or simply ``--set order=cv``). The SSM goes behind the full shared input path
+by default (:class:`ssmpc.models.input_path.InputPathModel`; the file's kind is then ``input_path``,
+its inner kind ``ssm``): dead time and lag chosen together, ``|u|`` features when the inputs are
+signed, creep filters chosen by held-out prediction. ``--input-path own`` fits the kind on its own
+input path (the dead-time search only; for the SSM the paper's input handling), ``--input-path
+shared`` puts any kind behind the lag-only shared path; ``--path-features`` and ``--path-creep``
+set the shared path's |u| features and creep filters (on top of the SSM's default ones, or of the
+lag-only path with ``--input-path shared``).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from ssmpc.cli.common import CommandError, print_json, save_figure
 from ssmpc.datasets import read_trajectories
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models import MODEL_KINDS, load_model, model_class, prediction_errors, save_model
-from ssmpc.models.defaults import fit_defaults
+from ssmpc.models.defaults import default_input_path, fit_defaults
 from ssmpc.models.delay import fit_model
 
 __all__ = ["register", "parse_settings"]
@@ -50,26 +54,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     fit.add_argument(
         "--input-path",
-        default="own",
+        default=None,
         choices=("own", "shared"),
-        help="'own' (default): the kind's own input handling and the dead-time search; 'shared': the "
-        "shared input path (a first-order actuator lag in front of the model, dead time and lag "
-        "chosen together by held-out forced-run prediction; needs two or more forced runs)",
+        help="default: the kind's (ssm: the full shared path, as with --input-path shared "
+        "--path-features auto --path-creep cv; koopman, cc: own); 'own': the kind's own input "
+        "handling, the dead-time search only (ssm: the paper's, no lag, creep or |u| features); "
+        "'shared': the shared input path (a first-order actuator lag in front of the model, dead "
+        "time and lag chosen together by held-out forced-run prediction; needs a forced run)",
     )
     fit.add_argument(
         "--path-features",
         default=None,
         choices=("linear", "abs", "auto"),
-        help="with --input-path shared: the inputs themselves ('linear', default), with their "
-        "magnitudes |u| ('abs'), or 'abs' when every input swings both ways about rest ('auto')",
+        help="with the shared path: the inputs themselves ('linear', --input-path shared's default), "
+        "with their magnitudes |u| ('abs'), or 'abs' when every input swings both ways about rest "
+        "('auto', the SSM's default)",
     )
     fit.add_argument(
         "--path-creep",
         default=None,
         type=_path_creep,
         metavar="none|cv|TAU,...",
-        help="with --input-path shared: creep filters of the inputs, time constants in s ('0.5,3'), "
-        "'cv' (none or 0.5,3 s, chosen by held-out prediction) or 'none' (default)",
+        help="with the shared path: creep filters of the inputs, time constants in s ('0.5,3'), "
+        "'cv' (none or 0.5,3 s, chosen by held-out prediction; the SSM's default) or 'none' "
+        "(--input-path shared's default)",
     )
     fit.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     fit.set_defaults(handler=run_fit)
@@ -116,17 +124,22 @@ def _path_creep(text: str) -> tuple[float, ...] | str:
     return values
 
 
-def _path_options(args: argparse.Namespace) -> dict[str, Any]:
-    """``fit_model``'s ``path_options`` from ``--path-features`` and ``--path-creep``."""
+def _path_options(args: argparse.Namespace) -> dict[str, Any] | None:
+    """``fit_model``'s ``path_options`` from ``--path-features`` and ``--path-creep`` (None: neither
+    given); they need the shared path, asked for or the kind's default."""
     given = {
         "--path-features": args.path_features,
         "--path-creep": args.path_creep,
     }
     used = [flag for flag, value in given.items() if value is not None]
-    if used and args.input_path != "shared":
+    if not used:
+        return None
+    path = args.input_path or default_input_path(args.kind)[0]
+    if path != "shared":
+        shown = args.input_path or f"{path} (the default of {args.kind})"
         raise CommandError(
             f"`{used[0]}` sets an option of the shared input path and needs `--input-path shared`; "
-            f"received --input-path {args.input_path}"
+            f"received --input-path {shown}"
         )
     options: dict[str, Any] = {}
     if args.path_features is not None:
@@ -182,10 +195,10 @@ def run_fit(args: argparse.Namespace) -> int:
     decays = _read(args.decays, "decays")
     forced = _read(args.forced, "forced")
     start = time.perf_counter()
-    if args.input_path == "shared" and len(forced) < 2:
+    if args.input_path == "shared" and not forced:
         raise CommandError(
-            f"`--input-path shared` chooses the dead time and lag on held-out forced runs and needs at "
-            f"least 2 `--forced` runs; received {len(forced)}"
+            "`--input-path shared` chooses the dead time and lag on held-out forced runs and needs at "
+            "least 1 `--forced` run (one run: its halves); received 0"
         )
     if args.kind == "input_path" and args.input_path == "shared":
         raise CommandError(

@@ -60,8 +60,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--ablation",
         action="store_true",
-        help="also run the paper-plain SSM-MPC (no input lag, ridge C_r) and it, LK-MPC and CC-MPC with "
-        "the shared input path (dead time and lag chosen together), and report them beside the others",
+        help="also run the paper-plain SSM-MPC (ridge C_r, no input path) and it, LK-MPC and CC-MPC with "
+        "the shared input path (lag only, and the full path SSM-MPC uses), and report them beside the others",
     )
     parser.add_argument(
         "--seeds",

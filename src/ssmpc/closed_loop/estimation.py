@@ -16,8 +16,8 @@ Noise levels are in physical or normalised units so that one setting means the s
 model: the measurement noise in mm (the tracker's specification), the process noise relative
 to each coordinate's variance along the reference, the disturbance's random walk in mm per step.
 Process noise goes only to the coordinates the encoder takes from the measurements; coordinates it
-takes from the known inputs (the SSM's input-lag states) or that are constant (a Koopman lifting's
-constant) are propagated exactly.
+takes from the known inputs (the shared input path's lag and creep states) or that are constant (a
+Koopman lifting's constant) are propagated exactly.
 """
 
 from __future__ import annotations

@@ -187,8 +187,9 @@ def run_closed_loop(
     # Dead time: the last `delay` commands have been sent but do not show in the measurement yet.
     delay = int(model.input_delay_)
     input_history = np.repeat(u[None], INPUT_HISTORY + delay, axis=0)
-    # the model's memory states (the SSM's creep filters, time constants up to minutes) are carried
-    # forward one effective input at a time: the remembered second of commands is too short
+    # the model's memory states (e.g. the shared input path's creep filters, time constants of
+    # seconds or more) are carried forward one effective input at a time: the remembered second of
+    # commands is too short
     memory = model.memory_states(input_history[:INPUT_HISTORY]) if model.n_memory_ else None
 
     discrete = controller.problem.discrete

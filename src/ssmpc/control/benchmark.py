@@ -9,7 +9,8 @@ core: BLAS threads are limited to one and the process is pinned to a single CPU 
 
 Model: by default an SSM fitted in memory on a quick, seeded testbed collection of the default
 design (:func:`bench_model`, ~10 s, nothing cached), with the design's tension bounds; ``"real"``
-the SSM fitted on the bundled real measurements (14 states, motor inputs within +-1100);
+the default SSM fitted on the bundled real measurements (behind the shared input path: 14 states,
+motor inputs within +-1100);
 ``"synthetic"`` is the 3-state polynomial test model
 (:class:`~ssmpc.control.testing.PolynomialTestModel`) and a path loads a fitted model file.
 
@@ -79,8 +80,11 @@ def bench_model(
     """The benchmark's model: ``"ssm"`` (default), ``"real"``, ``"synthetic"`` or a fitted model file.
 
     ``"ssm"`` collects a quick testbed data set of ``design`` (seeded) in memory, fits an SSM on it
-    the way ``ssmpc fit ssm`` does (input lag and delay chosen by cross-validation) and bounds the
-    tensions by the design's pretension and maximum tension (the rest input is the pretension).
+    the way ``ssmpc fit ssm`` does (behind the full shared input path: dead time, lag, features and
+    creep set chosen by held-out prediction) and bounds the tensions by the design's pretension and
+    maximum tension (the rest input is the pretension). ``"real"`` fits the same on the bundled real
+    measurements with no dead time (the search picks none on these data, at twice the fit time):
+    lag 100 ms, |u| features, creep filters of 0.5 and 3 s, 14 states, ~20 s.
     """
     if str(name) == "synthetic":
         from ssmpc.control.testing import PolynomialTestModel
@@ -88,9 +92,9 @@ def bench_model(
         return BenchModel(PolynomialTestModel().fit(), "synthetic")
     if str(name) == "real":
         from ssmpc.datasets import load_real_data
-        from ssmpc.models import model_class
+        from ssmpc.models.delay import fit_model
 
-        model = model_class("ssm")().fit(*load_real_data())
+        model, _ = fit_model("ssm", *load_real_data(), input_delay=0)
         # motor positions within +-1100 counts: tiny input weights (as the real-robot test's problem)
         options = {"u_min": -1100.0, "u_max": 1100.0, "u_rest": 0.0, "R": 1e-9, "R_rate": 1e-8}
         return BenchModel(model, "ssm:real", options)
