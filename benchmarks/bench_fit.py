@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             "  state "
             + ", ".join(
                 f"{key} {summary[key]}"
-                for key in ("n_state", "input_lag_s", "input_features", "creep_time_constants_s")
+                for key in ("n_state", "input_lag", "input_features", "creep_time_constants")
                 if key in summary
             )
         )

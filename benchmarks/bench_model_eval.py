@@ -31,9 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     decays, forced = load_real_data()
-    model = SSMModel(n_state=4, order=2, alpha=1e-6, input_lag=0.0, control_fit="derivative").fit(
-        decays, forced[:1]
-    )
+    model = SSMModel(n_state=4, order=2, alpha=1e-6, control_fit="derivative").fit(decays, forced[:1])
     x = np.zeros((args.stages, model.n_state_)) + 0.1 * model.state_scale_
     u = np.zeros((args.stages, model.n_input_))
     times = []

@@ -10,11 +10,13 @@ Splits (the bundled real data, ssmpc/data/sorolaser_real; decays 0-7 always in t
   swap roles (the rest pose drifts during each run, differently in each).
 * ``half_held_out``: fit on one run and one half of the other, predict the other half.
 * ``decays_held_out``: decays 8 and 9 (SSM fitted on run 0).
-* ``ablation`` (each run held out in turn, like ``run_held_out``): every surrogate kind with its
-  shared hyper-parameters (:data:`ssmpc.models.defaults.FIT_DEFAULTS`), the paper-plain SSM (no
-  input lag, C_r by ridge regression: the reproduce's ``SSM-MPC-plain``) and the two ARX models.
-  All get the same decays and run; with one training run no dead time can be chosen by held-out
-  prediction across runs, so these models are fitted without one. The ``+path`` rows (the
+* ``ablation`` (each run held out in turn, like ``run_held_out``): the default SSM, every surrogate
+  kind on its own input path with its shared hyper-parameters
+  (:data:`ssmpc.models.defaults.FIT_DEFAULTS`; ``ssm_own``: the SSM with C_r refined on the
+  simulation error but no input path), the paper-plain SSM (C_r by ridge regression: the
+  reproduce's ``SSM-MPC-plain``) and the two ARX models. All get the same decays and run; with one
+  training run no dead time can be chosen by held-out prediction across runs, so the own-path
+  models are fitted without one. The ``+path`` rows (the
   paper-plain SSM, Koopman, CC and the plain ARX with the shared input path: a dead time and a
   first-order lag on the inputs) choose dead time and lag together on the training run alone:
   :func:`ssmpc.models.delay.select_input_path` with the run's two halves as the folds (fit on one
@@ -23,11 +25,13 @@ Splits (the bundled real data, ssmpc/data/sorolaser_real; decays 0-7 always in t
   restarted every 1 s, as in the reproduce's search). The ``+path+creep`` rows (the same four
   models) add the full path's |u| features (by the SSM's rule: every input swings both ways about
   rest) and creep filters (none or 0.5/3 s: the smallest set within 5 % of the best score on the
-  same halves) at the chosen dead time and lag (:data:`ssmpc.results.comparison.FULL_PATH`). CC
+  same halves) at the chosen dead time and lag (:data:`ssmpc.models.defaults.FULL_PATH`). CC
   cannot take either (its input map comes from the input names); its row reports them unavailable.
 
-Models: the default ``SSMModel``; ``ARXBaseline()`` (linear, one delay: the issue's yardstick);
-``ARXBaseline(creep_time_constants=(0.5, 3.0))`` (the same input features as the SSM's creep).
+Models: the default SSM (``fit_model("ssm", ...)``: behind the full shared input path, dead time,
+lag, features and creep set chosen on the training run's halves, or on the run and the half with
+two); ``ARXBaseline()`` (linear, one delay: the issue's yardstick);
+``ARXBaseline(creep_time_constants=(0.5, 3.0))`` (the same input features as the path's creep).
 
     python benchmarks/bench_real_holdout.py [--data DIR] [--ablation [--path-only]] [--json]
 
@@ -49,14 +53,15 @@ from ssmpc.datasets import Trajectory, read_real_npz, real_data_path
 from ssmpc.models import model_class, prediction_errors
 from ssmpc.models.arx import ARXBaseline
 from ssmpc.models.base import delay_inputs
-from ssmpc.models.defaults import fit_defaults
+from ssmpc.models.defaults import FULL_PATH, fit_defaults
 from ssmpc.models.delay import (
     INPUT_LAG_GRID,
     MAX_INPUT_DELAY,
     check_path_options,
+    fit_model,
     parsimonious_choice,
+    run_halves,
     select_input_path,
-    shared_path_config,
 )
 from ssmpc.models.input_path import lag_trajectory, path_trajectory
 from ssmpc.models.path_inputs import (
@@ -66,7 +71,6 @@ from ssmpc.models.path_inputs import (
     input_scale,
     rest_input,
 )
-from ssmpc.models.ssm import SSMModel
 
 REAL = real_data_path()
 SKIP = 2  # the first samples are measured (SSM: delay embedding, ARX: one delay)
@@ -85,9 +89,14 @@ def _scores(test: Trajectory, predicted: Trajectory) -> dict[str, Any]:
     }
 
 
+def _default_ssm(decays: list[Trajectory], forced: list[Trajectory]) -> Any:
+    """The default SSM, fitted as ``ssmpc fit ssm`` does (one run: the path chosen on its halves)."""
+    return fit_model("ssm", decays, forced)[0]
+
+
 def _models(decays: list[Trajectory], forced: list[Trajectory]) -> dict[str, Any]:
     return {
-        "ssm": SSMModel().fit(decays, forced),
+        "ssm": _default_ssm(decays, forced),
         "arx": ARXBaseline().fit(forced),
         "arx_same_features": ARXBaseline(creep_time_constants=(0.5, 3.0), ridge=1e-6).fit(forced),
     }
@@ -98,18 +107,14 @@ def _ablation_models(decays: list[Trajectory], forced: list[Trajectory]) -> dict
 
     plain = ABLATION_VARIANTS["SSM-MPC-plain"]
     kind, changes = plain.kind, plain.changes
-    models = {k: model_class(k)(**fit_defaults(k)).fit(decays, forced) for k in ("ssm", "koopman", "cc")}
+    models = {"ssm": _default_ssm(decays, forced)}
+    models |= {k: model_class(k)(**fit_defaults(k)).fit(decays, forced) for k in ("koopman", "cc")}
+    models["ssm_own"] = model_class("ssm")(**fit_defaults("ssm")).fit(decays, forced)
     models["ssm_plain"] = model_class(kind)(**(fit_defaults(kind) | changes)).fit(decays, forced)
     return models | {
         "arx": ARXBaseline().fit(forced),
         "arx_same_features": ARXBaseline(creep_time_constants=(0.5, 3.0), ridge=1e-6).fit(forced),
     }
-
-
-def _halves(run: Trajectory) -> list[tuple[list[Trajectory], list[Trajectory]]]:
-    n = run.n_samples // 2
-    first, second = run.slice(0, n), run.slice(n)
-    return [([first], [second]), ([second], [first])]
 
 
 class _PathARX:
@@ -126,7 +131,7 @@ class _PathARX:
 
         def score(steps: int, tau: float, path: PathFilters | None = None) -> float:
             errors = []
-            for (train,), (test,) in _halves(run):
+            for (train,), (test,) in run_halves(run):
                 arx = fit(train, steps, tau, path)
                 predicted = arx.predict(self._inputs(test, steps, tau, path))
                 errors.append(prediction_errors([test], [predicted], skip=SKIP)["mean_error_mm"])
@@ -172,7 +177,7 @@ class _PathARX:
 def _path_models(decays: list[Trajectory], run: Trajectory) -> tuple[dict[str, Any], dict[str, Any]]:
     """The ``+path`` and ``+path+creep`` rows: the paper-plain SSM, Koopman, CC and ARX with the
     shared input path (lag only, and the full path); returns the models and each one's choices."""
-    from ssmpc.results.comparison import ABLATION_VARIANTS, FULL_PATH
+    from ssmpc.results.comparison import ABLATION_VARIANTS
 
     models: dict[str, Any] = {}
     choices: dict[str, Any] = {}
@@ -184,14 +189,12 @@ def _path_models(decays: list[Trajectory], run: Trajectory) -> tuple[dict[str, A
         "koopman+path+creep": ABLATION_VARIANTS["LK-MPC+path+creep"],
         "cc+path+creep": ABLATION_VARIANTS["CC-MPC+path+creep"],
     }.items():
-        # the configuration fit_model uses behind the shared path (the SSM's own lag and creep off)
-        config = shared_path_config(
-            variant.kind, fit_defaults(variant.kind) | variant.changes, variant.path_options
-        )
+        config = fit_defaults(variant.kind) | variant.changes
         features, grid = check_path_options(variant.path_options)
         models[name], report = select_input_path(
-            variant.kind, config, decays, [run], folds=_halves(run), input_features=features, creep_grid=grid
-        )
+            variant.kind, config, decays, [run], folds=run_halves(run), input_features=features,
+            creep_grid=grid,
+        )  # fmt: skip
         choices[name] = {"input_delay": report["input_delay"], "input_lag_s": report["input_lag"]}
         if variant.path_options:
             keys = ("input_features", "creep_time_constants", "creep_scores_mm", "unavailable")

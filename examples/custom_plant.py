@@ -112,10 +112,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
     plant = DuffingArm()
     decays, forced = collect(plant, n_decays=6 if args.quick else 12, forced_s=12.0 if args.quick else 30.0)
-    # quick: a linear SSM with fixed hyper-parameters; else every searched choice by cross-validation
-    quick = {"n_state": 4, "order": 1, "alpha": 1e-4, "input_lag": 0.025, "creep_time_constants": ()}
-    config = quick if args.quick else {}
-    model, _ = ssmpc.fit_model("ssm", decays, forced, config, input_delay=0 if args.quick else "auto")
+    if args.quick:  # a linear SSM with fixed hyper-parameters behind a fixed 25 ms input lag
+        from ssmpc.models.input_path import InputPathModel
+
+        model = InputPathModel("ssm", {"n_state": 4, "order": 1, "alpha": 1e-4}, input_lag=0.025)
+        model.fit(decays, forced)
+    else:  # every searched choice by cross-validation, the input path's (dead time, lag, ...) too
+        model, _ = ssmpc.fit_model("ssm", decays, forced, {})
     print(f"SSM of the custom arm: {model.n_state_} states, rest input {model.input_rest_} N")
     reference = circle(4.0, 2.0, plant.sample_period)
     result = ssmpc.track(plant, model, reference, duration=6.0)

@@ -3,9 +3,10 @@
     python examples/fit_real_data.py [--quick] [--out DIR]
 
 The SSM, linear Koopman and constant-curvature models are fitted by the same procedure
-(:func:`ssmpc.fit_model`: the input dead time is chosen by held-out prediction) on decays 0-7 and
-both forced runs; decays 8-9 are held out. ``--quick`` fixes the SSM's searched hyper-parameters
-(seconds instead of a minute). With ``--out`` the models are written as ``DIR/KIND.npz``.
+(:func:`ssmpc.fit_model`: the input dead time is chosen by held-out prediction, the SSM's input
+path with it) on decays 0-7 and both forced runs; decays 8-9 are held out. ``--quick`` fixes the
+SSM's searched hyper-parameters and the dead time (seconds instead of a minute). With ``--out`` the
+models are written as ``DIR/KIND.npz``.
 """
 
 from __future__ import annotations
@@ -21,8 +22,6 @@ QUICK_CONFIGS = {
         "n_state": 4,
         "order": 2,
         "alpha": 1e-4,
-        "input_lag": 0.0,
-        "creep_time_constants": (),
         "control_fit": "derivative",
     },
     "koopman": {},

@@ -13,7 +13,8 @@ import argparse
 
 import ssmpc
 
-QUICK_SSM = {"n_state": 4, "order": 2, "alpha": 1e-4, "input_lag": 0.05, "creep_time_constants": ()}
+#: ``--quick``: no hyper-parameter search (the shared input path still chooses its lag)
+QUICK_SSM = {"n_state": 4, "order": 2, "alpha": 1e-4}
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
