@@ -5,8 +5,8 @@
 by least squares (or ridge) on one-step residuals of the forced runs, then simulated open loop
 from the first ``delays + 1`` measured samples. ``g(u)`` is the scaled input ``u / max|u|``;
 with ``creep_time_constants`` it also holds ``|u|`` and first-order low-pass filters of ``u`` and
-``|u|`` (the SSM's creep inputs), so an SSM can be compared with an ARX model that gets the same
-input features.
+``|u|`` (the shared input path's creep inputs, :mod:`ssmpc.models.path_inputs`), so a surrogate
+behind that path can be compared with an ARX model that gets the same input features.
 """
 
 from __future__ import annotations

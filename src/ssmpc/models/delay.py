@@ -8,7 +8,10 @@ to act from ``k + d``: ``model.fit(..., input_delay=d)``), ``input_delay_`` reco
 predictions shift their inputs the same way, and the closed loop predicts the state ``d`` samples
 ahead with the inputs already sent before it plans (see :mod:`ssmpc.closed_loop.loop`). ``d`` is
 chosen by the held-out open-loop prediction error of the forced runs, the same procedure for every
-model kind.
+model kind. The shared input path (:class:`ssmpc.models.input_path.InputPathModel`) adds a lag,
+chosen together with the dead time, and optionally |u| features and creep filters
+(:func:`select_input_path`). :func:`fit_model` fits every kind by this procedure, on the kind's
+default input path (the SSM behind the full shared path) unless told otherwise.
 """
 
 from __future__ import annotations

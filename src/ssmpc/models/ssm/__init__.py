@@ -1,4 +1,6 @@
-"""The SSM surrogate model: causal delay embedding, SVD chart, polynomial reduced dynamics."""
+"""The SSM surrogate model: causal delay embedding, SVD chart, polynomial reduced dynamics; its
+state is the chart, its inputs act directly (lag, |u| features and creep are the shared input
+path's, :mod:`ssmpc.models.input_path`)."""
 
 from ssmpc.models.ssm.chart import SVDChart, n_from_singular_values
 from ssmpc.models.ssm.embedding import delay_embed, time_derivative

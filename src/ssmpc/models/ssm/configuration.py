@@ -124,5 +124,5 @@ class SSMConfiguration(SSMState):
                 check_int(f"{name}` entry `{value}", value, 1, 7 if name == "order_grid" else None)
         if len(self.alpha_grid) == 0:
             raise ValueError(f"`alpha_grid` must hold at least one value; received {list(self.alpha_grid)!r}")
-        for value in self.alpha_grid:
-            check_positive("alpha_grid", value)
+        for alpha in self.alpha_grid:
+            check_positive("alpha_grid", alpha)
