@@ -205,3 +205,20 @@ def test_a_shared_path_file_around_the_previous_versions_ssm_loads_and_predicts_
     np.testing.assert_array_equal(
         old.predict(run, horizon=1.0).measurements, today.predict(run, horizon=1.0).measurements
     )
+
+
+
+def test_a_shared_path_file_whose_inner_ssm_has_its_own_creep_is_refused_by_name(tmp_path: Path) -> None:
+    """The previous version's lag-only shared path kept the SSM's own creep states and features
+    (``ssmpc fit ssm --input-path shared``): such a file names the inner field."""
+    with np.load(DATA / "input_path_v1_ssm.npz", allow_pickle=False) as archive:
+        members = {name: archive[name] for name in archive.files}
+    manifest = json.loads(str(members["manifest"]))
+    manifest["values"]["inner"]["creep_time_constants_"] = [0.5, 3.0]
+    members["manifest"] = np.array(json.dumps(manifest))
+    np.savez(tmp_path / "inner_creep.npz", **members)
+    with pytest.raises(
+        ModelFormatError,
+        match=r"cannot rebuild the input_path model \(value `creep_time_constants_` must be \[\] .*refit",
+    ):
+        load_model(tmp_path / "inner_creep.npz")

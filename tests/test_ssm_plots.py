@@ -51,3 +51,19 @@ def test_prediction_on_given_axes(fitted: tuple[SSMModel, list[Trajectory]]) -> 
     axes = figure.add_subplot(1, 1, 1)
     fig, ax = plot_prediction(decays[0], model.predict(decays[0]), ax=axes)
     assert fig is figure and ax is axes and len(ax.lines) == 6
+
+
+def test_the_default_ssm_behind_the_shared_path_plots_its_inner_ssm(
+    real_data: tuple[list[Trajectory], list[Trajectory]],
+) -> None:
+    """The report's Fig. 4 plots SSM-MPC's model: the SSM behind the shared input path."""
+    from ssmpc.models.input_path import InputPathModel
+
+    decays, forced = real_data
+    model = InputPathModel("ssm", {"n_state": 4, "order": 1, "alpha": 1e-6}, 0.05, "abs", (0.5,))
+    model.fit(decays[:4], [run.slice(0, 400) for run in forced[:1]])
+    _, ax = plot_manifold(model, decays[:2])
+    x, y, z = ax.lines[0].get_data_3d()
+    np.testing.assert_allclose(z, decays[0].measurements[1:, 2])  # tip_z over the inner SSM's chart
+    _, ax = plot_singular_values(model)
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), model.inner_.singular_values_[:4])

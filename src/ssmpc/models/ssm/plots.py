@@ -1,7 +1,9 @@
 """Plots of a fitted SSM model: the manifold with training trajectories, singular values, predictions.
 
 Every function takes ``ax=None`` (a new figure is made without pyplot, so no window opens and no
-backend is needed) and returns ``(fig, ax)``; nothing calls ``plt.show()``.
+backend is needed) and returns ``(fig, ax)``; nothing calls ``plt.show()``. The manifold and the
+singular values take an SSM or a model behind the shared input path around one (the default SSM:
+its inner SSM is plotted).
 """
 
 from __future__ import annotations
@@ -25,8 +27,19 @@ def _new_axes(ax: Any, projection: str | None = None) -> tuple[Any, Any]:
     return fig, fig.add_subplot(1, 1, 1, projection=projection)
 
 
+def _ssm(model: Any) -> Any:
+    """The SSM itself: ``model``, or the inner model of a model behind the shared input path."""
+    from ssmpc.models.input_path import InputPathModel
+
+    if isinstance(model, InputPathModel):
+        model._check_fitted()
+        return model.inner_
+    return model
+
+
 def plot_singular_values(model: Any, ax: Any = None) -> tuple[Any, Any]:
     """Singular values of the embedded decay snapshots; the kept modes are highlighted."""
+    model = _ssm(model)
     model._check_fitted()
     fig, ax = _new_axes(ax)
     s = np.asarray(model.singular_values_)
@@ -51,6 +64,7 @@ def plot_manifold(
 ) -> tuple[Any, Any]:
     """The learned manifold (like the paper's Fig. 4 b/e): a measurement channel over two reduced
     coordinates, decoded on a grid (other coordinates zero), with the training trajectories."""
+    model = _ssm(model)
     model._check_fitted()
     names = list(model.measurement_names_)
     channel = channel or ("tip_z" if "tip_z" in names else names[-1])
