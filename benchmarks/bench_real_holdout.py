@@ -23,8 +23,8 @@ Splits (the bundled real data, ssmpc/data/sorolaser_real; decays 0-7 always in t
   half, predict the other, and the reverse), then a refit on the whole run. ARX cannot restart
   from a measured state, so its halves are scored open loop over the whole half (the surrogates:
   restarted every 1 s, as in the reproduce's search). The ``+path+creep`` rows (the same four
-  models) add the full path's |u| features (by the SSM's rule: every input swings both ways about
-  rest) and creep filters (none or 0.5/3 s: the smallest set within 5 % of the best score on the
+  models) add the full path's |u| features (by the signed-inputs rule: every input swings both
+  ways about rest) and creep filters (none or 0.5/3 s: the smallest set within 5 % of the best score on the
   same halves) at the chosen dead time and lag (:data:`ssmpc.models.defaults.FULL_PATH`). CC
   cannot take either (its input map comes from the input names); its row reports them unavailable.
 
