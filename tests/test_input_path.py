@@ -63,6 +63,7 @@ def test_no_lag_is_the_inner_model_and_a_vanishing_lag_tends_to_it(inner: str) -
     bare = wrapped.inner_
     x, u = _state(wrapped)
     assert wrapped.n_state_ == bare.n_state_ and wrapped.n_memory_ == 0
+    assert (wrapped.label, bare.label) == (f"{inner}+path", inner)  # what the CLI prints
     np.testing.assert_array_equal(discretize(wrapped, 0.025).step(x, u), discretize(bare, 0.025).step(x, u))
     lagged = InputPathModel(inner, {}, 0.05).fit()
     xa = np.concatenate([x, u])  # the lag state at the input: the inner model sees u

@@ -157,7 +157,7 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
         print_json(summary)
     else:
         print(
-            f"{model.kind}-MPC on {type(rig).__name__} ({args.runtime or 'wallclock'}): measured mean error "
+            f"{model.label}-MPC on {type(rig).__name__} ({args.runtime or 'wallclock'}): measured mean error "
             f"{m['measured_mean_error_mm']:.3f} mm (true {m['mean_error_mm']:.3f}), jitter p99 "
             f"{summary['jitter_ms_p99']:.2f} ms, {summary['overruns']} overruns, {summary['skipped_frames']} "
             f"skipped / {summary['missing_frames']} missing frames, stop: {summary['safety_stop_reason']}"

@@ -186,7 +186,7 @@ def run_track(args: argparse.Namespace) -> int:
         print_json(summary)
     else:
         print(
-            f"{model.kind}-MPC on {plant.design.name}, {summary['reference']}: mean error "
+            f"{model.label}-MPC on {plant.design.name}, {summary['reference']}: mean error "
             f"{figures['mean_error_mm']:.3f} mm (measured {figures['measured_mean_error_mm']:.3f} mm), "
             f"p95 {figures['p95_error_mm']:.3f} mm, solve {figures['solve_ms_median']:.2f} ms median / "
             f"{figures['solve_ms_p99']:.2f} ms p99, {figures['deadline_misses']} deadline misses, "

@@ -242,6 +242,11 @@ class SurrogateModel(abc.ABC):
         """
         return self.get_config()
 
+    @property
+    def label(self) -> str:
+        """A short name for printouts: the kind (a wrapper adds what it wraps)."""
+        return self.kind
+
     def summary(self) -> dict[str, Any]:
         """Short JSON-serialisable description (kind, dimensions, fit figures)."""
         self._check_fitted()

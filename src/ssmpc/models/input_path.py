@@ -175,6 +175,11 @@ class InputPathModel(SurrogateModel):
     def time_domain(self) -> Literal["continuous", "discrete"]:  # type: ignore[override]
         return self._inner_class().time_domain
 
+    @property
+    def label(self) -> str:
+        """The inner kind behind the path, e.g. ``ssm+path``."""
+        return f"{self.inner}+path"
+
     def _inner_class(self) -> type[SurrogateModel]:
         from ssmpc.models.io import model_class
 
