@@ -168,6 +168,14 @@ def test_plot_overlays_every_model(data, models) -> None:
     assert isinstance(comparison, PredictionComparison)
 
 
+def test_a_model_behind_the_shared_path_keeps_its_kinds_colour() -> None:
+    from ssmpc.models.comparison import MODEL_COLOURS, model_colour
+
+    assert model_colour("ssm+path") == model_colour("ssm") == MODEL_COLOURS["ssm"]
+    assert len({model_colour(k) for k in ("ssm+path", "koopman", "cc")}) == 3
+    assert model_colour("input_path") is None  # not a kind with a colour of its own
+
+
 def _main(argv: list[str], monkeypatch: pytest.MonkeyPatch) -> int:
     import ssmpc.cli.main as cli
 

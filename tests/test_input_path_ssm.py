@@ -181,3 +181,7 @@ def test_fit_model_puts_the_ssm_behind_the_full_shared_path_by_default(
         ValueError, match=r"`path_options` with \|u\| features or creep filters need input_path="
     ):
         fit_model("ssm", decays, forced, LINEAR_SSM, 0, "own", {"creep_time_constants": "cv"})
+    with pytest.raises(ValueError, match=r"input_path=None without forced runs: nothing to choose the path"):
+        fit_model("ssm", decays, [], LINEAR_SSM, 0, None, {"creep_time_constants": "cv"})
+    with pytest.raises(ValueError, match=r"\(input_path=None: the default of 'koopman' is 'own'\)"):
+        fit_model("koopman", decays, forced, {}, 0, None, {"input_features": "abs"})

@@ -159,8 +159,8 @@ def test_an_ssm_file_with_its_own_lag_creep_or_abs_features_is_refused_by_name(t
     with pytest.raises(ModelFormatError) as raised:
         load_model(path)
     message = str(raised.value)
-    assert "value `input_lag_` must be 0 (this version's SSM has no input lag of its own)" in message
-    assert "the file has 0.1" in message and "refit the model (`ssmpc fit ssm" in message
+    assert "whose SSM had its own `input_lag`; this version expects none" in message
+    assert "the file has input_lag=0.1" in message and "Refit with `ssmpc fit ssm`" in message
 
     def edit(values: dict) -> Path:
         with np.load(DATA / "ssm_v1_plain.npz", allow_pickle=False) as archive:

@@ -28,10 +28,16 @@ __all__ = [
     "plot_prediction_comparison",
     "fill_dropped",
     "MODEL_COLOURS",
+    "model_colour",
 ]
 
 #: Colours of the paper's Fig. 3: SSM red, linear Koopman blue, constant curvature yellow.
 MODEL_COLOURS = {"ssm": "tab:red", "koopman": "tab:blue", "cc": "goldenrod"}
+
+
+def model_colour(label: str) -> str | None:
+    """The Fig. 3 colour of a model label (a kind, or ``<kind>+path`` behind the shared input path)."""
+    return MODEL_COLOURS.get(label.split("+", 1)[0])
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -126,9 +132,9 @@ def compare_predictions(
     if not isinstance(models, Mapping):
         labelled: dict[str, SurrogateModel] = {}
         for model in models:
-            label, n = model.kind, 2
+            label, n = model.label, 2
             while label in labelled:
-                label, n = f"{model.kind}{n}", n + 1
+                label, n = f"{model.label}{n}", n + 1
             labelled[label] = model
         models = labelled
     if not models:
@@ -177,7 +183,7 @@ def compare_predictions(
         )
     return PredictionComparison(
         names=tuple(models),
-        kinds=tuple(m.kind for m in models.values()),
+        kinds=tuple(m.label for m in models.values()),
         measured=tuple(measured),
         predicted={k: tuple(v) for k, v in predicted.items()},
         metrics=metrics,
@@ -227,7 +233,7 @@ def plot_prediction_comparison(
             axis.plot(
                 p.time,
                 p.channels([channel])[:, 0],
-                color=MODEL_COLOURS.get(kind),
+                color=model_colour(kind),
                 ls=styles[name],
                 lw=1.0,
                 label=f"{name} ({error:.2f} mm)",

@@ -408,10 +408,13 @@ def fit_model(
     from ssmpc.models.defaults import default_input_path, fit_defaults
     from ssmpc.models.io import model_class
 
+    resolved = ""
     if input_path is None:
         input_path, options = default_input_path(kind)
+        resolved = f" (input_path=None: the default of {kind!r} is {input_path!r})"
         if input_path == "shared" and not forced:
             input_path, options = "own", {}  # nothing to choose the path on
+            resolved = " (input_path=None without forced runs: nothing to choose the path on)"
         if path_options is not None:
             options |= dict(path_options)
         path_options = options
@@ -421,8 +424,8 @@ def fit_model(
     extended = features != "linear" or any(grid)
     if extended and input_path != "shared":
         raise ValueError(
-            f"`path_options` with |u| features or creep filters need input_path='shared'; "
-            f"received input_path={input_path!r}"
+            f"`path_options` with |u| features or creep filters need input_path='shared' and forced "
+            f"runs; received input_path={input_path!r}{resolved}"
         )
     cls = model_class(kind)
     config = fit_defaults(kind) if config is None else dict(config)

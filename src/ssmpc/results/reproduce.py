@@ -114,9 +114,18 @@ def _model_settings(value: Any) -> dict[str, dict[str, Any]]:
         known = model_class(kind)().get_config()
         unknown = sorted(set(settings) - set(known))
         if unknown:
+            from ssmpc.models.ssm.files import REMOVED_HYPER_PARAMETERS
+
+            moved = sorted(set(unknown) & set(REMOVED_HYPER_PARAMETERS)) if kind == "ssm" else []
+            hint = (
+                f" ({moved} are options of the shared input path now, chosen for SSM-MPC by its "
+                "held-out prediction)"
+                if moved
+                else ""
+            )
             raise ValueError(
                 f"`model_settings[{kind!r}]`: unknown hyper-parameter(s) {unknown}; expected some of "
-                f"{sorted(known)}"
+                f"{sorted(known)}{hint}"
             )
         config = dict(MODEL_CONFIGS[kind]) | dict(settings)
         try:

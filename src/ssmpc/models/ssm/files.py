@@ -82,6 +82,19 @@ class SSMFiles(SSMState):
     def upgrade_config(cls, config: dict[str, Any]) -> dict[str, Any]:
         """A file's configuration without the hyper-parameters of earlier versions' own input
         add-ons (:data:`REMOVED_HYPER_PARAMETERS`; the fitted values decide whether the file loads)."""
+        fixed = {  # values that fixed an add-on in the file's configuration (not left to a search)
+            "input_lag": isinstance(config.get("input_lag"), int | float) and config["input_lag"] > 0,
+            "creep_time_constants": isinstance(config.get("creep_time_constants"), list | tuple)
+            and len(config["creep_time_constants"]) > 0,
+            "input_features": config.get("input_features") == "abs",
+        }
+        for name, used in fixed.items():
+            if used:
+                raise ValueError(
+                    f"this SSM file was written by an earlier ssmpc whose SSM had its own `{name}`; this "
+                    f"version expects none (the shared input path supplies it); the file has "
+                    f"{name}={config[name]!r}. Refit with `ssmpc fit ssm` (the SSM behind the shared path)"
+                )
         return {k: v for k, v in config.items() if k not in REMOVED_HYPER_PARAMETERS}
 
     def fitted_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
