@@ -246,6 +246,12 @@ def test_the_ablation_adds_the_paper_plain_ssm_and_the_shared_input_path_and_kee
     assert full_row in text.splitlines()
     assert "| CC-MPC+path+creep |" in text and "| 0 | n/a: creep_time_constants, input_features |" in text
     assert "| d | SSM-MPC | 0.200 | 0.400 | 1.000 | 1 | 0.000 | 100 | abs(u), creep 0.5/3 s |" in lines
+    assert "earlier version" not in text
+    # a results file from before the SSM went through the shared path: its SSM-MPC had its own path
+    former = {k: v for k, v in rows["SSM-MPC"].items() if k != "input_features"} | {"input_path": "own"}
+    old_text = render_markdown(ablation_blocks({"d": {"SSM-MPC": former}}))
+    assert "| d | SSM-MPC | 0.200 | 0.400 | 1.000 | 1 | 0.000 | own | own |" in old_text.splitlines()
+    assert "from an earlier version, whose SSM-MPC had its own input lag" in old_text
 
 
 def test_cache_keys_follow_the_code(monkeypatch) -> None:

@@ -261,7 +261,7 @@ def run_predict(args: argparse.Namespace) -> int:
         except ValueError as error:
             if "inf" in str(error):
                 raise CommandError(
-                    f"the {model.kind} model's open-loop prediction of trajectory "
+                    f"the {model.label} model's open-loop prediction of trajectory "
                     f"{_name(trajectory, index)!r} "
                     "diverged; try a shorter --horizon or a lower model order"
                 ) from error
@@ -281,7 +281,7 @@ def run_predict(args: argparse.Namespace) -> int:
         from ssmpc.models.ssm.plots import plot_prediction
 
         fig, ax = plot_prediction(data[0], predicted[0])
-        ax.set_title(f"{model.kind}: {rows[0]['name']} (mean error {rows[0]['mean_error_mm']:.2f} mm)")
+        ax.set_title(f"{model.label}: {rows[0]['name']} (mean error {rows[0]['mean_error_mm']:.2f} mm)")
         save_figure(fig, args.plot, dpi=120)
         result["plot"] = str(args.plot)
     if args.json:

@@ -71,12 +71,12 @@ def build_rig(args: argparse.Namespace, model: Any | None = None) -> tuple[Any, 
         if tuple(tracker.measurement_names) != tuple(model.measurement_names_):
             raise CommandError(
                 f"`--plant` {args.plant}: the tracker's channels {list(tracker.measurement_names)} must "
-                f"match the {model.kind} model's {list(model.measurement_names_)}"
+                f"match the {model.label} model's {list(model.measurement_names_)}"
             )
         if tuple(actuator.input_names) != tuple(model.input_names_):
             raise CommandError(
                 f"`--plant` {args.plant}: the actuator's inputs {list(actuator.input_names)} must match the "
-                f"{model.kind} model's {list(model.input_names_)}"
+                f"{model.label} model's {list(model.input_names_)}"
             )
     return config, rig
 

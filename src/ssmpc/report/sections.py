@@ -25,19 +25,25 @@ def _interval(v: Mapping[str, Any]) -> str:
     return f"{fmt(v.get('mean'))} [{fmt(v.get('low'))}, {fmt(v.get('high'))}]"
 
 
-def _lag(row: Mapping[str, Any]) -> str:
+def _lag(row: Mapping[str, Any], controller: str) -> str:
     """The shared path's lag in ms; "—" for no lag (a model on its own input path: the default
     Koopman and CC, the paper-plain SSM)."""
     if row.get("input_path", "own") == "shared" and row.get("input_lag_s") is not None:
         return f"{1e3 * row['input_lag_s']:.0f}"
-    return "—"
+    return "own" if _former_default_ssm(row, controller) else "—"
 
 
-def _extras(row: Mapping[str, Any]) -> str:
+def _former_default_ssm(row: Mapping[str, Any], controller: str) -> bool:
+    """A results file from before the SSM went through the shared path: its SSM-MPC row (no
+    ``input_features`` key at all) had its own lag, creep states and |u| features."""
+    return controller == "SSM-MPC" and "input_features" not in row
+
+
+def _extras(row: Mapping[str, Any], controller: str) -> str:
     """The shared path's |u| features and creep set ("abs(u), creep 0.5/3 s": no pipes in a table
     cell); "—" for none (the lag-only path, a model on its own input path)."""
     if row.get("input_path", "own") != "shared":
-        return "—"
+        return "own" if _former_default_ssm(row, controller) else "—"
     parts = ["abs(u)"] if row.get("input_features") == "abs" else []
     taus = row.get("creep_time_constants_s") or []
     if taus:
@@ -58,8 +64,8 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
             fmt(v.get("laser_spot_mm")),
             str(v.get("input_delay")),
             fmt(v.get("minus_ssm_mpc_mm")),
-            _lag(v),
-            _extras(v),
+            _lag(v, controller),
+            _extras(v, controller),
         ]
         for design, controllers in ablation.items()
         for controller, v in controllers.items()
@@ -75,9 +81,22 @@ def ablation_blocks(ablation: Mapping[str, Any]) -> list[Block]:
         "lag (ms)",
         "abs(u), creep",
     ]
+    former = any(
+        _former_default_ssm(v, controller)
+        for controllers in ablation.values()
+        for controller, v in controllers.items()
+    )
+    note: list[Block] = [
+        (
+            "p",
+            "These results are from an earlier version, whose SSM-MPC had its own input lag, creep "
+            "states and |u| features ('own'), not the shared path described below.",
+        )
+    ]
     return [
         ("h2", "Ablation"),
         ("table", header, rows),
+        *(note if former else []),
         (
             "p",
             "SSM-MPC is the SSM (C_r refined on the forced runs' simulation error) behind the full "
