@@ -11,7 +11,7 @@ from typing import Any, NoReturn
 
 from ssmpc.io import atomic_path, to_jsonable
 
-__all__ = ["CommandError", "OneLineArgumentParser", "print_json", "save_figure", "to_jsonable"]
+__all__ = ["CommandError", "OneLineArgumentParser", "model_label", "print_json", "save_figure", "to_jsonable"]
 
 
 def save_figure(fig: Any, path: str | os.PathLike[str], dpi: int = 120) -> Path:
@@ -44,3 +44,9 @@ class OneLineArgumentParser(argparse.ArgumentParser):
         where = f"{command}: " if command else ""
         hint = f" (see `{self.prog} --help`)"
         self.exit(2, f"ssmpc: error: {where}{message}{hint}\n")
+
+
+def model_label(model: Any) -> str:
+    """A model's name for printouts: its ``label`` (``ssm+path`` behind the shared input path), or
+    its kind for a model object without one."""
+    return str(getattr(model, "label", model.kind))

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.cli.common import CommandError, print_json, save_figure
+from ssmpc.cli.common import CommandError, model_label, print_json, save_figure
 from ssmpc.datasets import read_trajectories
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models import MODEL_KINDS, load_model, model_class, prediction_errors, save_model
@@ -261,7 +261,7 @@ def run_predict(args: argparse.Namespace) -> int:
         except ValueError as error:
             if "inf" in str(error):
                 raise CommandError(
-                    f"the {model.label} model's open-loop prediction of trajectory "
+                    f"the {model_label(model)} model's open-loop prediction of trajectory "
                     f"{_name(trajectory, index)!r} "
                     "diverged; try a shorter --horizon or a lower model order"
                 ) from error
@@ -281,7 +281,8 @@ def run_predict(args: argparse.Namespace) -> int:
         from ssmpc.models.ssm.plots import plot_prediction
 
         fig, ax = plot_prediction(data[0], predicted[0])
-        ax.set_title(f"{model.label}: {rows[0]['name']} (mean error {rows[0]['mean_error_mm']:.2f} mm)")
+        error = rows[0]["mean_error_mm"]
+        ax.set_title(f"{model_label(model)}: {rows[0]['name']} (mean error {error:.2f} mm)")
         save_figure(fig, args.plot, dpi=120)
         result["plot"] = str(args.plot)
     if args.json:

@@ -13,7 +13,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ssmpc.cli.common import CommandError, print_json
+from ssmpc.cli.common import CommandError, model_label, print_json
 
 __all__ = ["add_rig_arguments", "build_rig", "run_track_on_rig", "run_collect_on_rig"]
 
@@ -71,12 +71,12 @@ def build_rig(args: argparse.Namespace, model: Any | None = None) -> tuple[Any, 
         if tuple(tracker.measurement_names) != tuple(model.measurement_names_):
             raise CommandError(
                 f"`--plant` {args.plant}: the tracker's channels {list(tracker.measurement_names)} must "
-                f"match the {model.label} model's {list(model.measurement_names_)}"
+                f"match the {model_label(model)} model's {list(model.measurement_names_)}"
             )
         if tuple(actuator.input_names) != tuple(model.input_names_):
             raise CommandError(
                 f"`--plant` {args.plant}: the actuator's inputs {list(actuator.input_names)} must match the "
-                f"{model.label} model's {list(model.input_names_)}"
+                f"{model_label(model)} model's {list(model.input_names_)}"
             )
     return config, rig
 
@@ -157,7 +157,8 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
         print_json(summary)
     else:
         print(
-            f"{model.label}-MPC on {type(rig).__name__} ({args.runtime or 'wallclock'}): measured mean error "
+            f"{model_label(model)}-MPC on {type(rig).__name__} ({args.runtime or 'wallclock'}): "
+            "measured mean error "
             f"{m['measured_mean_error_mm']:.3f} mm (true {m['mean_error_mm']:.3f}), jitter p99 "
             f"{summary['jitter_ms_p99']:.2f} ms, {summary['overruns']} overruns, {summary['skipped_frames']} "
             f"skipped / {summary['missing_frames']} missing frames, stop: {summary['safety_stop_reason']}"

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from ssmpc.cli.common import CommandError, print_json
+from ssmpc.cli.common import CommandError, model_label, print_json
 from ssmpc.cli.rig_commands import add_rig_arguments, run_track_on_rig
 from ssmpc.cli.tune_commands import check_model_fits_testbed
 from ssmpc.closed_loop.loop import track
@@ -186,7 +186,7 @@ def run_track(args: argparse.Namespace) -> int:
         print_json(summary)
     else:
         print(
-            f"{model.label}-MPC on {plant.design.name}, {summary['reference']}: mean error "
+            f"{model_label(model)}-MPC on {plant.design.name}, {summary['reference']}: mean error "
             f"{figures['mean_error_mm']:.3f} mm (measured {figures['measured_mean_error_mm']:.3f} mm), "
             f"p95 {figures['p95_error_mm']:.3f} mm, solve {figures['solve_ms_median']:.2f} ms median / "
             f"{figures['solve_ms_p99']:.2f} ms p99, {figures['deadline_misses']} deadline misses, "

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ssmpc.cli.common import CommandError, print_json
+from ssmpc.cli.common import CommandError, model_label, print_json
 from ssmpc.closed_loop.settings_file import file_sha256, write_settings
 from ssmpc.closed_loop.tuning import (
     DEFAULT_GRID,
@@ -136,7 +136,7 @@ def run_tune(args: argparse.Namespace) -> int:
         varied = {f for key in grid for f in key.split("+")}
         chosen = {k: v for k, v in tuned.best.to_dict().items() if k in varied}
         print(
-            f"tuned {model.label}-MPC on {plant.design.name} over {len(tuned.table)} settings in "
+            f"tuned {model_label(model)}-MPC on {plant.design.name} over {len(tuned.table)} settings in "
             f"{seconds:.0f} s: {chosen}, measured error {best_row['score']:.3f} mm on {tuned.reference}; "
             f"wrote {out}"
         )
