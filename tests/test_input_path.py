@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ssmpc.control.testing import CABLE_NAMES, TRACKER_CHANNELS
+from ssmpc.control.testing import CABLE_NAMES, TRACKER_CHANNELS, assert_dynamics_derivatives
 from ssmpc.datasets import Trajectory
 from ssmpc.models import MODEL_KINDS, discretize, load_model, save_model
 from ssmpc.models.delay import fit_model, select_input_path
@@ -81,31 +81,9 @@ def test_no_lag_is_the_inner_model_and_a_vanishing_lag_tends_to_it(inner: str) -
 
 @pytest.mark.parametrize("inner", ["linear-test", "polynomial-test"])
 def test_jacobians_match_finite_differences_and_casadi(inner: str) -> None:
-    import casadi
-
     model = InputPathModel(inner, {}, 0.05).fit()
     x, u = _state(model)
-    continuous = model.time_domain == "continuous"
-    f = model.rhs if continuous else model.transition
-    A, B = (model.rhs_jacobians if continuous else model.transition_jacobians)(x, u)
-    h = 1e-6
-    numeric_A = np.column_stack([(f(x + h * e, u) - f(x - h * e, u)) / (2 * h) for e in np.eye(x.size)])
-    numeric_B = np.column_stack([(f(x, u + h * e) - f(x, u - h * e)) / (2 * h) for e in np.eye(u.size)])
-    np.testing.assert_allclose(A, numeric_A, atol=1e-6 * max(1.0, np.abs(numeric_A).max()))
-    np.testing.assert_allclose(B, numeric_B, atol=1e-6 * max(1.0, np.abs(numeric_B).max()))
-    # batched: a leading axis of two states
-    Ab, Bb = (model.rhs_jacobians if continuous else model.transition_jacobians)(np.stack([x, x]), u)
-    np.testing.assert_allclose(Ab[1], A)
-    np.testing.assert_allclose(Bb[0], B)
-    xs, us = casadi.SX.sym("x", model.n_state_), casadi.SX.sym("u", model.n_input_)
-    expression = model.rhs_symbolic(xs, us) if continuous else model.transition_symbolic(xs, us)
-    function = casadi.Function(
-        "f", [xs, us], [expression, casadi.jacobian(expression, xs), casadi.jacobian(expression, us)]
-    )
-    value, sym_A, sym_B = (np.asarray(v, float) for v in function(x, u))
-    np.testing.assert_allclose(value.ravel(), f(x, u), rtol=1e-10, atol=1e-10)
-    np.testing.assert_allclose(sym_A, A, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(sym_B, B, rtol=1e-9, atol=1e-9)
+    assert_dynamics_derivatives(model, x, u)
 
 
 def test_the_lag_filter_is_exact_for_held_inputs() -> None:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ssmpc.control.testing import TRACKER_CHANNELS
+from ssmpc.control.testing import TRACKER_CHANNELS, assert_dynamics_derivatives
 from ssmpc.datasets import Trajectory
 from ssmpc.models import MODEL_KINDS, load_model, save_model
 from ssmpc.models.delay import fit_model, parsimonious_choice, select_input_path
@@ -115,8 +115,6 @@ def test_the_parsimony_rule_takes_the_smallest_set_within_five_percent() -> None
 # ------------------------------------------------------------------ the wrapper's dynamics
 @pytest.mark.parametrize("inner", ["koopman", "ssm"])
 def test_jacobians_with_creep_and_abs_match_finite_differences_and_casadi(inner: str, data: tuple) -> None:
-    import casadi
-
     decays, forced = data
     config = {"basis": "none"} if inner == "koopman" else SSM
     model = InputPathModel(inner, config, 0.05, "abs", (0.5, 3.0)).fit(decays, forced)
@@ -124,27 +122,8 @@ def test_jacobians_with_creep_and_abs_match_finite_differences_and_casadi(inner:
     run, k = forced[0], 80
     x = model.encode(run.measurements[k - model.n_history_ + 1 : k + 1], inputs=run.inputs[: k + 1])
     u = run.inputs[k] + 0.01  # off the data's grid, where |.| is smooth but curved
-    continuous = model.time_domain == "continuous"
-    f = model.rhs if continuous else model.transition
-    A, B = (model.rhs_jacobians if continuous else model.transition_jacobians)(x, u)
-    h = 1e-6
-    numeric_A = np.column_stack([(f(x + h * e, u) - f(x - h * e, u)) / (2 * h) for e in np.eye(x.size)])
-    numeric_B = np.column_stack([(f(x, u + h * e) - f(x, u - h * e)) / (2 * h) for e in np.eye(u.size)])
-    np.testing.assert_allclose(A, numeric_A, atol=1e-6 * max(1.0, np.abs(numeric_A).max()))
-    np.testing.assert_allclose(B, numeric_B, atol=1e-6 * max(1.0, np.abs(numeric_B).max()))
+    _, B = assert_dynamics_derivatives(model, x, u, symbolic_rtol=1e-8)
     assert np.any(np.abs(B[model.n_inner_ + 2 :, :]) > 0)  # the creep states move with u
-    Ab, Bb = (model.rhs_jacobians if continuous else model.transition_jacobians)(np.stack([x, x]), u)
-    np.testing.assert_allclose(Ab[1], A)
-    np.testing.assert_allclose(Bb[0], B)
-    xs, us = casadi.SX.sym("x", model.n_state_), casadi.SX.sym("u", model.n_input_)
-    expression = model.rhs_symbolic(xs, us) if continuous else model.transition_symbolic(xs, us)
-    function = casadi.Function(
-        "f", [xs, us], [expression, casadi.jacobian(expression, xs), casadi.jacobian(expression, us)]
-    )
-    value, sym_A, sym_B = (np.asarray(v, float) for v in function(x, u))
-    np.testing.assert_allclose(value.ravel(), f(x, u), rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(sym_A, A, rtol=1e-8, atol=1e-9)
-    np.testing.assert_allclose(sym_B, B, rtol=1e-8, atol=1e-9)
 
 
 def test_the_held_creep_filters_are_exact_and_the_discrete_model_is_driven_as_fitted(data: tuple) -> None:

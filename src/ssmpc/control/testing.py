@@ -22,10 +22,48 @@ import scipy.linalg
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
 
-__all__ = ["PolynomialTestModel", "LinearTestModel", "TRACKER_CHANNELS", "CABLE_NAMES"]
+__all__ = [
+    "PolynomialTestModel",
+    "LinearTestModel",
+    "TRACKER_CHANNELS",
+    "CABLE_NAMES",
+    "assert_dynamics_derivatives",
+]
 
 TRACKER_CHANNELS = ("tip_x", "tip_y", "tip_z", "tip2_x", "tip2_y", "tip2_z")
 CABLE_NAMES = ("cable_0", "cable_1", "cable_2", "cable_3")
+
+
+def assert_dynamics_derivatives(
+    model: SurrogateModel, x: np.ndarray, u: np.ndarray, symbolic_rtol: float = 1e-9
+) -> tuple[np.ndarray, np.ndarray]:
+    """Check a model's dynamics Jacobians at ``(x, u)`` (``rhs`` or ``transition``, by its time
+    domain) against central differences, their batched form, and the CasADi copy of the dynamics and
+    its Jacobians; returns ``(A, B)``. Raises AssertionError where they disagree."""
+    import casadi
+
+    continuous = model.time_domain == "continuous"
+    f = model.rhs if continuous else model.transition
+    jacobians = model.rhs_jacobians if continuous else model.transition_jacobians
+    A, B = jacobians(x, u)
+    h = 1e-6
+    numeric_A = np.column_stack([(f(x + h * e, u) - f(x - h * e, u)) / (2 * h) for e in np.eye(x.size)])
+    numeric_B = np.column_stack([(f(x, u + h * e) - f(x, u - h * e)) / (2 * h) for e in np.eye(u.size)])
+    np.testing.assert_allclose(A, numeric_A, atol=1e-6 * max(1.0, np.abs(numeric_A).max()))
+    np.testing.assert_allclose(B, numeric_B, atol=1e-6 * max(1.0, np.abs(numeric_B).max()))
+    Ab, Bb = jacobians(np.stack([x, x]), u)  # batched: a leading axis of two states
+    np.testing.assert_allclose(Ab[1], A)
+    np.testing.assert_allclose(Bb[0], B)
+    xs, us = casadi.SX.sym("x", model.n_state_), casadi.SX.sym("u", model.n_input_)
+    expression = model.rhs_symbolic(xs, us) if continuous else model.transition_symbolic(xs, us)
+    function = casadi.Function(
+        "f", [xs, us], [expression, casadi.jacobian(expression, xs), casadi.jacobian(expression, us)]
+    )
+    value, sym_A, sym_B = (np.asarray(v, float) for v in function(x, u))
+    np.testing.assert_allclose(value.ravel(), f(x, u), rtol=symbolic_rtol, atol=1e-9)
+    np.testing.assert_allclose(sym_A, A, rtol=symbolic_rtol, atol=1e-9)
+    np.testing.assert_allclose(sym_B, B, rtol=symbolic_rtol, atol=1e-9)
+    return A, B
 
 
 def _decoder(n_state: int) -> tuple[np.ndarray, np.ndarray]:
