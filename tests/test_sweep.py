@@ -373,13 +373,20 @@ def test_a_code_change_reruns_points_unless_keep_finished(tmp_path, monkeypatch)
     assert sorted(moved["run"]["ran"]) == ["p0000-s0", "p0001-s0"]  # another task: never kept
     rerun = run_sweep(spec, tmp_path, **run)
     assert sorted(rerun["run"]["ran"]) == ["p0000-s0", "p0001-s0"] and rerun["run"]["stale"] == []
-    # a record from before the task keys were recorded: kept when the same point of the same spec
+    # another fitting default (e.g. the former default SSM's input path): never kept
+    import ssmpc.models.defaults as defaults
+
+    protocol = defaults.fitting_protocol()
+    monkeypatch.setattr(defaults, "fitting_protocol", lambda: protocol | {"input_paths": {}})
+    former = run_sweep(spec, tmp_path, keep_finished=True, **run)
+    assert sorted(former["run"]["ran"]) == ["p0000-s0", "p0001-s0"] and former["run"]["stale"] == []
+    # a record from before the task keys were recorded: rerun, its fitting defaults are unknown
     legacy = json.loads((tmp_path / "points" / "p0001-s0.json").read_text(encoding="utf-8"))
     del legacy["task_key"]
     legacy["key"] = "0000000000000000"
     (tmp_path / "points" / "p0001-s0.json").write_text(json.dumps(legacy), encoding="utf-8")
     again = run_sweep(spec, tmp_path, keep_finished=True, **run)
-    assert again["run"]["stale"] == ["p0001-s0"] and again["run"]["ran"] == []
+    assert again["run"]["stale"] == [] and again["run"]["ran"] == ["p0001-s0"]
     with pytest.raises(ValueError, match="`keep_finished` must be True or False"):
         run_sweep(spec, tmp_path, keep_finished="yes", **run)
 

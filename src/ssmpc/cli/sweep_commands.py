@@ -83,7 +83,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--keep-finished",
         action="store_true",
         help="keep the finished points in DIR although the code changed since they ran (each point "
-        "records the code fingerprint it ran with); default: a code change reruns them",
+        "records the code fingerprint it ran with), unless the shared fitting defaults changed; "
+        "default: a code change reruns them",
     )
     parser.add_argument("--no-plots", action="store_true", help="table only, no PNG plots")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -31,6 +31,7 @@ __all__ = [
     "InputPathChoice",
     "default_input_path",
     "fit_defaults",
+    "fitting_protocol",
 ]
 
 FIT_DEFAULTS: MappingProxyType[str, MappingProxyType[str, Any]] = MappingProxyType(
@@ -71,3 +72,14 @@ def default_input_path(kind: str) -> tuple[str, dict[str, Any]]:
     kinds :data:`INPUT_PATH_DEFAULTS` does not list)."""
     choice = INPUT_PATH_DEFAULTS.get(kind, InputPathChoice("own"))
     return choice.input_path, dict(choice.path_options)
+
+
+def fitting_protocol() -> dict[str, Any]:
+    """The shared fitting defaults and default input paths as plain JSON values: what a finished
+    result's identity records so that results of former defaults are never mixed with current ones."""
+    return {
+        "fit_defaults": {kind: dict(values) for kind, values in FIT_DEFAULTS.items()},
+        "input_paths": {
+            kind: [path.input_path, dict(path.path_options)] for kind, path in INPUT_PATH_DEFAULTS.items()
+        },
+    }

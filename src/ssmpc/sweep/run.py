@@ -7,9 +7,9 @@ Layout of ``DIR``:
   the parameter values, the per-controller figures, wall time, host), written atomically by
   the main process as results arrive. A rerun skips points whose record is 'ok' with the same
   key (a hash of the task, the point function and the package's code); failed points are run
-  again. With ``keep_finished`` (``--keep-finished``) a finished point of the same task and point
-  function is kept although the code changed since (each record has the ``code`` fingerprint it
-  ran with; ``run.stale`` lists the points kept that way).
+  again. With ``keep_finished`` (``--keep-finished``) a finished point of the same task, point
+  function and shared fitting defaults is kept although the code changed since (each record has
+  the ``code`` fingerprint it ran with; ``run.stale`` lists the points kept that way).
 * ``sweep.csv`` and ``sweep.json`` (``sweep.parquet`` too when pyarrow is installed): one row per
   point with the parameters beside the figures (:func:`results_table`); ``sweep.json`` adds the
   population summary per controller and run statistics;
@@ -59,18 +59,21 @@ def _read_record(path: Path) -> dict[str, Any] | None:
         return None
 
 
-def _same_task(record: Mapping[str, Any], task: Mapping[str, Any], function: str, same_spec: bool) -> bool:
-    """Whether a finished point's record is of ``task`` run by ``function``, whatever the code."""
+def _task_identity(task: Mapping[str, Any], function: str) -> dict[str, Any]:
+    """What a point's result depends on besides the code: the task, the point function and the
+    shared fitting defaults (:func:`~ssmpc.models.defaults.fitting_protocol`)."""
+    from ssmpc.models.defaults import fitting_protocol
+
+    return {"task": task, "function": function, "fitting": fitting_protocol()}
+
+
+def _same_task(record: Mapping[str, Any], task: Mapping[str, Any], function: str) -> bool:
+    """Whether a finished point's record is of ``task`` run by ``function`` with the current fitting
+    defaults, whatever the code (records without a task key are from older defaults: never)."""
     from ssmpc.results.reproduce import task_key
 
-    if "task_key" in record:
-        return bool(record["task_key"] == task_key({"task": task, "function": function}, code=False))
-    # a record written before the task keys were recorded: the same point of the same spec
-    return (
-        same_spec
-        and record.get("index") == task["index"]
-        and record.get("seed") == task["seed"]
-        and json.loads(json.dumps(record.get("values"))) == json.loads(json.dumps(dict(task["values"])))
+    return "task_key" in record and bool(
+        record["task_key"] == task_key(_task_identity(task, function), code=False)
     )
 
 
@@ -288,9 +291,8 @@ def run_sweep(
     ``client`` (an existing ``distributed.Client``) overrides ``scheduler`` for the dask executor;
     ``point_function`` (a callable or ``'module:function'``) replaces :func:`run_point` (tests);
     ``max_points`` runs only the first N points of the plan; ``keep_finished`` keeps finished
-    points of the same task although the code changed (records written before the fingerprints
-    were recorded qualify when their index, seed and values match and ``DIR/spec.json`` holds
-    this spec).
+    points of the same task and fitting defaults although the code changed (records written
+    before the task keys were recorded are rerun).
     """
     from ssmpc.io import write_json
     from ssmpc.results.reproduce import code_fingerprint, task_key
@@ -322,16 +324,14 @@ def run_sweep(
     if out.exists() and not out.is_dir():
         raise ValueError(f"`out_dir` must be a directory; received {os.fspath(out_dir)!r}, an existing file")
     (out / "points").mkdir(parents=True, exist_ok=True)
-    previous_spec = _read_record(out / "spec.json")
     write_json(out / "spec.json", spec.to_dict())
     started = time.perf_counter()
     tasks = plan_points(spec)
     if max_points is not None:
         tasks = tasks[:max_points]
-    keyed = [(task, task_key({"task": task, "function": function_name})) for task in tasks]
+    keyed = [(task, task_key(_task_identity(task, function_name))) for task in tasks]
     code = code_fingerprint()
     tasks_by_id = {task["id"]: task for task in tasks}
-    same_spec = previous_spec == json.loads(json.dumps(spec.to_dict()))
     records: dict[str, dict[str, Any]] = {}
     skipped: list[str] = []
     stale: list[str] = []
@@ -342,7 +342,7 @@ def run_sweep(
         if record.get("key") == key:
             records[task["id"]] = record
             skipped.append(task["id"])
-        elif keep_finished and _same_task(record, task, function_name, same_spec):
+        elif keep_finished and _same_task(record, task, function_name):
             records[task["id"]] = record
             skipped.append(task["id"])
             stale.append(task["id"])
@@ -363,8 +363,8 @@ def run_sweep(
     ran: list[str] = []
 
     def finish(record: dict[str, Any]) -> None:
-        params = {"task": tasks_by_id[record["id"]], "function": function_name}
-        record = record | {"task_key": task_key(params, code=False), "code": code}
+        identity = _task_identity(tasks_by_id[record["id"]], function_name)
+        record = record | {"task_key": task_key(identity, code=False), "code": code}
         write_json(out / "points" / f"{record['id']}.json", record)
         records[record["id"]] = record
         ran.append(record["id"])
