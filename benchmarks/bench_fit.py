@@ -4,15 +4,19 @@ Default data: the real robot's 10 decays, extended to 18 by reusing 8 of them wi
 noise, plus both 120 s forced runs. ``--decays/--forced`` take any dataset files instead (e.g.
 those written by ``ssmpc collect``). Prints a table, or JSON with ``--json``.
 
-    python benchmarks/bench_fit.py [--kind ssm] [--repeat 3] [--set key=value] [--json]
-        [--decays PATH ... --forced PATH ...] [--holdout] [--truth-decays PATH --truth-forced PATH]
-        [--trim SECONDS]
+    python benchmarks/bench_fit.py [--kind ssm] [--procedure default|class] [--repeat 3]
+        [--set key=value] [--json] [--decays PATH ... --forced PATH ...] [--holdout]
+        [--input-delay N|auto] [--truth-decays PATH --truth-forced PATH] [--trim SECONDS]
 
+``--procedure default`` (the default) fits the model the way every controller's is
+(:func:`ssmpc.models.delay.fit_model`: the shared fitting defaults, the kind's default input path,
+the dead time searched), so the fit time includes choosing the input path; ``--procedure class``
+fits the model class alone (``--set`` then changes the class defaults).
 ``--holdout`` also fits on every decay but every third and on every other forced run and
 reports the open-loop errors of the held-out ones (whole trajectories and restarted every 0.5 s),
-and those of linear ARX baselines with one and two delays on the same forced split;
-``--input-delay auto`` fits the model as every controller's is (input dead time searched) and
-gives the ARX baselines the same dead time (the default, 0, fits the model class directly);
+and those of linear ARX baselines with one and two delays on the same forced split, given the
+model's input dead time; with ``--procedure class``, ``--input-delay auto`` or N fits the
+held-out model by ``fit_model`` with the kind's own input path (0, the default: the class alone);
 ``--truth-*`` (the same runs recorded by a noise-free tracker) scores the predictions against the
 truth; ``--trim`` drops the first seconds of every decay (release transient) before all of it.
 """
@@ -26,10 +30,12 @@ import time
 
 import numpy as np
 
+from ssmpc.cli.common import model_label
 from ssmpc.cli.model_commands import parse_settings
 from ssmpc.datasets import Trajectory, read_real_npz, read_trajectories, real_data_path
 from ssmpc.models import model_class, prediction_errors
 from ssmpc.models.arx import ARXBaseline
+from ssmpc.models.defaults import fit_defaults
 from ssmpc.models.delay import delay_inputs, fit_model
 
 REAL = real_data_path()
@@ -48,6 +54,13 @@ def default_data(n_decays: int = 18) -> tuple[list, list]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kind", default="ssm")
+    parser.add_argument(
+        "--procedure",
+        choices=("default", "class"),
+        default="default",
+        help="default: fit_model, as every controller's model (input path and dead time chosen); "
+        "class: the model class alone",
+    )
     parser.add_argument("--decays", nargs="*", default=None)
     parser.add_argument("--forced", nargs="*", default=None)
     parser.add_argument("--repeat", type=int, default=3)
@@ -60,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--input-delay",
         default="0",
-        help="holdout: 'auto' fits the model the way every controller's is (ssmpc.models.delay.fit_model, "
-        "input dead time searched) and gives the ARX baselines the same dead time; N fixes it",
+        help="holdout with --procedure class: 'auto' fits the model by ssmpc.models.delay.fit_model with "
+        "its own input path (dead time searched) and gives the ARX baselines the same dead time; N fixes it",
     )
     args = parser.parse_args(argv)
     if args.decays:
@@ -81,15 +94,21 @@ def main(argv: list[str] | None = None) -> int:
         decays = [trim(t) for t in decays]
         truth_decays = [trim(t) for t in truth_decays] if truth_decays else None
     config = parse_settings(args.settings, args.kind)
+    if args.procedure == "default":
+        config = fit_defaults(args.kind) | config
     times = []
     model = None
     for _ in range(args.repeat):
-        model = model_class(args.kind)(**config)
         start = time.perf_counter()
-        model.fit(decays, forced)
+        if args.procedure == "default":
+            model, _ = fit_model(args.kind, decays, forced, config)
+        else:
+            model = model_class(args.kind)(**config).fit(decays, forced)
         times.append(time.perf_counter() - start)
     result = {
         "kind": args.kind,
+        "procedure": args.procedure,
+        "label": model_label(model) if model is not None else args.kind,
         "data": source,
         "n_decays": len(decays),
         "n_forced": len(forced),
@@ -103,12 +122,15 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.holdout:
         delay = args.input_delay if args.input_delay == "auto" else int(args.input_delay)
+        if args.procedure == "default":
+            delay = "default"
         result["holdout"] = holdout(args.kind, config, decays, forced, truth_decays, truth_forced, delay)
     if args.json:
         print(json.dumps(result, indent=2, default=str))
     else:
         print(
-            f"{args.kind}: fit on {len(decays)} decays + {len(forced)} forced runs "
+            f"{result['label']} ({args.procedure} procedure): fit on {len(decays)} decays + "
+            f"{len(forced)} forced runs "
             f"({result['n_samples']} samples): "
             f"min {result['fit_seconds_min']:.2f} s, median {result['fit_seconds_median']:.2f} s"
         )
@@ -134,22 +156,24 @@ def holdout(
     forced: list,
     truth_decays: list | None,
     truth_forced: list | None,
-    input_delay: int | str = 0,
+    input_delay: int | str = "default",
 ) -> dict:
     """Fit on all but every third decay and every other forced run; errors of the held-out ones.
-    ``input_delay``: 0 fits the model class directly; ``"auto"`` or N fits it by
-    :func:`ssmpc.models.delay.fit_model` (the controllers' procedure), and the ARX baselines get
-    the same input dead time."""
+    ``input_delay``: ``"default"`` fits it by :func:`ssmpc.models.delay.fit_model` with the kind's
+    default input path (the controllers' procedure); 0 fits the model class directly; ``"auto"`` or
+    N by ``fit_model`` with the kind's own input path; the ARX baselines get the model's dead time."""
     test_d = list(range(0, len(decays), 3))
     train_d = [i for i in range(len(decays)) if i % 3]
     test_f = list(range(0, len(forced), 2))
     train_f = [i for i in range(len(forced)) if i % 2]
     start = time.perf_counter()
     train = [decays[i] for i in train_d], [forced[i] for i in train_f]
-    if input_delay == 0:
+    if input_delay == "default":
+        model, _ = fit_model(kind, *train, config)
+    elif input_delay == 0:
         model = model_class(kind)(**config).fit(*train)
     else:
-        model, _ = fit_model(kind, *train, config, input_delay=input_delay)
+        model, _ = fit_model(kind, *train, config, input_delay=input_delay, input_path="own")
     dead_time = int(getattr(model, "input_delay_", 0))
     out = {"fit_seconds": time.perf_counter() - start, "summary": model.summary(), "input_delay": dead_time}
     skip = model.n_history_
