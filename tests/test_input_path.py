@@ -11,7 +11,8 @@ from ssmpc.control.testing import CABLE_NAMES, TRACKER_CHANNELS, assert_dynamics
 from ssmpc.datasets import Trajectory
 from ssmpc.models import MODEL_KINDS, discretize, load_model, save_model
 from ssmpc.models.delay import fit_model, select_input_path
-from ssmpc.models.input_path import InputPathModel, lagged_inputs
+from ssmpc.models.input_path import InputPathModel
+from ssmpc.models.path_inputs import PathFilters
 
 TEST_KINDS = {
     "linear-test": "ssmpc.control.testing:LinearTestModel",
@@ -89,7 +90,8 @@ def test_jacobians_match_finite_differences_and_casadi(inner: str) -> None:
 def test_the_lag_filter_is_exact_for_held_inputs() -> None:
     rng = np.random.default_rng(3)
     u, dt, tau = rng.uniform(size=(30, 2)), 0.025, 0.05
-    v, a = lagged_inputs(u, tau, dt)
+    run = PathFilters.lag_only(tau, 2).run(u, dt)
+    v, a = run.virtual, run.lag_end
     # reference: fine integration of a' = (u - a) / tau within each held step
     state, fine, averages = u[0].copy(), 2000, []
     for k in range(len(u)):
@@ -100,6 +102,25 @@ def test_the_lag_filter_is_exact_for_held_inputs() -> None:
         averages.append(total)
     np.testing.assert_allclose(v, np.array(averages), atol=1e-3)
     np.testing.assert_allclose(a, state, atol=1e-3)
+
+
+def test_the_lag_alone_is_a_path_with_rest_0_and_scale_1_and_steps_as_computed_by_hand() -> None:
+    model = InputPathModel("linear-test", {"n_state": 2}, 0.05).fit()  # z+ = A z + B (v - 0.5)
+    inner, path = model.inner_, model.path_
+    assert path.is_lag_only and (path.features, path.taus) == ("linear", ())
+    np.testing.assert_array_equal(path.rest, np.zeros(4))
+    np.testing.assert_array_equal(path.scale, np.ones(4))
+    # the inner model keeps the inputs' names and rest (not the path's rest 0)
+    assert model.virtual_input_names_ == model.input_names_ == inner.input_names_
+    np.testing.assert_array_equal(model.input_rest_, np.full(4, 0.5))
+    values, arrays = model.fitted_arrays()  # files as before the path was unified: no path.* arrays
+    assert "input_names" not in values and not any(k.startswith("path.") for k in arrays)
+    x, u = _state(model)
+    xi, a = x[:2], x[2:]
+    e = np.exp(-model.dt_ / 0.05)
+    v = u + (a - u) * 0.05 / model.dt_ * (1.0 - e)  # the lag's step average
+    expected = np.concatenate([inner.A_ @ xi + inner.B_ @ (v - 0.5), u + (a - u) * e])
+    np.testing.assert_allclose(model.transition(x, u), expected, rtol=1e-13, atol=1e-15)
 
 
 def test_the_joint_search_finds_a_known_lag_and_the_model_file_round_trips(tmp_path: Any) -> None:

@@ -234,7 +234,7 @@ def test_a_file_from_before_the_creep_options_loads_as_the_lag_only_path(data: t
     assert "input_features" not in manifest["config"] and "input_features" not in manifest["values"]
     old = load_model(path)
     assert (old.input_features, old.creep_time_constants, old.input_features_) == ("linear", (), "linear")
-    assert old.n_creep_ == 0 and old.path_ is None and old.n_state_ == old.n_inner_ + 2
+    assert old.n_creep_ == 0 and old.path_.is_lag_only and old.n_state_ == old.n_inner_ + 2
     decays, forced = data
     today = InputPathModel("koopman", {"basis": "none"}, 0.05).fit(decays, forced, input_delay=1)
     run = forced[1].slice(0, 150)

@@ -1,25 +1,25 @@
 """One input path for every model kind: dead time, actuator lag, |u| features and creep filters
 around any fitted surrogate.
 
-:class:`InputPathModel` wraps an inner model of any registered kind. Each input ``u_j`` passes
-through a lag ``a_j' = (u_j - a_j) / input_lag`` before the inner model sees it; the state is
-``[x_inner, a]``. A continuous inner model gets the lag in its ``rhs``; a discrete one (Koopman)
-gets the exact zero-order-hold update ``a+ = u + (a - u) e`` (``e = exp(-dt / input_lag)``) and is
-driven over the step by the lag's step average ``v = u + (a - u) c`` (``c = input_lag / dt (1 - e)``).
-The inner model is fitted on the forced runs with their inputs replaced by those step averages
-(:func:`lagged_inputs`, exact for inputs held per step): for a discrete inner model fit and model
-agree exactly; a continuous one sees the lag state ``a(t)`` itself in its ``rhs``, which the held
-step averages of the fit only approximate (same mean over each step; not close when ``input_lag`` is
-comparable with ``dt``, so the lag is then partly absorbed by the fit). ``input_lag = 0``
-is the inner model itself (no lag states).
+:class:`InputPathModel` puts an inner model of any registered kind behind one set of filters, a
+:class:`~ssmpc.models.path_inputs.PathFilters`: each input ``u_j`` passes through a lag
+``a_j' = (u_j - a_j) / input_lag`` and the inner model sees the path's virtual inputs: the
+features of the lagged input scaled about rest, ``g(a_s)`` (``[a_s, |a_s|]`` with
+``input_features="abs"``, or ``"auto"`` choosing it), and creep states
+``c_i' = (g(u_s) - c_i) / tau_i`` (``creep_time_constants``), named after the inputs
+(``|tension_y_pos|``, ``creep0.5s(tension_y_pos)``); the state is ``[x_inner, a, c]``. With linear
+features and no creep (the lag alone, the default) the path has rest 0 and scale 1, so the inner
+model sees ``a`` itself and keeps the inputs' names and rest. ``input_lag = 0``: no lag states.
 
-With ``input_features="abs"`` (or ``"auto"`` choosing it) or ``creep_time_constants`` the inner
-model gets **virtual inputs** instead (:mod:`ssmpc.models.path_inputs`): the features of the lagged
-input scaled about rest, ``g(a_s)`` (``[a_s, |a_s|]`` with ``"abs"``), and creep states
-``c_i' = (g(u_s) - c_i) / tau_i``, named after the inputs (``|tension_y_pos|``,
-``creep0.5s(tension_y_pos)``); the state is ``[x_inner, a, c]``. Kinds whose input map is fixed
-by the physical inputs (CC: the bending-plane map from the input names, one gain per plane) cannot
-take them (:attr:`~ssmpc.models.base.SurrogateModel.virtual_inputs_unsupported`).
+A continuous inner model gets the filters in its ``rhs``; a discrete one (Koopman) gets their exact
+zero-order-hold updates (``a+ = u + (a - u) e``, ``e = exp(-dt / input_lag)``) and is driven over
+the step by the step averages (``u + (a - u) c``, ``c = input_lag / dt (1 - e)``). The inner model
+is fitted on the runs with their inputs replaced by those step averages (:func:`path_trajectory`,
+exact for inputs held per step): for a discrete inner model fit and model agree exactly; a
+continuous one sees ``a(t)`` itself in its ``rhs``, which the held step averages only approximate
+(not closely when ``input_lag`` is comparable with ``dt``, so the lag is then partly absorbed by the
+fit). Kinds whose input map is fixed by the physical inputs (CC) take the lag alone
+(:attr:`~ssmpc.models.base.SurrogateModel.virtual_inputs_unsupported`).
 
 The lag and creep states are a function of the input history: :meth:`InputPathModel.encode`
 rebuilds them from ``inputs``; the creep states (and the inner model's own memory states, if it
@@ -35,7 +35,6 @@ from collections.abc import Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-import scipy.signal
 
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models.base import SurrogateModel
@@ -52,8 +51,6 @@ from ssmpc.models.path_inputs import (
 __all__ = [
     "InputPathModel",
     "check_lag",
-    "lag_coefficients",
-    "lagged_inputs",
     "lag_trajectory",
     "path_trajectory",
     "virtual_inputs_reason",
@@ -69,50 +66,10 @@ def check_lag(value: Any) -> float:
     return float(value)
 
 
-def lag_coefficients(input_lag: float, dt: float) -> tuple[float, float]:
-    """``(e, c)``: the lag state's decay over one step of ``dt`` and the weight of ``a - u`` in its
-    step average (both 0 for ``input_lag = 0``)."""
-    if input_lag <= 0:
-        return 0.0, 0.0
-    e = math.exp(-dt / input_lag)
-    return e, input_lag / dt * (1.0 - e)
-
-
-def lagged_inputs(
-    inputs: np.ndarray, input_lag: float, dt: float, start: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(v, a)`` for inputs (T, m) held per step of ``dt``: ``v`` (T, m) the lag's step averages
-    (what the inner model sees), ``a`` (m,) the lag state after the last input; the lag starts at
-    ``start`` or at rest on the first input."""
-    v, _, end = _lag_run(inputs, input_lag, dt, start)
-    return v, end
-
-
-def _lag_run(
-    inputs: np.ndarray, input_lag: float, dt: float, start: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(step averages (T, m), lag states at the start of every step (T, m), lag state at the end)."""
-    u = np.asarray(inputs, dtype=float)
-    if u.shape[0] == 0:
-        if start is None:
-            raise ValueError("the lag states need at least one input (or a `start` state); received none")
-        return u, u, np.asarray(start, dtype=float)
-    a0 = u[0] if start is None else np.asarray(start, dtype=float)
-    if input_lag <= 0:
-        return u, np.vstack([a0[None, :], u[:-1]]), u[-1]
-    e, c = lag_coefficients(input_lag, dt)
-    # a[k+1] = e a[k] + (1 - e) u[k]
-    ends, _ = scipy.signal.lfilter([1.0 - e], [1.0, -e], u, axis=0, zi=(e * a0)[None, :])
-    starts = np.vstack([a0[None, :], ends[:-1]])
-    return u + (starts - u) * c, starts, ends[-1]
-
-
 def lag_trajectory(trajectory: Trajectory, input_lag: float) -> Trajectory:
-    """The trajectory with its inputs replaced by the lag's step averages (at rest on the first)."""
-    if input_lag <= 0 or trajectory.inputs is None or trajectory.n_samples < 2:
-        return trajectory
-    v, _ = lagged_inputs(trajectory.inputs, input_lag, trajectory.sample_period)
-    return trajectory.replace(inputs=v)
+    """The trajectory with its inputs replaced by the lag's step averages (at rest on the first):
+    :func:`path_trajectory` through :meth:`~ssmpc.models.path_inputs.PathFilters.lag_only`."""
+    return path_trajectory(trajectory, PathFilters.lag_only(input_lag, trajectory.n_inputs))
 
 
 def path_trajectory(trajectory: Trajectory, path: PathFilters, dt: float | None = None) -> Trajectory:
@@ -121,6 +78,8 @@ def path_trajectory(trajectory: Trajectory, path: PathFilters, dt: float | None 
     :func:`~ssmpc.models.path_inputs.virtual_input_names`."""
     if trajectory.inputs is None or trajectory.n_samples == 0:
         return trajectory
+    if path.is_lag_only and (path.input_lag <= 0 or trajectory.n_samples < 2):
+        return trajectory  # the lag alone passes these inputs unchanged (at rest on the first)
     period = trajectory.sample_period if trajectory.n_samples > 1 else dt
     if period is None:
         raise ValueError("`dt` is needed for a trajectory of one sample; received None")
@@ -156,6 +115,8 @@ class InputPathModel(SurrogateModel):
     """
 
     kind: ClassVar[str] = "input_path"
+    #: The fitted path's filters (the lag alone for linear features without creep).
+    path_: PathFilters
 
     def __init__(
         self,
@@ -244,45 +205,43 @@ class InputPathModel(SurrogateModel):
         rest = rest_input(decays, len(names))
         scale = input_scale(forced, rest)
         features = choose_input_features(self.input_features, forced, rest, scale)
-        if features == "linear" and not taus:  # the inner model sees the (lagged) inputs themselves
-            inner.fit([lag_trajectory(t, tau) for t in decays], [lag_trajectory(t, tau) for t in forced])
-            self._adopt(inner, features=features)
-            return self
-        self._check_virtual(features, taus)
-        if not names:
-            raise ValueError("`forced` must have inputs for |u| features or creep filters; received none")
-        path = PathFilters(tau, features, taus, rest, scale)
+        lag_only = features == "linear" and not taus  # the inner model sees the (lagged) inputs themselves
+        if lag_only:
+            path = PathFilters.lag_only(tau, len(names))
+        else:
+            self._check_virtual(features, taus)
+            if not names:
+                raise ValueError("`forced` must have inputs for |u| features or creep filters; received none")
+            path = PathFilters(tau, features, taus, rest, scale)
         inner.fit(
             [path_trajectory(t, path, dt) for t in decays], [path_trajectory(t, path, dt) for t in forced]
         )
-        self._adopt(inner, path, features, tuple(names))
+        self._adopt(inner, None if lag_only else path, tuple(names))
         return self
 
     def _adopt(
-        self,
-        inner: SurrogateModel,
-        path: PathFilters | None = None,
-        features: str = "linear",
-        names: tuple[str, ...] = (),
+        self, inner: SurrogateModel, path: PathFilters | None = None, names: tuple[str, ...] = ()
     ) -> None:
-        if path is not None and int(inner.n_input_) != path.n_virtual:
+        """Take the fitted inner model behind ``path`` (None: the lag alone, over the inner model's
+        inputs, whose names and rest it keeps)."""
+        if path is None:
+            path = PathFilters.lag_only(float(self.input_lag), int(inner.n_input_))
+            names, n_input = tuple(inner.input_names_), inner.n_input_
+            rest = np.asarray(inner.input_rest_, dtype=float)
+        else:
+            n_input, rest = len(names), np.asarray(path.rest, dtype=float)
+        if int(inner.n_input_) != path.n_virtual:
             raise ValueError(
                 f"the inner {self.inner} model must take the path's {path.n_virtual} virtual inputs; "
                 f"it has {inner.n_input_}"
             )
-        self.inner_, self.path_, self.input_features_ = inner, path, features
+        self.inner_, self.path_, self.input_features_ = inner, path, path.features
         self.measurement_names_ = tuple(inner.measurement_names_)
         self.virtual_input_names_ = tuple(inner.input_names_)
-        if path is None:
-            self.input_names_ = tuple(inner.input_names_)
-            self.n_input_ = inner.n_input_
-            self.input_rest_ = np.asarray(inner.input_rest_, dtype=float)
-        else:
-            self.input_names_, self.n_input_ = names, len(names)
-            self.input_rest_ = np.asarray(path.rest, dtype=float)
+        self.input_names_, self.n_input_, self.input_rest_ = names, n_input, rest
         self.n_history_, self.dt_ = inner.n_history_, float(inner.dt_)
         self.n_lag_ = self.n_input_ if float(self.input_lag) > 0 else 0
-        self.n_creep_ = 0 if path is None else path.n_creep
+        self.n_creep_ = path.n_creep
         self.n_inner_ = int(inner.n_state_)
         self.n_state_ = self.n_inner_ + self.n_lag_ + self.n_creep_
 
@@ -305,28 +264,24 @@ class InputPathModel(SurrogateModel):
 
     def _creep_targets(self, us: np.ndarray) -> np.ndarray:
         """(..., n_creep) what the creep states tend to: the scaled input's features per bank."""
-        path = self.path_
-        assert path is not None
-        return np.concatenate([path.g(us)] * len(path.taus), axis=-1)
+        return np.concatenate([self.path_.g(us)] * len(self.path_.taus), axis=-1)
 
     def _creep_target_jacobian(self, us: np.ndarray) -> np.ndarray:
         """(..., n_creep, m) d creep targets / d u."""
         path = self.path_
-        assert path is not None
         return np.concatenate([path.g_jacobian(us) / path.scale] * len(path.taus), axis=-2)
+
+    def _drive_jacobian(self, Bi: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """d inner / d drive (the lag state, its step average, or ``u`` without a lag) from the inner
+        model's input Jacobian ``Bi``, at the scaled drive ``s``."""
+        path = self.path_
+        if path.is_lag_only:  # the inner inputs are the drive (a product with I would turn -0.0 into 0.0)
+            return Bi[..., : path.n_features]
+        return Bi[..., : path.n_features] @ (path.g_jacobian(s) / path.scale)
 
     def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         self._check_fitted()
-        if self.path_ is not None:
-            return self._virtual_rhs(x, u)
-        if not self.n_lag_:
-            return self.inner_.rhs(x, u)
-        xi, a = self._split(x)
-        return self._join(self.inner_.rhs(xi, a), (np.asarray(u, float) - a) / float(self.input_lag))
-
-    def _virtual_rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         path = self.path_
-        assert path is not None
         xi, a, c = self._parts(x)
         u = np.asarray(u, dtype=float)
         w = self._join(path.g(path.scaled(a if self.n_lag_ else u)), c)
@@ -339,29 +294,12 @@ class InputPathModel(SurrogateModel):
 
     def rhs_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()
-        if self.path_ is not None:
-            return self._virtual_rhs_jacobians(x, u)
-        if not self.n_lag_:
-            return self.inner_.rhs_jacobians(x, u)
-        xi, a = self._split(x)
-        Ai, Bi = self.inner_.rhs_jacobians(xi, a)
-        batch = np.broadcast_shapes(Ai.shape[:-2], np.shape(u)[:-1])
-        n, ni, m = self.n_state_, self.n_inner_, self.n_input_
-        A, B = np.zeros(batch + (n, n)), np.zeros(batch + (n, m))
-        A[..., :ni, :ni], A[..., :ni, ni:] = Ai, Bi
-        A[..., ni:, ni:] = -np.eye(m) / float(self.input_lag)
-        B[..., ni:, :] = np.eye(m) / float(self.input_lag)
-        return A, B
-
-    def _virtual_rhs_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         path = self.path_
-        assert path is not None
         xi, a, c = self._parts(x)
         u = np.asarray(u, dtype=float)
         s = path.scaled(a if self.n_lag_ else u)
         Ai, Bi = self.inner_.rhs_jacobians(xi, self._join(path.g(s), c))
-        F = path.n_features
-        drive = Bi[..., :F] @ (path.g_jacobian(s) / path.scale)  # d inner rhs / d (a or u)
+        drive = self._drive_jacobian(Bi, s)  # d inner rhs / d (a or u)
         batch = np.broadcast_shapes(Ai.shape[:-2], u.shape[:-1], np.shape(x)[:-1])
         n, ni, m, nl = self.n_state_, self.n_inner_, self.n_input_, self.n_lag_
         A, B = np.zeros(batch + (n, n)), np.zeros(batch + (n, m))
@@ -376,28 +314,16 @@ class InputPathModel(SurrogateModel):
         if self.n_creep_:
             k = ni + nl
             rates = 1.0 / path.creep_taus
-            A[..., :ni, k:] = Bi[..., F:]
+            A[..., :ni, k:] = Bi[..., path.n_features :]
             A[..., k:, k:] = -np.diag(rates)
             B[..., k:, :] = self._creep_target_jacobian(path.scaled(u)) * rates[:, None]
         return A, B
 
-    def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        self._check_fitted()
-        if self.path_ is not None:
-            return self._virtual_transition(x, u)
-        if not self.n_lag_:
-            return self.inner_.transition(x, u)
-        xi, a = self._split(x)
-        u = np.asarray(u, dtype=float)
-        e, c = lag_coefficients(float(self.input_lag), self.dt_)
-        return self._join(self.inner_.transition(xi, u + (a - u) * c), u + (a - u) * e)
-
-    def _virtual_step(
+    def _step(
         self, x: np.ndarray, u: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(inner state, lag, creep, u, the scaled drive s, the virtual input w) of one step."""
         path = self.path_
-        assert path is not None
         xi, a, c = self._parts(x)
         u = np.asarray(u, dtype=float)
         e, cl, ec, cc = path.coefficients(self.dt_)
@@ -408,10 +334,10 @@ class InputPathModel(SurrogateModel):
             parts.append(G + (c - G) * cc)
         return xi, a, c, u, s, self._join(*parts)
 
-    def _virtual_transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def transition(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        self._check_fitted()
         path = self.path_
-        assert path is not None
-        xi, a, c, u, _, w = self._virtual_step(x, u)
+        xi, a, c, u, _, w = self._step(x, u)
         e, _, ec, _ = path.coefficients(self.dt_)
         parts = [self.inner_.transition(xi, w)]
         if self.n_lag_:
@@ -423,30 +349,12 @@ class InputPathModel(SurrogateModel):
 
     def transition_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()
-        if self.path_ is not None:
-            return self._virtual_transition_jacobians(x, u)
-        if not self.n_lag_:
-            return self.inner_.transition_jacobians(x, u)
-        xi, a = self._split(x)
-        u = np.asarray(u, dtype=float)
-        e, c = lag_coefficients(float(self.input_lag), self.dt_)
-        Ai, Bi = self.inner_.transition_jacobians(xi, u + (a - u) * c)
-        batch = np.broadcast_shapes(Ai.shape[:-2], u.shape[:-1])
-        n, ni, m = self.n_state_, self.n_inner_, self.n_input_
-        A, B = np.zeros(batch + (n, n)), np.zeros(batch + (n, m))
-        A[..., :ni, :ni], A[..., :ni, ni:] = Ai, Bi * c
-        A[..., ni:, ni:] = e * np.eye(m)
-        B[..., :ni, :], B[..., ni:, :] = Bi * (1.0 - c), (1.0 - e) * np.eye(m)
-        return A, B
-
-    def _virtual_transition_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         path = self.path_
-        assert path is not None
-        xi, _, _, u, s, w = self._virtual_step(x, u)
+        xi, _, _, u, s, w = self._step(x, u)
         e, cl, ec, cc = path.coefficients(self.dt_)
         Ai, Bi = self.inner_.transition_jacobians(xi, w)
         F = path.n_features
-        drive = Bi[..., :F] @ (path.g_jacobian(s) / path.scale)  # d inner / d (step average of a, or u)
+        drive = self._drive_jacobian(Bi, s)  # d inner / d (step average of a, or u)
         batch = np.broadcast_shapes(Ai.shape[:-2], u.shape[:-1], np.shape(x)[:-1])
         n, ni, m, nl = self.n_state_, self.n_inner_, self.n_input_, self.n_lag_
         A, B = np.zeros(batch + (n, n)), np.zeros(batch + (n, m))
@@ -468,36 +376,18 @@ class InputPathModel(SurrogateModel):
         return A, B
 
     def rhs_symbolic(self, x: Any, u: Any) -> Any:
-        import casadi
-
         self._check_fitted()
-        if self.path_ is not None:
-            return self._virtual_symbolic(x, u, continuous=True)
-        if not self.n_lag_:
-            return self.inner_.rhs_symbolic(x, u)
-        ni = self.n_inner_
-        xi, a = x[:ni], x[ni:]
-        return casadi.vertcat(self.inner_.rhs_symbolic(xi, a), (u - a) / float(self.input_lag))
+        return self._symbolic(x, u, continuous=True)
 
     def transition_symbolic(self, x: Any, u: Any) -> Any:
-        import casadi
-
         self._check_fitted()
-        if self.path_ is not None:
-            return self._virtual_symbolic(x, u, continuous=False)
-        if not self.n_lag_:
-            return self.inner_.transition_symbolic(x, u)
-        ni = self.n_inner_
-        xi, a = x[:ni], x[ni:]
-        e, c = lag_coefficients(float(self.input_lag), self.dt_)
-        return casadi.vertcat(self.inner_.transition_symbolic(xi, u + (a - u) * c), u + (a - u) * e)
+        return self._symbolic(x, u, continuous=False)
 
-    def _virtual_symbolic(self, x: Any, u: Any, continuous: bool) -> Any:
-        """:meth:`rhs` (``continuous``) or :meth:`transition` on CasADi symbols, with virtual inputs."""
+    def _symbolic(self, x: Any, u: Any, continuous: bool) -> Any:
+        """:meth:`rhs` (``continuous``) or :meth:`transition` on CasADi symbols."""
         import casadi
 
         path = self.path_
-        assert path is not None
         ni, nl = self.n_inner_, self.n_lag_
         xi, a, c = x[:ni], x[ni : ni + nl], x[ni + nl :]
         rest, scale = casadi.DM(path.rest), casadi.DM(path.scale)
@@ -525,18 +415,8 @@ class InputPathModel(SurrogateModel):
         return casadi.vertcat(*parts)
 
     # ------------------------------------------------------ encoder / decoder
-    def _lag(self, inputs: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray]:
-        """(inner inputs, lag state) after an input history (None or empty: at rest)."""
-        if inputs is None or np.size(inputs) == 0:
-            return None, self.input_rest_
-        u = np.atleast_2d(np.asarray(inputs, dtype=float))
-        return lagged_inputs(u, float(self.input_lag), self.dt_)
-
     def _path(self, inputs: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray]:
         """(inner inputs, ``[lag, creep]`` states) after an input history (None or empty: at rest)."""
-        if self.path_ is None:
-            v, a = self._lag(inputs)
-            return v, a if self.n_lag_ else np.zeros(0)
         if inputs is None or np.size(inputs) == 0:
             return None, self._rest_states()
         run = self.path_.run(inputs, self.dt_)
@@ -580,16 +460,10 @@ class InputPathModel(SurrogateModel):
                     f"`initial` must have shape ({self.n_memory_},) (the memory states); "
                     f"received {initial.shape}"
                 )
-        u = np.atleast_2d(np.asarray(inputs, dtype=float))
-        if self.path_ is None:
-            start = None if initial is None or not self.n_lag_ else initial[nm:]
-            v, a = lagged_inputs(u, float(self.input_lag), self.dt_, start)
-            driven = a if self.n_lag_ else np.zeros(0)
-        else:
-            lag0 = None if initial is None or not self.n_lag_ else initial[nm : nm + self.n_lag_]
-            creep0 = None if initial is None else initial[nm + self.n_lag_ :]
-            run = self.path_.run(u, self.dt_, lag0, creep0)
-            v, driven = run.virtual, self._driven(run.lag_end, run.creep_end)
+        lag0 = None if initial is None or not self.n_lag_ else initial[nm : nm + self.n_lag_]
+        creep0 = None if initial is None else initial[nm + self.n_lag_ :]
+        run = self.path_.run(inputs, self.dt_, lag0, creep0)
+        v, driven = run.virtual, self._driven(run.lag_end, run.creep_end)
         inner = self.inner_.memory_states(v, None if initial is None else initial[:nm]) if nm else np.zeros(0)
         return np.concatenate([inner, driven])
 
@@ -621,8 +495,6 @@ class InputPathModel(SurrogateModel):
         """The inner model's reference states, the lag and creep states at the rest input."""
         self._check_fitted()
         xi = np.asarray(self.inner_.encode_sequence(measurements), float)
-        if self.path_ is None:
-            return self._join(xi, self.input_rest_) if self.n_lag_ else xi
         driven = self._rest_states()
         return self._join(xi, driven) if driven.size else xi
 
@@ -632,14 +504,9 @@ class InputPathModel(SurrogateModel):
 
         if trajectory.inputs is None or trajectory.n_samples < 2:
             return predict_trajectory(self, trajectory, horizon)
-        inputs = np.asarray(trajectory.inputs, dtype=float)
-        if self.path_ is None:
-            # the inner inputs, and the lag state at sample k (after inputs[:k], from rest on inputs[0])
-            v, states, _ = _lag_run(inputs, float(self.input_lag), trajectory.sample_period)
-            driven = states if self.n_lag_ else np.zeros((inputs.shape[0], 0))
-        else:
-            run = self.path_.run(inputs, trajectory.sample_period)
-            v, driven = run.virtual, np.concatenate([run.lag[:, : self.n_lag_], run.creep], axis=1)
+        # the inner inputs, and the lag and creep states at sample k (after inputs[:k], at rest on inputs[0])
+        run = self.path_.run(trajectory.inputs, trajectory.sample_period)
+        v, driven = run.virtual, np.concatenate([run.lag[:, : self.n_lag_], run.creep], axis=1)
 
         def encode(k: int, window: np.ndarray) -> np.ndarray:
             xi = np.asarray(self.inner_.encode(window, v[: max(k, 1)]), float)
@@ -672,7 +539,7 @@ class InputPathModel(SurrogateModel):
         values, arrays = self.inner_.fitted_arrays()
         out_values: dict[str, Any] = {"inner": values, "input_features": self.input_features_}
         out_arrays = {f"inner.{k}": v for k, v in arrays.items()}
-        if self.path_ is not None:
+        if not self.path_.is_lag_only:  # the lag alone keeps the inner model's inputs
             out_values["input_names"] = list(self.input_names_)
             out_arrays |= {"path.input_rest": self.path_.rest, "path.input_scale": self.path_.scale}
         return out_values, out_arrays
@@ -694,7 +561,7 @@ class InputPathModel(SurrogateModel):
             )
         taus = check_creep_time_constants(self.creep_time_constants)
         if features == "linear" and not taus:
-            self._adopt(inner, features=features)
+            self._adopt(inner)
             return
         missing = [k for k in ("path.input_rest", "path.input_scale") if k not in arrays]
         names = values.get("input_names")
@@ -709,7 +576,7 @@ class InputPathModel(SurrogateModel):
         if not np.all(scale > 0):
             raise ValueError(f"array `path.input_scale` must be > 0; received {scale.tolist()}")
         path = PathFilters(float(self.input_lag), features, taus, rest, scale)
-        self._adopt(inner, path, features, tuple(str(n) for n in names))
+        self._adopt(inner, path, tuple(str(n) for n in names))
 
     def summary(self) -> dict[str, Any]:
         info = super().summary()

@@ -1,14 +1,16 @@
-"""The shared input path's virtual inputs: the inputs' features and the creep filters, for any kind.
+"""The shared input path's filters: the lag, the inputs' features and the creep filters, for any kind.
 
-With ``input_features="abs"`` or creep time constants the shared input path
-(:class:`ssmpc.models.input_path.InputPathModel`) no longer hands the inner model the (lagged)
-inputs themselves but **virtual inputs** ``w = [g(a_s), c_1, ..., c_k]``:
+The shared input path (:class:`ssmpc.models.input_path.InputPathModel`) hands the inner model
+**virtual inputs** ``w = [g(a_s), c_1, ..., c_k]``:
 
 * ``a_s = (a - u_rest) / input_scale``: the lagged input (the input itself without a lag) scaled
   about the rest input, ``input_scale`` its largest deviation from rest in the forced runs;
 * ``g(v) = v`` (``"linear"``) or ``[v, |v|]`` (``"abs"``, the smoothed ``sqrt(v^2 + s^2) - s``);
 * ``c_i`` (``"creep"``): first-order filters ``c_i' = (g(u_s) - c_i) / tau_i`` of the features of
   the scaled input ``u_s`` (not lagged), one bank per time constant (time constant major).
+
+The lag alone (linear features, no creep: :meth:`PathFilters.lag_only`) has rest 0 and scale 1, so
+its virtual inputs are the lagged inputs themselves, bit for bit.
 
 For inputs held over each step of ``dt`` the filters are exact (zero-order hold): over a step the
 lag goes ``a+ = u + (a - u) e`` with step average ``u + (a - u) c`` (``e = exp(-dt / tau)``,
@@ -23,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -185,6 +188,18 @@ class PathFilters:
     taus: tuple[float, ...]
     rest: np.ndarray
     scale: np.ndarray
+
+    @classmethod
+    def lag_only(cls, input_lag: float, n_input: int) -> PathFilters:
+        """The lag alone over ``n_input`` inputs: linear features, no creep, rest 0 and scale 1 (the
+        virtual inputs are the lagged inputs themselves)."""
+        return cls(float(input_lag), "linear", (), np.zeros(n_input), np.ones(n_input))
+
+    @cached_property
+    def is_lag_only(self) -> bool:
+        """Linear features, no creep, rest 0 and scale 1 (:meth:`lag_only`)."""
+        identity = bool(np.all(self.rest == 0) and np.all(self.scale == 1))
+        return self.features == "linear" and not self.taus and identity
 
     @property
     def n_input(self) -> int:
