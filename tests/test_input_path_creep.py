@@ -225,8 +225,8 @@ def test_a_full_path_file_round_trips(data: tuple, tmp_path: Path) -> None:
 
 def test_a_file_from_before_the_creep_options_loads_as_the_lag_only_path(data: tuple) -> None:
     """tests/data/input_path_v1_koopman.npz was written by the lag-only path (no `input_features`
-    in its configuration or values): it loads with the defaults and predicts bit for bit what the
-    lag-only path fitted today does."""
+    in its configuration or values): it loads with the defaults and predicts what the lag-only path
+    fitted today does."""
     from ssmpc.models.io import read_manifest
 
     path = DATA / "input_path_v1_koopman.npz"
@@ -238,8 +238,13 @@ def test_a_file_from_before_the_creep_options_loads_as_the_lag_only_path(data: t
     decays, forced = data
     today = InputPathModel("koopman", {"basis": "none"}, 0.05).fit(decays, forced, input_delay=1)
     run = forced[1].slice(0, 150)
-    np.testing.assert_array_equal(
-        old.predict(run, horizon=1.0).measurements, today.predict(run, horizon=1.0).measurements
+    # to 1e-9 mm, not bit for bit: a fit on another CPU or BLAS differs in the last bits (1e-14 mm
+    # between the machine that wrote the file and this one); a misread file is off by far more
+    np.testing.assert_allclose(
+        old.predict(run, horizon=1.0).measurements,
+        today.predict(run, horizon=1.0).measurements,
+        rtol=0,
+        atol=1e-9,
     )
 
 

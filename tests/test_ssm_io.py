@@ -149,8 +149,13 @@ def test_a_plain_ssm_file_of_the_previous_version_loads_and_predicts_as_today(
         decays, forced, input_delay=1
     )
     run = forced[1].slice(0, 150)
-    np.testing.assert_array_equal(
-        old.predict(run, horizon=1.0).measurements, today.predict(run, horizon=1.0).measurements
+    # to 1e-9 mm, not bit for bit: a fit on another CPU or BLAS differs in the last bits (1e-14 mm
+    # between the machine that wrote the file and this one); a misread file is off by far more
+    np.testing.assert_allclose(
+        old.predict(run, horizon=1.0).measurements,
+        today.predict(run, horizon=1.0).measurements,
+        rtol=0,
+        atol=1e-9,
     )
 
 
@@ -202,10 +207,14 @@ def test_a_shared_path_file_around_the_previous_versions_ssm_loads_and_predicts_
     inner = {"n_state": 4, "order": 1, "alpha": 1e-6}
     today = InputPathModel("ssm", inner, 0.05, "abs", (0.5, 3.0)).fit(decays, forced, input_delay=1)
     run = forced[1].slice(0, 150)
-    np.testing.assert_array_equal(
-        old.predict(run, horizon=1.0).measurements, today.predict(run, horizon=1.0).measurements
+    # to 1e-9 mm, not bit for bit: a fit on another CPU or BLAS differs in the last bits (1e-14 mm
+    # between the machine that wrote the file and this one); a misread file is off by far more
+    np.testing.assert_allclose(
+        old.predict(run, horizon=1.0).measurements,
+        today.predict(run, horizon=1.0).measurements,
+        rtol=0,
+        atol=1e-9,
     )
-
 
 
 def test_a_shared_path_file_whose_inner_ssm_has_its_own_creep_is_refused_by_name(tmp_path: Path) -> None:
