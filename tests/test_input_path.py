@@ -123,6 +123,17 @@ def test_the_lag_alone_is_a_path_with_rest_0_and_scale_1_and_steps_as_computed_b
     np.testing.assert_allclose(model.transition(x, u), expected, rtol=1e-13, atol=1e-15)
 
 
+def test_an_mpc_given_no_rest_state_starts_with_the_lag_states_at_the_rest_input() -> None:
+    from ssmpc.control import MPCProblem
+
+    model = InputPathModel("linear-test", {"n_state": 2}, 0.05).fit()
+    np.testing.assert_array_equal(model.rest_state(), [0.0, 0.0, 0.5, 0.5, 0.5, 0.5])
+    problem = MPCProblem(model, dt=model.dt_, horizon=3, u_min=0.0, u_max=1.0)
+    np.testing.assert_array_equal(problem.x_rest, model.rest_state())
+    no_lag = InputPathModel("linear-test", {"n_state": 2}, 0.0).fit()
+    np.testing.assert_array_equal(MPCProblem(no_lag, dt=no_lag.dt_, u_min=0.0, u_max=1.0).x_rest, [0.0, 0.0])
+
+
 def test_the_joint_search_finds_a_known_lag_and_the_model_file_round_trips(tmp_path: Any) -> None:
     # a linear system (two states, well observed by the six channels) behind a 50 ms lag
     truth = InputPathModel("linear-test", {"n_state": 2}, 0.05).fit()

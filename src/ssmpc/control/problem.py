@@ -144,8 +144,9 @@ class MPCProblem:
     """Description of the MPC problem (see the module docstring); validated on construction.
 
     Weights accept a scalar, a diagonal or a full matrix and are stored as matrices; ``Qf=None``
-    means ``Q``; ``u_rest=None`` means ``u_min`` (slack cables); ``x_rest=None`` means the zero
-    state (the rest point the stability check uses); ``method=None`` means ``"rk4"`` for
+    means ``Q``; ``u_rest=None`` means ``u_min`` (slack cables); ``x_rest=None`` means the model's
+    :meth:`~ssmpc.models.base.SurrogateModel.rest_state` (the rest point the stability check uses:
+    the origin, with any input-lag states at the rest input); ``method=None`` means ``"rk4"`` for
     continuous-time models and ``"exact"`` for discrete-time ones. Construction warns
     (:class:`DiscretisationWarning`) when the discretisation makes the stable model unstable,
     e.g. forward Euler at 40 Hz for a 3.3 Hz mode with damping ratio 0.09 (the Euler factor
@@ -198,7 +199,8 @@ class MPCProblem:
         set_(self, "u_rest", self.u_min if self.u_rest is None else _vector("u_rest", self.u_rest, m))
         if np.any(self.u_rest < self.u_min) or np.any(self.u_rest > self.u_max):
             raise ValueError(f"`u_rest` must lie within [u_min, u_max]; received {self.u_rest.tolist()}")
-        set_(self, "x_rest", np.zeros(n) if self.x_rest is None else _vector("x_rest", self.x_rest, n))
+        x_rest = model.rest_state() if self.x_rest is None else self.x_rest
+        set_(self, "x_rest", _vector("x_rest", x_rest, n))
         if self.rate_limit is not None:
             set_(self, "rate_limit", _vector("rate_limit", self.rate_limit, m))
             if np.any(self.rate_limit <= 0):

@@ -168,6 +168,12 @@ class SurrogateModel(abc.ABC):
         self._check_fitted()
         return np.ones(self.n_state_)
 
+    def rest_state(self) -> np.ndarray:
+        """(n_state,) the state an MPC starts from when it is given none: the origin of the model's
+        coordinates (models with input states put those at the rest input)."""
+        self._check_fitted()
+        return np.zeros(self.n_state_)
+
     def encode_sequence(self, measurements: np.ndarray) -> np.ndarray:
         """States along a measurement sequence (samples, channels) -> (samples, n_state).
 

@@ -422,6 +422,13 @@ class InputPathModel(SurrogateModel):
         run = self.path_.run(inputs, self.dt_)
         return run.virtual, self._driven(run.lag_end, run.creep_end)
 
+    def rest_state(self) -> np.ndarray:
+        """The inner model's rest state, the lag states at the rest input and the creep states at 0."""
+        self._check_fitted()
+        driven = self._rest_states()
+        inner = np.asarray(self.inner_.rest_state(), float)
+        return self._join(inner, driven) if driven.size else inner
+
     def _rest_states(self) -> np.ndarray:
         """The lag and creep states at the rest input (the creep states at the rest features, 0)."""
         return self._driven(self.input_rest_, np.zeros(self.n_creep_))
