@@ -130,6 +130,15 @@ def test_actuator_saturation_clamps_applied_commands_only(model, reference) -> N
     assert result.metrics["bound_violations"] == 0
 
 
+def test_the_share_of_steps_at_a_tension_bound_is_reported(model, reference) -> None:
+    s = TrackingSettings(r_weight=1e-4)
+    free = track(ModelPlant(model, DT, LOWER, UPPER), model, reference, s, duration=4.0).metrics
+    narrow = ModelPlant(model, DT, LOWER, LOWER + 0.05)  # far less tension than the reference needs
+    tight = track(narrow, model, reference, s, duration=4.0).metrics
+    assert tight["saturated_fraction"] > 0.9 > free["saturated_fraction"] >= 0.0
+    assert tight["mean_error_mm"] > free["mean_error_mm"]
+
+
 class RecordingController:
     """Passes through and remembers every plan (to check the fallback's shifted plan)."""
 

@@ -521,5 +521,8 @@ def test_real_points_are_identical_on_both_executors(tmp_path, dask_client):
     for controller in ("LK-MPC", "CC-MPC"):
         assert 0.0 < row[f"{controller}.mean_error_mm"] < 3.0
         assert row[f"{controller}.mean_error_mm"] <= row[f"{controller}.p95_error_mm"]
+        assert 0.0 <= row[f"{controller}.saturated_fraction"] <= 1.0
     record = json.loads((tmp_path / "dask" / "points" / "p0000-s0.json").read_text())
+    for entry in record["result"]["controllers"].values():  # what a failing point is diagnosed by
+        assert entry["model"]["n_state"] >= 1 and "input_delay" in entry["input_path"]
     assert record["result"]["design"] == "diamond_70A-p0000-s0"

@@ -177,7 +177,9 @@ def compare_controllers(
             run = track(plant, model, reference, tuned.best, duration, seed, latency)
             metrics = run.metrics
             logs.append(run.log.replace(metadata=dict(run.log.metadata, name=name)))
-            results[name] = {k: metrics[k] for k in TRACKING_KEYS}
+            results[name] = {k: metrics[k] for k in TRACKING_KEYS} | {
+                "saturated_fraction": metrics["saturated_fraction"]
+            }
             if progress:
                 print(
                     f"  {controller:8s} {name:11s} mean {results[name]['mean_error_mm']:.3f} mm", flush=True

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 import platform
 import tempfile
 import time
@@ -120,7 +121,8 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
     controllers = {}
     for name, entry in out["controllers"].items():
         tracking = entry["tracking"]
-        means = [v["mean_error_mm"] for v in tracking.values()]
+        refs = list(tracking.values())
+        means = [v["mean_error_mm"] for v in refs]
         controllers[name] = {
             "mean_error_mm": float(sum(means) / len(means)),
             "p95_error_mm": float(max(v["p95_error_mm"] for v in tracking.values())),
@@ -129,6 +131,10 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
                 for ref, v in tracking.items()
             },
             "solve_ms_median": float(max(v["solve_ms_median"] for v in tracking.values())),
+            # why a point fails: the cables at their bounds, or the model (its size, input path)
+            "saturated_fraction": max(float(v.get("saturated_fraction", math.nan)) for v in refs),
+            "model": entry["model"],
+            "input_path": {k: v for k, v in entry["input_delay"].items() if k != "scores_mm"},
             "settings": entry["settings"],
             "fit_s": entry["fit_s"],
             "tune_s": entry["tune_s"],

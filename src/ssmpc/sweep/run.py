@@ -49,7 +49,7 @@ __all__ = [
 
 EXECUTORS = ("local", "dask")
 #: Per-controller columns of the table (then ``<controller>.<reference>.mean_error_mm``).
-FIGURES = ("mean_error_mm", "p95_error_mm")
+FIGURES = ("mean_error_mm", "p95_error_mm", "saturated_fraction")
 
 
 def _read_record(path: Path) -> dict[str, Any] | None:
