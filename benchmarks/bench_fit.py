@@ -63,7 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--decays", nargs="*", default=None)
     parser.add_argument("--forced", nargs="*", default=None)
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument(
+        "--repeat", type=int, default=None, help="fits timed (default: 1 with --procedure default, else 3)"
+    )
     parser.add_argument("--set", action="append", default=[], dest="settings")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--holdout", action="store_true")
@@ -72,11 +74,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trim", type=float, default=0.0)
     parser.add_argument(
         "--input-delay",
-        default="0",
+        default=None,
         help="holdout with --procedure class: 'auto' fits the model by ssmpc.models.delay.fit_model with "
         "its own input path (dead time searched) and gives the ARX baselines the same dead time; N fixes it",
     )
     args = parser.parse_args(argv)
+    if args.procedure == "default" and args.input_delay is not None:
+        parser.error("--input-delay is for --procedure class (the default procedure searches the dead time)")
+    if args.repeat is None:
+        args.repeat = 1 if args.procedure == "default" else 3
     if args.decays:
         decays = [t for p in args.decays for t in read_trajectories(p)]
         forced = [t for p in (args.forced or []) for t in read_trajectories(p)]
@@ -121,9 +127,10 @@ def main(argv: list[str] | None = None) -> int:
         "machine": platform.processor() or platform.machine(),
     }
     if args.holdout:
-        delay = args.input_delay if args.input_delay == "auto" else int(args.input_delay)
         if args.procedure == "default":
-            delay = "default"
+            delay: int | str = "default"
+        else:
+            delay = args.input_delay if args.input_delay == "auto" else int(args.input_delay or 0)
         result["holdout"] = holdout(args.kind, config, decays, forced, truth_decays, truth_forced, delay)
     if args.json:
         print(json.dumps(result, indent=2, default=str))

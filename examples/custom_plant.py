@@ -5,8 +5,9 @@
 Anything with ``measurement_names``, ``input_names``, ``input_lower``, ``input_upper``,
 ``sample_period``, ``reset(seed)`` and ``step(command)`` is a plant (:class:`ssmpc.Plant`): a real
 robot's driver or, here, a two-axis Duffing oscillator behind first-order cable actuators. The
-script records free decays and forced runs from it, fits an SSM by the common procedure and tracks
-a circle of tip positions with the model's MPC.
+script records free decays and forced runs from it, fits an SSM by the common procedure (the shared
+fitting defaults and input path of ``ssmpc fit``), tunes its MPC on one circle by the common grid (as
+``ssmpc tune``) and tracks another circle of tip positions with it.
 """
 
 from __future__ import annotations
@@ -107,7 +108,9 @@ def circle(radius_mm: float, period_s: float, dt: float) -> ssmpc.Trajectory:
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="less data, a search-free SSM, a short run")
+    parser.add_argument(
+        "--quick", action="store_true", help="less data, a search-free SSM, no tuning, a short run"
+    )
     args = parser.parse_args(argv)
 
     plant = DuffingArm()
@@ -117,11 +120,16 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
         model = InputPathModel("ssm", {"n_state": 4, "order": 1, "alpha": 1e-4}, input_lag=0.025)
         model.fit(decays, forced)
-    else:  # every searched choice by cross-validation, the input path's (dead time, lag, ...) too
-        model, _ = ssmpc.fit_model("ssm", decays, forced, {})
+    else:  # the common procedure: every searched choice by cross-validation, the input path's too
+        model, _ = ssmpc.fit_model("ssm", decays, forced)
     print(f"SSM of the custom arm: {model.n_state_} states, rest input {model.input_rest_} N")
+    settings = None
+    if not args.quick:  # the common tuning grid, on another circle than the one tracked below
+        tuned = ssmpc.tune_controller(plant, model, circle(3.0, 3.0, plant.sample_period), duration=6.0)
+        settings = tuned.best
+        print(f"tuned: cost {settings.cost}, r {settings.r_weight:g}, estimator {settings.estimator}")
     reference = circle(4.0, 2.0, plant.sample_period)
-    result = ssmpc.track(plant, model, reference, duration=6.0)
+    result = ssmpc.track(plant, model, reference, settings, duration=6.0)
     print(f"circle of 4 mm: mean tip error {result.metrics['mean_error_mm']:.3f} mm")
     return result.metrics
 

@@ -137,6 +137,14 @@ def test_the_share_of_steps_at_a_tension_bound_is_reported(model, reference) -> 
     tight = track(narrow, model, reference, s, duration=4.0).metrics
     assert tight["saturated_fraction"] > 0.9 > free["saturated_fraction"] >= 0.0
     assert tight["mean_error_mm"] > free["mean_error_mm"]
+    # a slack cable at the pretension floor it rests at is not saturated; at the top it is, and
+    # with a rest between the bounds (signed commands) both bounds count
+    from ssmpc.closed_loop.loop import _saturated_fraction
+
+    floor, top = np.full(2, 0.5), np.full(2, 8.0)
+    slack = np.array([[0.5, 3.0], [0.5, 0.5], [2.0, 8.0], [0.5, 0.5]])
+    assert _saturated_fraction(slack, floor, top, rest=floor) == 0.25
+    assert _saturated_fraction(slack, floor, top, rest=np.full(2, 4.0)) == 1.0
 
 
 class RecordingController:

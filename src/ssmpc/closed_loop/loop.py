@@ -383,9 +383,9 @@ def run_closed_loop(
         # the command, before the next frame
         "deadline_misses": int(np.sum(log_solve + log_prepare > 1e3 * dt)),
         "bound_violations": int(violations),
-        # after the first period: the share of steps with a command at a tension bound (the MPC's
-        # input constraint active; near 1 when the reference asks for more than the cables give)
-        "saturated_fraction": _saturated_fraction(log_u[skip:], lower, upper),
+        # after the first period: the share of steps with a command at a bound it does not rest at
+        # (the cables pulled as hard as allowed; a slack cable at its pretension floor is at rest)
+        "saturated_fraction": _saturated_fraction(log_u[skip:], lower, upper, u_hold),
         "dropped_frames": int(log_dropped.sum()),
         "predicted_frames": int(predicted_frames),
         "fallbacks": int(fallbacks),
@@ -482,10 +482,15 @@ def track(
     )
 
 
-def _saturated_fraction(commands: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
-    """Share of the rows of ``commands`` (steps, m) with an input within 1e-6 of the range of a bound."""
+def _saturated_fraction(
+    commands: np.ndarray, lower: np.ndarray, upper: np.ndarray, rest: np.ndarray
+) -> float:
+    """Share of the rows of ``commands`` (steps, m) with an input within 1e-4 of its range of a bound
+    that ``rest`` is not at (antagonistic cables rest at their lower bound: being there is no
+    saturation)."""
     if commands.shape[0] == 0:
         return float("nan")
-    tol = 1e-6 * np.maximum(upper - lower, 1e-12)
-    at_bound = np.any((commands <= lower + tol) | (commands >= upper - tol), axis=1)
-    return float(np.mean(at_bound))
+    tol = 1e-4 * np.maximum(upper - lower, 1e-12)
+    high = (commands >= upper - tol) & (rest < upper - tol)
+    low = (commands <= lower + tol) & (rest > lower + tol)
+    return float(np.mean(np.any(high | low, axis=1)))

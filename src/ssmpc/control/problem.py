@@ -145,8 +145,8 @@ class MPCProblem:
 
     Weights accept a scalar, a diagonal or a full matrix and are stored as matrices; ``Qf=None``
     means ``Q``; ``u_rest=None`` means ``u_min`` (slack cables); ``x_rest=None`` means the model's
-    :meth:`~ssmpc.models.base.SurrogateModel.rest_state` (the rest point the stability check uses:
-    the origin, with any input-lag states at the rest input); ``method=None`` means ``"rk4"`` for
+    :meth:`~ssmpc.models.base.SurrogateModel.rest_state` (the point the stability check linearises
+    at: the origin, with any input-lag states at the rest input); ``method=None`` means ``"rk4"`` for
     continuous-time models and ``"exact"`` for discrete-time ones. Construction warns
     (:class:`DiscretisationWarning`) when the discretisation makes the stable model unstable,
     e.g. forward Euler at 40 Hz for a 3.3 Hz mode with damping ratio 0.09 (the Euler factor

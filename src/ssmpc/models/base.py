@@ -170,7 +170,9 @@ class SurrogateModel(abc.ABC):
 
     def rest_state(self) -> np.ndarray:
         """(n_state,) the state an MPC starts from when it is given none: the origin of the model's
-        coordinates (models with input states put those at the rest input)."""
+        coordinates, with any input states at the rest input. Not every kind's origin is a pose it
+        can reach (a Koopman lifting's constant coordinate is 1 at every pose); the closed loop
+        passes the encoded rest measurement instead."""
         self._check_fitted()
         return np.zeros(self.n_state_)
 

@@ -75,11 +75,22 @@ def default_input_path(kind: str) -> tuple[str, dict[str, Any]]:
 
 
 def fitting_protocol() -> dict[str, Any]:
-    """The shared fitting defaults and default input paths as plain JSON values: what a finished
-    result's identity records so that results of former defaults are never mixed with current ones."""
+    """The shared fitting defaults, the default input paths and the search constants they resolve
+    against, as plain JSON values: what a finished result's identity records so that results of
+    former defaults are never mixed with current ones."""
+    from ssmpc.models import delay, path_inputs
+
     return {
         "fit_defaults": {kind: dict(values) for kind, values in FIT_DEFAULTS.items()},
         "input_paths": {
             kind: [path.input_path, dict(path.path_options)] for kind, path in INPUT_PATH_DEFAULTS.items()
+        },
+        "search": {
+            "max_input_delay": delay.MAX_INPUT_DELAY,
+            "input_lag_grid": list(delay.INPUT_LAG_GRID),
+            "creep_parsimony": delay.CREEP_PARSIMONY,
+            "creep_grid": [list(taus) for taus in path_inputs.CREEP_GRID],
+            "signed_fraction": path_inputs.SIGNED_FRACTION,
+            "abs_smoothing": path_inputs.ABS_SMOOTHING,
         },
     }

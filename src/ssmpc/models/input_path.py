@@ -18,7 +18,9 @@ is fitted on the runs with their inputs replaced by those step averages (:func:`
 exact for inputs held per step): for a discrete inner model fit and model agree exactly; a
 continuous one sees ``a(t)`` itself in its ``rhs``, which the held step averages only approximate
 (not closely when ``input_lag`` is comparable with ``dt``, so the lag is then partly absorbed by the
-fit). Kinds whose input map is fixed by the physical inputs (CC) take the lag alone
+fit). Kinds whose input map is fixed by the physical inputs (CC) cannot take the virtual inputs:
+asking for them is an error, and the selection (:func:`~ssmpc.models.delay.select_input_path`)
+falls back to the lag alone
 (:attr:`~ssmpc.models.base.SurrogateModel.virtual_inputs_unsupported`).
 
 The lag and creep states are a function of the input history: :meth:`InputPathModel.encode`

@@ -132,7 +132,7 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
             },
             "solve_ms_median": float(max(v["solve_ms_median"] for v in tracking.values())),
             # why a point fails: the cables at their bounds, or the model (its size, input path)
-            "saturated_fraction": max(float(v.get("saturated_fraction", math.nan)) for v in refs),
+            "saturated_fraction": _finite_max(v.get("saturated_fraction") for v in refs),
             "model": entry["model"],
             "input_path": {k: v for k, v in entry["input_delay"].items() if k != "scores_mm"},
             "settings": entry["settings"],
@@ -140,6 +140,12 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
             "tune_s": entry["tune_s"],
         }
     return {"design": design.name, "controllers": controllers}
+
+
+def _finite_max(values: Any) -> float:
+    """The largest finite value (NaN when there is none)."""
+    finite = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    return max(finite) if finite else math.nan
 
 
 def execute_point(function: PointFunction | str | None, task: Mapping[str, Any], key: str) -> dict[str, Any]:

@@ -11,7 +11,9 @@ Layout of ``DIR``:
   function and shared fitting defaults is kept although the code changed since (each record has
   the ``code`` fingerprint it ran with; ``run.stale`` lists the points kept that way).
 * ``sweep.csv`` and ``sweep.json`` (``sweep.parquet`` too when pyarrow is installed): one row per
-  point with the parameters beside the figures (:func:`results_table`); ``sweep.json`` adds the
+  point with the parameters beside the figures (:func:`results_table`: per controller the mean and
+  p95 error and ``saturated_fraction``, the share of steps with a cable at a bound it does not rest
+  at); ``sweep.json`` adds the
   population summary per controller and run statistics;
 * ``plots/error_vs_<parameter>.png``: mean tracking error against each varied parameter.
 
@@ -60,16 +62,23 @@ def _read_record(path: Path) -> dict[str, Any] | None:
 
 
 def _task_identity(task: Mapping[str, Any], function: str) -> dict[str, Any]:
-    """What a point's result depends on besides the code: the task, the point function and the
-    shared fitting defaults (:func:`~ssmpc.models.defaults.fitting_protocol`)."""
+    """What a point's result depends on besides the code: the task, the point function, the shared
+    fitting defaults (:func:`~ssmpc.models.defaults.fitting_protocol`) and the tuning's base settings."""
+    from ssmpc.closed_loop.tuning import TUNING_BASE
     from ssmpc.models.defaults import fitting_protocol
 
-    return {"task": task, "function": function, "fitting": fitting_protocol()}
+    return {
+        "task": task,
+        "function": function,
+        "fitting": fitting_protocol(),
+        "tuning_base": TUNING_BASE.to_dict(),
+    }
 
 
 def _same_task(record: Mapping[str, Any], task: Mapping[str, Any], function: str) -> bool:
     """Whether a finished point's record is of ``task`` run by ``function`` with the current fitting
-    defaults, whatever the code (records without a task key are from older defaults: never)."""
+    defaults, whatever the code (never for records written before the identity held those defaults,
+    2026-12-23, or without a task key)."""
     from ssmpc.results.reproduce import task_key
 
     return "task_key" in record and bool(
@@ -292,7 +301,7 @@ def run_sweep(
     ``point_function`` (a callable or ``'module:function'``) replaces :func:`run_point` (tests);
     ``max_points`` runs only the first N points of the plan; ``keep_finished`` keeps finished
     points of the same task and fitting defaults although the code changed (records written
-    before the task keys were recorded are rerun).
+    before their task keys held the fitting defaults, 2026-12-23, are rerun).
     """
     from ssmpc.io import write_json
     from ssmpc.results.reproduce import code_fingerprint, task_key
