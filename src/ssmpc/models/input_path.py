@@ -427,9 +427,12 @@ class InputPathModel(SurrogateModel):
     def rest_state(self) -> np.ndarray:
         """The inner model's rest state, the lag states at the rest input and the creep states at 0."""
         self._check_fitted()
+        return self._at_rest(np.asarray(self.inner_.rest_state(), float))
+
+    def _at_rest(self, xi: np.ndarray) -> np.ndarray:
+        """Inner states (..., n_inner) with the lag and creep states at rest beside them."""
         driven = self._rest_states()
-        inner = np.asarray(self.inner_.rest_state(), float)
-        return self._join(inner, driven) if driven.size else inner
+        return self._join(xi, driven) if driven.size else xi
 
     def _rest_states(self) -> np.ndarray:
         """The lag and creep states at the rest input (the creep states at the rest features, 0)."""
@@ -503,9 +506,7 @@ class InputPathModel(SurrogateModel):
     def encode_sequence(self, measurements: np.ndarray) -> np.ndarray:
         """The inner model's reference states, the lag and creep states at the rest input."""
         self._check_fitted()
-        xi = np.asarray(self.inner_.encode_sequence(measurements), float)
-        driven = self._rest_states()
-        return self._join(xi, driven) if driven.size else xi
+        return self._at_rest(np.asarray(self.inner_.encode_sequence(measurements), float))
 
     def _predict(self, trajectory: Trajectory, horizon: float | None) -> Trajectory:
         """Open loop with this model's dynamics; each (re)start encodes the inputs applied so far."""
