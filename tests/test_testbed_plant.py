@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import mujoco
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ssmpc.testbed import TestbedPlant
+from ssmpc.testbed import SimulationUnstableError, TestbedPlant
+from ssmpc.testbed.design import load_design
 from ssmpc.testbed.mjcf import CABLE_NAMES, build_mjcf
 
 
@@ -191,3 +195,37 @@ def test_command_validation_property(plant, command):
             plant.step(command)
     else:
         assert plant.step(command).shape == (6,)
+
+
+UNSTABLE_CASE = Path(__file__).parent / "data" / "unstable_bang_bang"
+
+
+def test_bang_bang_commands_on_a_soft_heavy_design_stay_stable():
+    """25 bang-bang commands that grew an oscillation of the held notch stiffening until MuJoCo
+    reset (a diamond_90A population point): the plant now updates the stiffening every step
+    while a hinge is fast, so the run stays finite at physical speeds."""
+    plant = TestbedPlant(load_design(UNSTABLE_CASE / "design.toml"), seed=0)
+    commands = np.loadtxt(UNSTABLE_CASE / "commands.csv", delimiter=",", skiprows=2)
+    speeds = []
+    for command in commands:
+        plant.step(command)
+        speeds.append(np.max(np.abs(plant.data.qvel)))
+    assert np.all(np.isfinite(plant.true_measurement()))
+    assert max(speeds) < 100.0  # rad/s; the unstable run passed 300 before MuJoCo reset
+    assert plant.time == pytest.approx(len(commands) * plant.sample_period)
+
+
+def test_an_unstable_simulation_raises_instead_of_resetting(plant):
+    plant.reset()
+    plant._physics.qvel[:] = 1e200  # what a diverging integration leaves behind
+    seen: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(seen.append)  # MuJoCo's own report, not MUJOCO_LOG.TXT in the cwd
+    try:
+        with pytest.raises(SimulationUnstableError, match=r"went unstable between t = 0\.0000 s.*0\.3, 0\.3"):
+            plant.step(plant.input_lower)
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    assert any("unstable" in message for message in seen)
+    plant.reset()  # recovers: a clean state, no stale warning
+    assert np.all(np.isfinite(plant.step(plant.input_lower)))

@@ -125,12 +125,12 @@ def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
         means = [v["mean_error_mm"] for v in refs]
         controllers[name] = {
             "mean_error_mm": float(sum(means) / len(means)),
-            "p95_error_mm": float(max(v["p95_error_mm"] for v in tracking.values())),
+            "p95_error_mm": float(max(v["p95_error_mm"] for v in refs)),
             "references": {
                 ref: {"mean_error_mm": v["mean_error_mm"], "p95_error_mm": v["p95_error_mm"]}
                 for ref, v in tracking.items()
             },
-            "solve_ms_median": float(max(v["solve_ms_median"] for v in tracking.values())),
+            "solve_ms_median": float(max(v["solve_ms_median"] for v in refs)),
             # why a point fails: the cables at their bounds, or the model (its size, input path)
             "saturated_fraction": _finite_max(v.get("saturated_fraction") for v in refs),
             "model": entry["model"],

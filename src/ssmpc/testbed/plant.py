@@ -40,11 +40,28 @@ from ssmpc.testbed.design import Design, design_to_toml, resolve_design
 from ssmpc.testbed.mjcf import CableJacobian, build_model, build_physics_model
 from ssmpc.testbed.sensor import MEASUREMENT_NAMES, AuroraTracker
 
-__all__ = ["TestbedPlant", "INPUT_NAMES", "MEASUREMENT_NAMES"]
+__all__ = ["TestbedPlant", "SimulationUnstableError", "INPUT_NAMES", "MEASUREMENT_NAMES"]
 
 _REST_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 _FRICTION_SPEED = 1e-2  # m/s, smoothing speed of the cable friction
 _JACOBIAN_INTERVAL = 2  # update intervals per cable-Jacobian evaluation (5 ms at the defaults)
+#: Bending-hinge speed (rad/s) above which the notch stiffening is updated every physics step
+#: instead of held over an update interval. Held, the cubic stiffening of a soft, heavy design at
+#: large deflection can feed an oscillation that grows until MuJoCo resets (a controller switching
+#: cables bang-bang between bounds set one off on a diamond_90A population point). Full-range
+#: random bang-bang tensions move the shipped designs' hinges at <= 7.5 rad/s (that point's at
+#: 9.2 rad/s stepped every physics step), so ordinary runs never cross it and stay bit-identical.
+_SUBSTEP_SPEED = 30.0
+#: MuJoCo's warnings for a non-finite or huge position, velocity or acceleration (it then resets).
+_BAD_STATE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
+
+
+class SimulationUnstableError(FloatingPointError):
+    """The MuJoCo integration produced non-finite accelerations (MuJoCo then resets its state)."""
 
 
 class TestbedPlant:
@@ -284,12 +301,16 @@ class TestbedPlant:
             np.minimum(tension, self._max_force, out=tension)
         self._tension = tension
         cables = np.dot(tension, self._jacobian, out=self._qfrc)
-        if self.design.stiffness.stiffening_gain > 0:
+        if self.design.stiffness.stiffening_gain <= 0:
+            np.negative(cables, out=self._qfrc_applied)
+            mujoco.mj_step(self._physics_model, self._physics, nstep=self._chunk)
+            return
+        # a fast hinge: the stiffening follows every step (see _SUBSTEP_SPEED)
+        fast = self._chunk > 1 and float(np.max(np.abs(qvel[self._info.bend_dofs]))) > _SUBSTEP_SPEED
+        for _ in range(self._chunk if fast else 1):
             self._stiffening = self._stiffening_forces(qpos)
             np.subtract(self._stiffening, cables, out=self._qfrc_applied)
-        else:
-            np.negative(cables, out=self._qfrc_applied)
-        mujoco.mj_step(self._physics_model, self._physics, nstep=self._chunk)
+            mujoco.mj_step(self._physics_model, self._physics, nstep=1 if fast else self._chunk)
 
     def _sync_view(self) -> None:
         """Bring :attr:`data` (the full model) to the physics state: time, positions, velocities,
@@ -355,6 +376,15 @@ class TestbedPlant:
             rotations[k] = xmat
         positions *= 1e3
         times = [start + (k + 1) * period / chunks for k in range(chunks)]
+        if any(self._physics.warning[w].number for w in _BAD_STATE_WARNINGS):
+            # MuJoCo has reset its state: stop here rather than go on from the reset pose
+            raise SimulationUnstableError(
+                f"the testbed simulation went unstable between t = {start:.4f} s and "
+                f"{start + self.sample_period:.4f} s under the command {command.tolist()} N "
+                f"(design {self.design.name!r}; `simulation.timestep_s` = "
+                f"{self.design.simulation.timestep_s}, `nonlinear_update_steps` = "
+                f"{self.design.simulation.nonlinear_update_steps}); call reset() before stepping again"
+            )
         self.tracker.record_many(times, positions, rotations.reshape(chunks, 3, 3))
         self._sync_view()
         self.time = start + self.sample_period
