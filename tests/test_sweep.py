@@ -526,3 +526,50 @@ def test_real_points_are_identical_on_both_executors(tmp_path, dask_client):
     for entry in record["result"]["controllers"].values():  # what a failing point is diagnosed by
         assert entry["model"]["n_state"] >= 1 and "input_delay" in entry["input_path"]
     assert record["result"]["design"] == "diamond_70A-p0000-s0"
+
+
+def _diagnose_module():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "diagnose_sweep_point.py"
+    spec = importlib.util.spec_from_file_location("diagnose_sweep_point", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_diagnosis_separates_a_steady_offset_from_a_lag():
+    """A tip that follows a circle 2 samples late and 1 mm high: the offset, the offset-free error
+    and the best shift say so."""
+    import numpy as np
+
+    from ssmpc.datasets import Trajectory
+
+    diagnose = _diagnose_module()
+    t = np.arange(200) * 0.025
+    ref = np.column_stack([np.full_like(t, 100.0), 5 * np.cos(np.pi * t), 5 * np.sin(np.pi * t)])
+    true = np.roll(ref, 2, axis=0) + [0.0, 0.0, 1.0]
+    names = [f"{p}:{a}" for p in ("true", "ref") for a in diagnose.TIP]
+    log = Trajectory(time=t, measurements=np.hstack([true, ref]), measurement_names=names)
+    parts = diagnose.error_parts(log, skip=40)  # two whole periods
+    assert parts["offset_mm"]["tip_z"] == pytest.approx(1.0, abs=0.02)
+    assert abs(parts["offset_mm"]["tip_y"]) < 0.1
+    assert parts["best_shift_samples"] == -2
+    lag_only = 5 * np.pi * 2 * 0.025  # 2 samples along a 5 mm circle at 0.5 Hz
+    assert parts["offset_free_error_mm"] == pytest.approx(lag_only, rel=0.01)
+    assert parts["best_shift_error_mm"] == pytest.approx(1.0, rel=0.01)  # the offset alone
+    whole = slice(0, 160)  # two periods
+    size = diagnose.reference_size(
+        Trajectory(time=t[whole], measurements=ref[whole], measurement_names=list(diagnose.TIP))
+    )
+    assert size["radius_mm"] == pytest.approx(5.0, rel=1e-6)
+    assert size["axial_excursion_mm"] == pytest.approx(0.0)
+
+
+def test_diagnosis_rejects_a_point_that_is_not_in_the_spec():
+    diagnose = _diagnose_module()
+    spec = Path(__file__).resolve().parents[1] / "examples" / "sweep_diamond90_population.toml"
+    with pytest.raises(SystemExit, match="p0999-s0.*is not in"):
+        diagnose.main(["--spec", str(spec), "--point", "p0999"])
+    with pytest.raises(SystemExit, match="unknown.*XX-MPC"):
+        diagnose.main(["--spec", str(spec), "--point", "p0001", "--controllers", "XX-MPC"])

@@ -24,7 +24,15 @@ from typing import Any
 
 from ssmpc.sweep.spec import SweepSpec
 
-__all__ = ["PointFunction", "plan_points", "point_design", "run_point", "execute_point", "resolve_function"]
+__all__ = [
+    "PointFunction",
+    "plan_points",
+    "point_design",
+    "prepare_point",
+    "run_point",
+    "execute_point",
+    "resolve_function",
+]
 
 #: A point function takes a task mapping and returns ``{"controllers": {name: {...}}, ...}``.
 PointFunction = Callable[[Mapping[str, Any]], dict[str, Any]]
@@ -83,33 +91,42 @@ def point_design(task: Mapping[str, Any]) -> Any:
     return base.replace(name=f"{base.name}-{task['id']}", **sections)
 
 
-def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
-    """Collect, fit, tune and track one point; per controller the errors over the references."""
-    from ssmpc.results.comparison import compare_controllers
+def prepare_point(task: Mapping[str, Any], folder: Path) -> tuple[Path, Path, list[Any]]:
+    """Write the point's design to ``folder``, collect its data protocols there and return the
+    design file, the data folder and the references (names, or the point's amplitude's)."""
     from ssmpc.testbed.design import design_to_toml
     from ssmpc.testbed.protocols import collect_all
     from ssmpc.testbed.references import generate_reference, reference_spec
 
     design = point_design(task)
+    seed = int(task["seed"])
+    design_file = folder / "design.toml"
+    design_file.write_text(design_to_toml(design), encoding="utf-8")
+    collect_all(design, folder / "data", seed=seed, quick=task["point"]["protocol_quick"], progress=False)
+    references: list[Any] = list(task["references"])
+    amplitude = task["values"].get("reference.amplitude")
+    if amplitude is not None:
+        references = [
+            generate_reference(
+                dataclasses.replace(reference_spec(name), amplitude=float(amplitude)), design, seed
+            )
+            for name in references
+        ]
+    return design_file, folder / "data", references
+
+
+def run_point(task: Mapping[str, Any]) -> dict[str, Any]:
+    """Collect, fit, tune and track one point; per controller the errors over the references."""
+    from ssmpc.results.comparison import compare_controllers
+
+    design = point_design(task)
     settings = task["point"]
     seed = int(task["seed"])
-    amplitude = task["values"].get("reference.amplitude")
     with tempfile.TemporaryDirectory(prefix="ssmpc-sweep-") as tmp:
-        folder = Path(tmp)
-        design_file = folder / "design.toml"
-        design_file.write_text(design_to_toml(design), encoding="utf-8")
-        collect_all(design, folder / "data", seed=seed, quick=settings["protocol_quick"], progress=False)
-        references: list[Any] = list(task["references"])
-        if amplitude is not None:
-            references = [
-                generate_reference(
-                    dataclasses.replace(reference_spec(name), amplitude=float(amplitude)), design, seed
-                )
-                for name in references
-            ]
+        design_file, data_dir, references = prepare_point(task, Path(tmp))
         out = compare_controllers(
             str(design_file),
-            folder / "data",
+            data_dir,
             references,
             seed=seed,
             duration=settings["duration_s"],
