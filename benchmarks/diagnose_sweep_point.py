@@ -8,7 +8,8 @@ tuning grid), optionally with model hyper-parameters changed for every controlle
 tuned settings, the model's choices, and where the error comes from: the mean signed error per
 axis (a steady offset), the error left once that offset is removed, the best time shift of the
 reference (a lag), and the model's own open-loop prediction of the reference from its tensions.
-The reference's size (radius in the bending plane, axial excursion) is printed too.
+The reference's size (radius in the bending plane, axial excursion) is printed too. Only the
+point's first reference is taken apart (the population specs have one).
 
     python benchmarks/diagnose_sweep_point.py --spec examples/sweep_diamond90_population.toml \
         --point p0018 [--seed 0] [--controllers SSM-MPC,LK-MPC,CC-MPC] [--set ssm.order=2]
@@ -30,11 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from ssmpc.cli.common import CommandError
 from ssmpc.cli.model_commands import parse_settings
 from ssmpc.datasets import Trajectory, read_trajectories, write_trajectories
 from ssmpc.models.defaults import fit_defaults
 from ssmpc.models.io import load_model
-from ssmpc.models.prediction import predict_trajectory
 from ssmpc.results.comparison import CONTROLLERS, compare_controllers, controller_kind
 from ssmpc.sweep.points import plan_points, prepare_point
 from ssmpc.sweep.spec import load_spec
@@ -61,14 +62,17 @@ def reference_size(reference: Trajectory) -> dict[str, float]:
 
 
 def error_parts(log: Trajectory, skip: int) -> dict[str, Any]:
-    """Offset, offset-free error and best time shift of a tracking log after ``skip`` samples."""
+    """Offset, offset-free error and best time shift of a tracking log after ``skip`` samples.
+
+    The shift is searched on the offset-free error; a negative shift means the tip runs behind
+    the reference (it is nearest to the reference that many samples earlier)."""
     true, ref = _columns(log, "true")[skip:], _columns(log, "ref")[skip:]
     keep = np.all(np.isfinite(true), axis=1) & np.all(np.isfinite(ref), axis=1)
     error = true[keep] - ref[keep]
     offset = error.mean(axis=0)
     shifts = {}
     for shift in range(-MAX_SHIFT, MAX_SHIFT + 1):
-        a = true[MAX_SHIFT : len(true) - MAX_SHIFT]
+        a = true[MAX_SHIFT : len(true) - MAX_SHIFT] - offset
         b = ref[MAX_SHIFT + shift : len(ref) - MAX_SHIFT + shift]
         shifts[shift] = float(np.nanmean(np.linalg.norm(a - b, axis=1)))
     best = min(shifts, key=shifts.__getitem__)
@@ -84,19 +88,25 @@ def error_parts(log: Trajectory, skip: int) -> dict[str, Any]:
 def open_loop_error(model_file: Path, reference: Trajectory, skip: int) -> float:
     """The model's free-run prediction of the reference from its tensions (mean tip error, mm)."""
     model = load_model(model_file)
-    predicted = predict_trajectory(model, reference).measurements[skip:, :3]
+    predicted = model.predict(reference).measurements[skip:, :3]  # with its dead time and input path
     return float(np.nanmean(np.linalg.norm(predicted - reference.measurements[skip:, :3], axis=1)))
 
 
-def model_configs(items: list[str]) -> dict[str, dict[str, Any]]:
+def model_configs(items: list[str], controllers: tuple[str, ...]) -> dict[str, dict[str, Any]]:
     """``["kind.key=value", ...]`` -> kind -> the shared fitting defaults with those changes."""
+    kinds = {controller_kind(c) for c in controllers}
     by_kind: dict[str, list[str]] = {}
     for item in items:
         kind, sep, rest = item.partition(".")
         if not sep:
             raise SystemExit(f"`--set` expects KIND.KEY=VALUE (e.g. ssm.order=2); received {item!r}")
+        if kind not in kinds:
+            raise SystemExit(f"`--set {item}`: no controller of kind {kind!r}; their kinds: {sorted(kinds)}")
         by_kind.setdefault(kind, []).append(rest)
-    return {kind: fit_defaults(kind) | parse_settings(values, kind) for kind, values in by_kind.items()}
+    try:
+        return {kind: fit_defaults(kind) | parse_settings(values, kind) for kind, values in by_kind.items()}
+    except CommandError as error:
+        raise SystemExit(str(error)) from None
 
 
 def drop_forced_above(data_dir: Path, amplitude: float) -> tuple[int, int]:
@@ -114,6 +124,8 @@ def drop_forced_above(data_dir: Path, amplitude: float) -> tuple[int, int]:
 def diagnose(args: argparse.Namespace) -> dict[str, Any]:
     spec = load_spec(args.spec)
     seed = spec.seeds[0] if args.seed is None else args.seed
+    if args.point.count("-") and args.seed is not None:
+        raise SystemExit("`--seed` and a point id with its seed (e.g. p0018-s0) name the seed twice")
     point = args.point if args.point.count("-") else f"{args.point}-s{seed}"
     tasks = {task["id"]: task for task in plan_points(spec)}
     if point not in tasks:
@@ -123,6 +135,7 @@ def diagnose(args: argparse.Namespace) -> dict[str, Any]:
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if unknown:
         raise SystemExit(f"`--controllers`: unknown {unknown}; expected names from {list(CONTROLLERS)}")
+    configs = model_configs(args.set, controllers)
     settings = task["point"]
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ssmpc-diagnose-") as tmp:
@@ -143,14 +156,19 @@ def diagnose(args: argparse.Namespace) -> dict[str, Any]:
             controllers=controllers,
             progress=False,
             artifacts_dir=folder / "artifacts",
-            model_configs=model_configs(args.set),
+            model_configs=configs,
         )
         reference = references[0]
         if not isinstance(reference, Trajectory):
             from ssmpc.testbed import load_reference
 
             reference = load_reference(reference, str(design_file), seed=int(task["seed"]))
-        skip = int(round(float(reference.metadata["period_s"]) * float(reference.metadata["sample_rate_hz"])))
+        # the closed loop's rule: the first period is left out of runs longer than two periods
+        rate = float(reference.metadata["sample_rate_hz"])
+        period = int(round(float(reference.metadata["period_s"]) * rate))
+        duration = settings["duration_s"]
+        steps = 3 * period if duration is None else int(round(float(duration) * rate))  # track's default
+        skip = period if steps > 2 * period else 0
         result: dict[str, Any] = {
             "point": point,
             "values": task["values"],
@@ -206,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         print("forced runs kept: {} of {}".format(*result["forced_runs_kept"]))
     print(
         f"{'controller':10s} {'error':>6s} {'offset x/y/z':>20s} {'no offset':>9s} "
-        f"{'shift':>5s} {'open loop':>9s}  settings / model"
+        f"{'shift':>5s} {'open loop':>9s}  settings / model  (shift < 0: the tip runs behind)"
     )
     for name, c in result["controllers"].items():
         offset = "/".join(f"{v:+.2f}" for v in c["offset_mm"].values())

@@ -557,7 +557,7 @@ def test_diagnosis_separates_a_steady_offset_from_a_lag():
     assert parts["best_shift_samples"] == -2
     lag_only = 5 * np.pi * 2 * 0.025  # 2 samples along a 5 mm circle at 0.5 Hz
     assert parts["offset_free_error_mm"] == pytest.approx(lag_only, rel=0.01)
-    assert parts["best_shift_error_mm"] == pytest.approx(1.0, rel=0.01)  # the offset alone
+    assert parts["best_shift_error_mm"] < 0.05  # offset removed and shifted back: nothing left
     whole = slice(0, 160)  # two periods
     size = diagnose.reference_size(
         Trajectory(time=t[whole], measurements=ref[whole], measurement_names=list(diagnose.TIP))

@@ -226,6 +226,22 @@ def test_an_unstable_simulation_raises_instead_of_resetting(plant):
             plant.step(plant.input_lower)
     finally:
         mujoco.set_mju_user_warning(previous)
+        plant.reset()  # the shared plant goes back clean whatever happened
     assert any("unstable" in message for message in seen)
-    plant.reset()  # recovers: a clean state, no stale warning
-    assert np.all(np.isfinite(plant.step(plant.input_lower)))
+    assert np.all(np.isfinite(plant.step(plant.input_lower)))  # no stale warning after reset
+
+
+def test_ordinary_runs_never_take_the_per_step_stiffening_path(monkeypatch):
+    """Full-range random bang-bang tensions on a shipped design stay below the speed at which the
+    stiffening is updated every step, so the results are those of the held update."""
+    import ssmpc.testbed.plant as plant_module
+
+    rng = np.random.default_rng(3)
+    logs = []
+    for speed in (plant_module._SUBSTEP_SPEED, np.inf):
+        monkeypatch.setattr(plant_module, "_SUBSTEP_SPEED", speed)
+        plant = TestbedPlant("rectangular_70A", seed=0)
+        commands = np.where(rng.random((120, 4)) < 0.5, plant.input_lower, plant.input_upper)
+        logs.append(np.array([plant.step(u) for u in commands]))
+        rng = np.random.default_rng(3)
+    np.testing.assert_array_equal(logs[0], logs[1])

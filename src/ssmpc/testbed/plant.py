@@ -61,7 +61,7 @@ _BAD_STATE_WARNINGS = (
 
 
 class SimulationUnstableError(FloatingPointError):
-    """The MuJoCo integration produced non-finite accelerations (MuJoCo then resets its state)."""
+    """MuJoCo flagged a non-finite or huge position, velocity or acceleration (and reset its state)."""
 
 
 class TestbedPlant:
@@ -185,6 +185,17 @@ class TestbedPlant:
         sensor, load = np.random.SeedSequence(int(seed)).spawn(2)
         return np.random.default_rng(sensor), np.random.default_rng(load)
 
+    def _check_stable(self, when: str) -> None:
+        """Raise :class:`SimulationUnstableError` if MuJoCo flagged a bad state (it has then reset
+        its state: stop rather than go on from the reset pose)."""
+        if any(self._physics.warning[w].number for w in _BAD_STATE_WARNINGS):
+            sim = self.design.simulation
+            raise SimulationUnstableError(
+                f"the testbed simulation went unstable {when} (design {self.design.name!r}; "
+                f"`simulation.timestep_s` = {sim.timestep_s}, `nonlinear_update_steps` = "
+                f"{sim.nonlinear_update_steps}); call reset() before stepping again"
+            )
+
     def _rest_state(self) -> tuple[np.ndarray, np.ndarray]:
         key = (design_to_toml(self.design), self.gravity)
         if key not in _REST_CACHE:
@@ -198,6 +209,7 @@ class TestbedPlant:
             self._set_damping(damping)
             for _ in range(int(1.5 / (self._chunk * self.model.opt.timestep))):
                 self._physics_chunk(self.input_lower, advance_actuators=False)
+            self._check_stable("while settling to its rest pose under pretension")
             _REST_CACHE[key] = (data.qpos.copy(), data.qvel.copy())
         qpos, qvel = _REST_CACHE[key]
         return qpos.copy(), qvel.copy()
@@ -376,15 +388,10 @@ class TestbedPlant:
             rotations[k] = xmat
         positions *= 1e3
         times = [start + (k + 1) * period / chunks for k in range(chunks)]
-        if any(self._physics.warning[w].number for w in _BAD_STATE_WARNINGS):
-            # MuJoCo has reset its state: stop here rather than go on from the reset pose
-            raise SimulationUnstableError(
-                f"the testbed simulation went unstable between t = {start:.4f} s and "
-                f"{start + self.sample_period:.4f} s under the command {command.tolist()} N "
-                f"(design {self.design.name!r}; `simulation.timestep_s` = "
-                f"{self.design.simulation.timestep_s}, `nonlinear_update_steps` = "
-                f"{self.design.simulation.nonlinear_update_steps}); call reset() before stepping again"
-            )
+        self._check_stable(
+            f"between t = {start:.4f} s and {start + self.sample_period:.4f} s under the command "
+            f"{command.tolist()} N"
+        )
         self.tracker.record_many(times, positions, rotations.reshape(chunks, 3, 3))
         self._sync_view()
         self.time = start + self.sample_period
