@@ -4,16 +4,18 @@ The point is rerun by the sweep's own procedure (:func:`ssmpc.sweep.points.prepa
 :func:`ssmpc.results.comparison.compare_controllers`: same data protocols, fitting defaults and
 tuning grid), optionally with model hyper-parameters changed for every controller of a kind
 (``--set ssm.order=2``) or with the forced runs above an amplitude left out for every model
-(``--forced-max-amplitude 0.5``). Per controller it prints the closed-loop mean tip error, the
-tuned settings, the model's choices, and where the error comes from: the mean signed error per
-axis (a steady offset), the error left once that offset is removed, the best time shift of the
-reference (a lag), and the model's own open-loop prediction of the reference from its tensions.
-The reference's size (radius in the bending plane, axial excursion) is printed too. Only the
-point's first reference is taken apart (the population specs have one).
+(``--forced-max-amplitude 0.5``), or tuned on a circle of another tension amplitude for every
+controller (``--tuning-amplitude 0.4``; ``task``: the point's ``reference.amplitude``). Per
+controller it prints the closed-loop mean tip error, the tuned settings, the model's choices,
+and where the error comes from: the mean signed error per axis (a steady offset), the error left
+once that offset is removed, the best time shift of the reference (a lag), and the model's own
+open-loop prediction of the reference from its tensions. The reference's size (radius in the
+bending plane, axial excursion) is printed too. Only the point's first reference is taken apart
+(the population specs have one).
 
     python benchmarks/diagnose_sweep_point.py --spec examples/sweep_diamond90_population.toml \
         --point p0018 [--seed 0] [--controllers SSM-MPC,LK-MPC,CC-MPC] [--set ssm.order=2]
-        [--forced-max-amplitude 0.5] [--keep DIR] [--json]
+        [--forced-max-amplitude 0.5] [--tuning-amplitude X|task] [--keep DIR] [--json]
 
 About 2 core-minutes per controller.
 """
@@ -33,6 +35,7 @@ import numpy as np
 
 from ssmpc.cli.common import CommandError
 from ssmpc.cli.model_commands import parse_settings
+from ssmpc.closed_loop.tuning import TUNING_AMPLITUDE
 from ssmpc.datasets import Trajectory, read_trajectories, write_trajectories
 from ssmpc.models.defaults import fit_defaults
 from ssmpc.models.io import load_model
@@ -136,6 +139,18 @@ def diagnose(args: argparse.Namespace) -> dict[str, Any]:
     if unknown:
         raise SystemExit(f"`--controllers`: unknown {unknown}; expected names from {list(CONTROLLERS)}")
     configs = model_configs(args.set, controllers)
+    tuning_amplitude = TUNING_AMPLITUDE
+    if args.tuning_amplitude == "task":
+        if "reference.amplitude" not in task["values"]:
+            raise SystemExit("`--tuning-amplitude task` needs a spec that varies `reference.amplitude`")
+        tuning_amplitude = float(task["values"]["reference.amplitude"])
+    elif args.tuning_amplitude is not None:
+        try:
+            tuning_amplitude = float(args.tuning_amplitude)
+        except ValueError:
+            raise SystemExit(
+                f"`--tuning-amplitude` must be a number or 'task'; received {args.tuning_amplitude!r}"
+            ) from None
     settings = task["point"]
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="ssmpc-diagnose-") as tmp:
@@ -157,6 +172,7 @@ def diagnose(args: argparse.Namespace) -> dict[str, Any]:
             progress=False,
             artifacts_dir=folder / "artifacts",
             model_configs=configs,
+            tuning_amplitude=tuning_amplitude,
         )
         reference = references[0]
         if not isinstance(reference, Trajectory):
@@ -175,6 +191,7 @@ def diagnose(args: argparse.Namespace) -> dict[str, Any]:
             "reference": reference_size(reference),
             "set": list(args.set),
             "forced_runs_kept": forced,
+            "tuning_amplitude": tuning_amplitude,
             "controllers": {},
         }
         for name, entry in out["controllers"].items():
@@ -208,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controllers", default=",".join(CONTROLLERS))
     parser.add_argument("--set", action="append", default=[], metavar="KIND.KEY=VALUE")
     parser.add_argument("--forced-max-amplitude", type=float, default=None)
+    parser.add_argument("--tuning-amplitude", default=None, help="a fraction of the tension range, or 'task'")
     parser.add_argument("--keep", default=None, help="keep the data, models and logs in this folder")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)

@@ -359,3 +359,20 @@ def test_spot_tuning_extends_the_input_weight_like_the_tip_tuning(monkeypatch: p
     assert result.best.r_weight == pytest.approx(100 / 9)
     none = spot.tune_spot_controller(lambda: None, None, grid=grid, extend=())
     assert len(none.table) == 3 and none.best.r_weight == 1.0
+
+
+def test_tuning_reference_takes_the_circle_amplitude_and_rejects_a_bad_one():
+    from ssmpc.closed_loop.tuning import TUNING_AMPLITUDE, tuning_reference
+
+    def radius(reference: Trajectory) -> float:
+        tip = reference.measurements[:, :3]
+        return float(np.linalg.norm(tip[:, 1:] - tip[:, 1:].mean(axis=0), axis=1).mean())
+
+    default = tuning_reference("diamond_70A")
+    larger = tuning_reference("diamond_70A", amplitude=0.45)
+    assert default.metadata["spec"]["amplitude"] == TUNING_AMPLITUDE
+    assert larger.metadata["spec"]["amplitude"] == 0.45 and larger.metadata["period_s"] == 3.0
+    assert radius(larger) > 1.3 * radius(default)
+    for bad in (0.0, 1.5, True, "0.3"):
+        with pytest.raises(ValueError, match=r"`amplitude` must be in \(0, 1\]"):
+            tuning_reference("diamond_70A", amplitude=bad)

@@ -26,6 +26,7 @@ __all__ = [
     "EXTENDABLE",
     "MAX_EXTENSIONS",
     "PLANT_SEED_OFFSET",
+    "TUNING_AMPLITUDE",
     "TUNING_BASE",
     "TUNING_DURATION_S",
     "TuningResult",
@@ -55,6 +56,8 @@ OBJECTIVE = "measured_mean_error_mm"
 EXTENDABLE: tuple[str, ...] = ("r_weight",)
 #: At most this many steps past each edge.
 MAX_EXTENSIONS = 3
+#: The tuning circle's tension amplitude (fraction of the tension range; the references' default is 0.35).
+TUNING_AMPLITUDE = 0.3
 #: Closed-loop seconds per grid point (the reproduce's and ``ssmpc tune``'s).
 TUNING_DURATION_S = 6.0
 #: The testbed plant of a closed-loop run with seed ``s`` is built with seed ``s + 1`` in the
@@ -112,11 +115,14 @@ def settings_grid(
     return settings
 
 
-def tuning_reference(design: Any, seed: int = 0) -> Trajectory:
-    """The tuning reference of a testbed design: a 3 s circle at 0.3 of the tension range."""
+def tuning_reference(design: Any, seed: int = 0, amplitude: float = TUNING_AMPLITUDE) -> Trajectory:
+    """The tuning reference of a testbed design: a 3 s circle at ``amplitude`` of the tension range."""
     from ssmpc.testbed.references import ReferenceSpec, generate_reference
 
-    spec = ReferenceSpec(name="tuning_circle_3s", shape="circle", period_s=3.0, amplitude=0.3)
+    ok = isinstance(amplitude, int | float) and not isinstance(amplitude, bool) and 0 < amplitude <= 1
+    if not ok:
+        raise ValueError(f"`amplitude` must be in (0, 1] (of the tension range); received {amplitude!r}")
+    spec = ReferenceSpec(name="tuning_circle_3s", shape="circle", period_s=3.0, amplitude=float(amplitude))
     return generate_reference(spec, design, seed=seed)
 
 

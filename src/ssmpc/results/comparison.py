@@ -21,7 +21,13 @@ from types import MappingProxyType
 from typing import Any, NamedTuple
 
 from ssmpc.closed_loop import track, tune_controller, tuning_reference
-from ssmpc.closed_loop.tuning import DEFAULT_GRID, PLANT_SEED_OFFSET, TUNING_BASE, TUNING_DURATION_S
+from ssmpc.closed_loop.tuning import (
+    DEFAULT_GRID,
+    PLANT_SEED_OFFSET,
+    TUNING_AMPLITUDE,
+    TUNING_BASE,
+    TUNING_DURATION_S,
+)
 from ssmpc.datasets import Trajectory, read_trajectories
 from ssmpc.models.defaults import FIT_DEFAULTS, FULL_PATH, default_input_path
 from ssmpc.models.delay import fit_model
@@ -129,11 +135,13 @@ def compare_controllers(
     progress: bool = True,
     artifacts_dir: str | Path | None = None,
     model_configs: Mapping[str, Mapping[str, Any]] | None = None,
+    tuning_amplitude: float = TUNING_AMPLITUDE,
 ) -> dict[str, Any]:
     """Fit, tune and evaluate each controller; returns a JSON-serialisable result.
 
     ``model_configs`` (kind -> hyper-parameters) replaces :data:`MODEL_CONFIGS` for the kinds it
-    names.
+    names. ``tuning_amplitude`` is the tuning circle's tension amplitude
+    (:func:`~ssmpc.closed_loop.tuning.tuning_reference`).
 
     ``references`` are names (generated for ``design`` and ``seed``) or reference trajectories
     (keyed by ``metadata['name']``). ``artifacts_dir`` (optional) keeps what the figures need:
@@ -147,7 +155,7 @@ def compare_controllers(
     forced = read_trajectories(data_dir / "forced.h5")
     plant = TestbedPlant(design, seed=seed + PLANT_SEED_OFFSET)
     latency = plant.design.sensor.latency_s
-    tuning = tuning_reference(plant.design, seed=seed)
+    tuning = tuning_reference(plant.design, seed=seed, amplitude=tuning_amplitude)
     evaluation = {}
     for ref in references:  # a name, or a ready reference trajectory (named by its metadata)
         if isinstance(ref, Trajectory):
