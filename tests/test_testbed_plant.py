@@ -203,7 +203,7 @@ UNSTABLE_CASE = Path(__file__).parent / "data" / "unstable_bang_bang"
 def test_bang_bang_commands_on_a_soft_heavy_design_stay_stable():
     """25 bang-bang commands that grew an oscillation of the held notch stiffening until MuJoCo
     reset (a diamond_90A population point): the plant now updates the stiffening every step
-    while a hinge is fast, so the run stays finite at physical speeds."""
+    while a joint is fast, so the run stays finite at physical speeds."""
     plant = TestbedPlant(load_design(UNSTABLE_CASE / "design.toml"), seed=0)
     commands = np.loadtxt(UNSTABLE_CASE / "commands.csv", delimiter=",", skiprows=2)
     speeds = []

@@ -45,11 +45,11 @@ __all__ = ["TestbedPlant", "SimulationUnstableError", "INPUT_NAMES", "MEASUREMEN
 _REST_CACHE: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 _FRICTION_SPEED = 1e-2  # m/s, smoothing speed of the cable friction
 _JACOBIAN_INTERVAL = 2  # update intervals per cable-Jacobian evaluation (5 ms at the defaults)
-#: Bending-hinge speed (rad/s) above which the notch stiffening is updated every physics step
-#: instead of held over an update interval. Held, the cubic stiffening of a soft, heavy design at
+#: Joint speed (rad/s, the fastest dof) above which the notch stiffening is updated every physics
+#: step instead of held over an update interval. Held, the cubic stiffening of a soft, heavy design at
 #: large deflection can feed an oscillation that grows until MuJoCo resets (a controller switching
 #: cables bang-bang between bounds set one off on a diamond_90A population point). Full-range
-#: random bang-bang tensions move the shipped designs' hinges at <= 7.5 rad/s (that point's at
+#: random bang-bang tensions move the shipped designs' joints at <= 7.5 rad/s (that point's at
 #: 9.2 rad/s stepped every physics step), so ordinary runs never cross it and stay bit-identical.
 _SUBSTEP_SPEED = 30.0
 #: MuJoCo's warnings for a non-finite or huge position, velocity or acceleration (it then resets).
@@ -317,8 +317,8 @@ class TestbedPlant:
             np.negative(cables, out=self._qfrc_applied)
             mujoco.mj_step(self._physics_model, self._physics, nstep=self._chunk)
             return
-        # a fast hinge: the stiffening follows every step (see _SUBSTEP_SPEED)
-        fast = self._chunk > 1 and float(np.max(np.abs(qvel[self._info.bend_dofs]))) > _SUBSTEP_SPEED
+        # a fast joint: the stiffening follows every step (see _SUBSTEP_SPEED)
+        fast = self._chunk > 1 and float(np.abs(qvel).max()) > _SUBSTEP_SPEED
         for _ in range(self._chunk if fast else 1):
             self._stiffening = self._stiffening_forces(qpos)
             np.subtract(self._stiffening, cables, out=self._qfrc_applied)
