@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from ssmpc.cli.main import main
 from ssmpc.closed_loop import ModelPlant
 from ssmpc.closed_loop.rig_collect import collect_on_rig
 from ssmpc.control.testing import PolynomialTestModel
-from ssmpc.datasets import read_hdf5, read_trajectories
+from ssmpc.datasets import free_decay, read_hdf5, read_trajectories
 from ssmpc.hardware import SafetyLimits, TestbedRig
 from ssmpc.hardware.testing import ThreadedRig
 from ssmpc.testbed.protocols import ProtocolConfig
@@ -34,30 +35,99 @@ def limits() -> SafetyLimits:
     return SafetyLimits((0.5,) * 4, (8.0,) * 4, (0.5,) * 4, max_rate_n_s=200.0)
 
 
-def test_collect_on_a_rig_writes_what_fit_reads(tmp_path: Path) -> None:
-    rig = TestbedRig(ModelPlant(_MODEL, DT, LOWER, UPPER))
-    result = collect_on_rig(rig, tmp_path, limits(), TINY, runtime="simulated")
+class SentRig(TestbedRig):
+    """The lock-step model rig, remembering what its actuator received."""
+
+    def __init__(self) -> None:
+        super().__init__(ModelPlant(_MODEL, DT, LOWER, UPPER))
+        self.received: list[np.ndarray] = []
+
+    def send(self, command: np.ndarray) -> np.ndarray:
+        applied = super().send(command)
+        self.received.append(applied.copy())
+        return applied
+
+
+def test_collect_on_a_rig_records_the_applied_command_and_where_each_decay_is_released(tmp_path: Path) -> None:
+    rig = SentRig()
+    # safety bounds above the actuator's: its own clip (8 N) changes holds of up to 0.95 * 9 N
+    wide = SafetyLimits((0.5,) * 4, (9.0,) * 4, (0.5,) * 4, max_rate_n_s=200.0)
+    config = dataclasses.replace(TINY, decay_fraction=(0.9, 0.95))
+    result = collect_on_rig(rig, tmp_path, wide, config, runtime="simulated")
     decays = [t for path in result["files"]["decays"] for t in read_trajectories(path)]
     forced = read_trajectories(result["files"]["forced"][0])
     assert len(decays) == 2 and len(forced) == 1
-    assert decays[0].time.size == 10 + 21 and forced[0].time.size == 40
+    # ramp in (5 N steps), 10 hold rows, ramp out (its last row the safe command), then 21 more rows
+    assert decays[0].time.size == 2 + 10 + 2 + 21 and forced[0].time.size == 40
     assert decays[0].measurement_names == tuple(_MODEL.measurement_names_)
     assert decays[0].metadata["kind"] == "decay" and decays[0].metadata["release"] == "actuators"
-    held, released = decays[0].inputs[5], decays[0].inputs[-1]
-    assert np.all(held > 0.5) and np.allclose(released, 0.5)  # hold, then the safe command
+    recorded = np.vstack([t.inputs for t in decays + forced])
+    np.testing.assert_array_equal(recorded, np.array(rig.received))  # what the actuator received
+    assert np.max(recorded) == 8.0 and max(decays[0].metadata["hold_command"]) > 8.0  # not the request
+    runtime_log = read_hdf5(tmp_path / "runtime" / "decay00.h5")[0]
+    requested = runtime_log.channels([f"requested:{n}" for n in rig.input_names])
+    assert np.max(requested) > 8.0 and np.array_equal(runtime_log.inputs, decays[0].inputs)
+    assert np.all(runtime_log.channels(["laser_on"]) == 0)  # the laser stays off while collecting
+    assert np.all(np.diff(runtime_log.channels(["frame_number"])[:, 0]) == 1)  # the tracker's own numbers
+    for decay in decays:
+        free = free_decay(decay)
+        assert decay.metadata["released_at_s"] == pytest.approx(13 * DT)
+        assert free.n_samples == 22 and np.all(free.inputs == 0.5)  # from the release on
     assert np.all(np.abs(np.diff(forced[0].inputs, axis=0)) <= 200.0 * DT + 1e-9)  # rate limited
     assert rig.safe_commands == 1
 
 
-def test_a_crash_mid_collection_leaves_the_runs_recorded_so_far_readable(tmp_path: Path) -> None:
+def test_a_rig_whose_safety_layer_has_a_spike_guard_still_releases_every_decay(tmp_path: Path) -> None:
+    rig = SentRig()
+    guarded = SafetyLimits((0.5,) * 4, (8.0,) * 4, (0.5,) * 4, max_rate_n_s=200.0, spike_n=1.0)
+    result = collect_on_rig(rig, tmp_path, guarded, TINY, runtime="simulated")
+    assert result["runtime"]["safety_spikes_held"] == 0 and result["runtime"]["safety_rate_limited"] == 0
+    for path in result["files"]["decays"]:
+        (decay,) = read_trajectories(path)
+        assert np.all(np.abs(np.diff(decay.inputs, axis=0)) < 1.0)  # ramps below the spike threshold
+        assert np.allclose(free_decay(decay).inputs, 0.5) and np.max(decay.inputs) > 1.0
+
+
+def test_models_fitted_on_rig_decays_use_them_from_the_release(tmp_path: Path) -> None:
+    """The rig-data bug: a hold phase fitted as a free decay gave models that cannot predict their own
+    training runs (and a rest input above the pretension)."""
+    from ssmpc.models import model_class
+    from ssmpc.models.prediction import training_fit_warning
+    from ssmpc.testbed import TestbedPlant
+
+    rig = TestbedRig(TestbedPlant("diamond_70A", seed=0))
+    lower = tuple(float(v) for v in rig.input_lower)
+    safety = SafetyLimits(lower, tuple(float(v) for v in rig.input_upper), lower)
+    result = collect_on_rig(rig, tmp_path, safety, ProtocolConfig.quick(), runtime="simulated")
+    decays = [t for path in result["files"]["decays"] for t in read_trajectories(path)]
+    forced = [t for path in result["files"]["forced"] for t in read_trajectories(path)]
+    model = model_class("ssm")(n_state=4, order=1, alpha=1e-3).fit(decays, forced)
+    np.testing.assert_allclose(model.input_rest_, lower)  # the pretension, not the hold's mean
+    errors, warning = training_fit_warning(model, forced)
+    assert warning is None and errors["nmte_percent"] < 20.0
+    whole = [d.replace(metadata={k: v for k, v in d.metadata.items() if k != "released_at_s"}) for d in decays]
+    bad = model_class("ssm")(n_state=4, order=1, alpha=1e-3).fit(whole, forced)
+    assert np.all(bad.input_rest_ > np.asarray(lower) + 0.05)
+    _, warning = training_fit_warning(bad, forced)
+    assert warning is not None and "NMTE" in warning
+
+
+def test_a_crash_mid_collection_leaves_the_runs_recorded_so_far_readable(tmp_path: Path, capsys) -> None:
     rig = ThreadedRig(ModelPlant(_MODEL, DT, LOWER, UPPER), fail_after=50)  # dies in the 2nd decay
     with pytest.raises(OSError, match="injected"):
         collect_on_rig(rig, tmp_path, limits(), TINY, runtime="wallclock")
     assert len(rig.safe_stops) == 1
     first = read_hdf5(tmp_path / "decays" / "decay00.h5")[0]
-    assert first.time.size == 31 and not first.metadata.get("incomplete")
+    assert first.time.size == 33 and not first.metadata.get("incomplete")
     second = read_hdf5(tmp_path / "decays" / "decay01.h5")[0]  # closed by the writer's context on the error
-    assert 0 < second.time.size < 31
+    assert 0 < second.time.size < 33 and "injected" in second.metadata["aborted"]
+    # a fit refuses the aborted run, naming it, unless told to use it
+    decays = [str(tmp_path / "decays" / f"decay0{i}.h5") for i in (0, 1)]
+    fit = ["fit", "koopman", "--decays", *decays, "--out", str(tmp_path / "m.npz"), "--input-delay", "0"]
+    assert main(fit) == 2
+    err = capsys.readouterr().err
+    assert "stopped before their end" in err and "decay01" in err and "--allow-incomplete" in err
+    assert not (tmp_path / "m.npz").exists()
 
 
 def test_collect_and_track_commands_through_a_plant_class(tmp_path: Path, capsys) -> None:

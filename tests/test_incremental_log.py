@@ -119,7 +119,7 @@ def test_constructor_validates(tmp_path: Path, kwargs: dict, match: str) -> None
         IncrementalTrajectoryWriter(**arguments)
 
 
-def test_an_exception_inside_the_context_still_leaves_a_closed_readable_file(tmp_path: Path) -> None:
+def test_an_exception_inside_the_context_leaves_a_readable_file_marked_aborted(tmp_path: Path) -> None:
     path = tmp_path / "log.h5"
     with pytest.raises(RuntimeError, match="controller failed"):
         with IncrementalTrajectoryWriter(path, NAMES, flush_interval_s=10.0) as writer:
@@ -127,8 +127,14 @@ def test_an_exception_inside_the_context_still_leaves_a_closed_readable_file(tmp
                 writer.append(k * DT, [k, 0.0, 0.0])
             raise RuntimeError("controller failed")
     (back,) = read_hdf5(path)
-    np.testing.assert_array_equal(back.measurements[:, 0], np.arange(30.0))
-    assert "incomplete" not in back.metadata
+    np.testing.assert_array_equal(back.measurements[:, 0], np.arange(30.0))  # every row kept
+    assert back.metadata["incomplete"] is True
+    assert back.metadata["aborted"] == "RuntimeError: controller failed"
+    with IncrementalTrajectoryWriter(tmp_path / "ok.h5", NAMES) as writer:
+        writer.append(0.0, [0.0, 0.0, 0.0])
+        writer.update_metadata(released_at_s=0.0)  # known only at the end of a run
+    (ok,) = read_hdf5(tmp_path / "ok.h5")
+    assert "incomplete" not in ok.metadata and ok.metadata["released_at_s"] == 0.0
 
 
 CHILD = textwrap.dedent(

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -27,11 +28,12 @@ from typing import Any
 import numpy as np
 
 from ssmpc.cli.common import CommandError, model_label, print_json, save_figure
-from ssmpc.datasets import read_trajectories
+from ssmpc.datasets import free_decay, read_trajectories
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.models import MODEL_KINDS, load_model, model_class, prediction_errors, save_model
 from ssmpc.models.defaults import default_input_path, fit_defaults
 from ssmpc.models.delay import fit_model
+from ssmpc.models.prediction import training_fit_warning
 
 __all__ = ["register", "parse_settings"]
 
@@ -78,6 +80,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="with the shared path: creep filters of the inputs, time constants in s ('0.5,3'), "
         "'cv' (none or 0.5,3 s, chosen by held-out prediction; the SSM's default) or 'none' "
         "(--input-path shared's default)",
+    )
+    fit.add_argument(
+        "--allow-incomplete",
+        action="store_true",
+        help="fit on runs that stopped before their end (an aborted or crashed collection; refused "
+        "by default), with a warning",
     )
     fit.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     fit.set_defaults(handler=run_fit)
@@ -194,6 +202,7 @@ def run_fit(args: argparse.Namespace) -> int:
     path_options = _path_options(args)
     decays = _read(args.decays, "decays")
     forced = _read(args.forced, "forced")
+    warnings_: list[str] = _incomplete_runs(decays, forced, args.allow_incomplete)
     start = time.perf_counter()
     if args.input_path == "shared" and not forced:
         raise CommandError(
@@ -215,6 +224,10 @@ def run_fit(args: argparse.Namespace) -> int:
     )
     seconds = time.perf_counter() - start
     save_model(out, model)
+    training_errors, warning = training_fit_warning(model, forced)
+    if warning is not None:
+        warnings_.append(warning)
+    held = [t for t in decays if free_decay(t) is not t]
     result = {
         "kind": model.kind,
         "model": str(out),
@@ -224,12 +237,19 @@ def run_fit(args: argparse.Namespace) -> int:
         "config": model.get_config(),
         "input_delay": delay_report,
         "summary": model.summary(),
+        "decays_cut_at_release": len(held),
+        "training_forced_errors": training_errors,
+        "warnings": warnings_,
     }
     if model.kind != args.kind:
         result["inner_kind"] = args.kind
+    for line in warnings_:
+        print(f"ssmpc fit: warning: {line}", file=sys.stderr)
     if args.json:
         print_json(result)
     else:
+        if held:
+            print(f"  {len(held)} decays hold a pull before their release: fitted from the release on")
         print(
             f"fitted a {args.kind} model{' behind the shared input path' if model.kind != args.kind else ''} "
             f"on {len(decays)} decays and {len(forced)} forced runs "
@@ -245,8 +265,33 @@ def run_fit(args: argparse.Namespace) -> int:
             )
             for option, why in delay_report.get("unavailable", {}).items():
                 print(f"  {option}: not used ({why})")
+        if training_errors is not None:
+            print(
+                f"  own training forced runs, open loop: mean tip error "
+                f"{training_errors['mean_error_mm']:.3f} mm, NMTE {training_errors['nmte_percent']:.1f} %"
+            )
         print(f"  state dimension {model.n_state_}, wrote {out}")
     return 0
+
+
+def _incomplete_runs(decays: list[Trajectory], forced: list[Trajectory], allow: bool) -> list[str]:
+    """Runs that stopped before their end: refused (a CommandError naming them) unless ``allow``,
+    then one warning line."""
+    bad = [
+        f"{group}[{i}] {_name(t, i)!r} ({t.metadata.get('aborted') or 'the writer never closed'})"
+        for group, runs in (("decays", decays), ("forced", forced))
+        for i, t in enumerate(runs)
+        if t.metadata.get("incomplete")
+    ]
+    if not bad:
+        return []
+    listed = "; ".join(bad[:4]) + (f"; and {len(bad) - 4} more" if len(bad) > 4 else "")
+    if not allow:
+        raise CommandError(
+            f"{len(bad)} run(s) stopped before their end: {listed}. Collect them again, leave them out, "
+            "or pass --allow-incomplete to fit on what was recorded"
+        )
+    return [f"fitting on {len(bad)} run(s) that stopped before their end (--allow-incomplete): {listed}"]
 
 
 def run_predict(args: argparse.Namespace) -> int:

@@ -321,6 +321,12 @@ def run_closed_loop(
         if true_measurement is not None:
             log_true[k] = true_measurement()
         z = plant.step(u)
+        # what the actuators received (a rig's safety layer may have limited the request): the
+        # input history and the log take it
+        received = getattr(plant, "applied_command", None)
+        if received is not None:
+            u = np.asarray(received, float)
+            log_u[k] = u
         # a wall-clock runtime that fell behind hands over the frames it skipped, oldest first:
         # the previous command was held over them; the window and the estimator take them in order
         for skipped in getattr(plant, "skipped_measurements", ()):
@@ -420,6 +426,7 @@ def track(
     progress: bool = False,
     log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
     make_controller: Callable[..., Any] | None = None,
+    max_predict_s: float = MAX_PREDICT_S,
 ) -> ClosedLoopResult:
     """Build the MPC of ``model`` with ``settings`` and track ``reference`` on ``plant``.
 
@@ -428,8 +435,8 @@ def track(
 
     ``latency_s`` is the tracker latency the reference is delayed by (``None``: the plant's
     ``latency_s`` attribute, or 0); ``settings.compensate_latency=False`` disables it.
-    ``duration`` defaults to three periods of the reference; ``log_to`` streams the log rows (see
-    :func:`run_closed_loop`).
+    ``duration`` defaults to three periods of the reference; ``log_to`` streams the log rows and
+    ``max_predict_s`` bounds the dropped frames bridged by the model (see :func:`run_closed_loop`).
     """
     settings = settings or TrackingSettings()
     dt = float(plant.sample_period)
@@ -474,6 +481,7 @@ def track(
         progress=progress,
         estimator=estimator,
         log_to=log_to,
+        max_predict_s=max_predict_s,
         metadata={
             "reference": reference.metadata.get("name", ""),
             "settings": settings.to_dict(),

@@ -1,21 +1,38 @@
 """Decays and forced runs recorded through a rig (``ssmpc collect --plant``), written as they happen.
 
 The protocol sizes are :class:`~ssmpc.testbed.protocols.ProtocolConfig`'s. A rig cannot push its
-tip by hand, so its decays are released by the actuators: each holds a command (a random pull of
-``decay_fraction`` of the range on each input, different per decay) for ``hold_s`` and then drops
-to the safe command, recording ``decay_duration_s``; forced runs drive every input with smooth
-random / multisine signals (the testbed's generators) around ``forced_amplitudes`` of the range.
+tip by hand, so its decays are released by the actuators: each ramps to a hold command (a pull of
+``decay_fraction`` of the way from the safe command to a bound, on each input, different per
+decay), holds it for ``hold_s``, ramps back to the safe command as fast as the safety layer allows
+and records ``decay_duration_s`` from there. Forced runs drive every input with smooth random /
+multisine signals (the testbed's generators) around ``forced_amplitudes`` of the range from the
+safe command. Every command is shaped to pass the safety layer unchanged (steps below its rate
+limit and spike threshold), and what is recorded is what the actuators received anyway.
+
+**What is recorded is what happened.** Row ``k`` holds the frame measured before command ``k``
+and that command as the safety layer passed it to the actuators (``inputs``, held to the next
+row), as the testbed's records do. Time is the tracker's frame-number clock (slots of the sample
+period). A decay's metadata ``released_at_s`` is when the applied command reached the safe command
+for good, plus the tracker latency (frames before it still show the held pose): a fit uses the
+decay from there on (:func:`ssmpc.datasets.free_decay`); the hold is kept in the file, nothing
+measured is lost. Frames the runtime skipped are recorded too, with the command held over them.
+
 Every run is one file, ``DIR/decays/decayNN.h5`` / ``DIR/forced/forcedNN.h5``, streamed by
-:class:`~ssmpc.datasets.IncrementalTrajectoryWriter` (readable after a crash up to its last
-commit; a finished file is checksummed) in the layout ``ssmpc fit --decays DIR/decays/*.h5
---forced DIR/forced/*.h5`` reads. Frames the runtime skipped are recorded too (nothing measured
-is lost); the safe command ends every run and the whole collection.
+:class:`~ssmpc.datasets.IncrementalTrajectoryWriter` (readable after a crash up to its last commit;
+a finished file is checksummed; a run cut short by a stop is marked ``aborted``, which ``ssmpc
+fit`` refuses unless told otherwise) in the layout ``ssmpc fit --decays DIR/decays/*.h5 --forced
+DIR/forced/*.h5`` reads. Beside each, ``DIR/runtime/NAME.h5`` holds the runtime's log of that
+run: host time, the tracker's frame number and timestamp, frame age, compute time, overrun /
+skipped / missing flags, the laser state, the requested command, and as inputs the applied one.
+The root metadata holds the rest pose the tracker subtracts (when it has one). The laser stays off
+throughout; the e-stop hook is polled by the watchdog thread and before every command; the safe
+command ends every run and the whole collection.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, Literal
 
@@ -26,27 +43,86 @@ from ssmpc.datasets import IncrementalTrajectoryWriter
 from ssmpc.hardware.safety import SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
 from ssmpc.testbed.protocols import ProtocolConfig, multisine, smooth_random
 
-__all__ = ["collect_on_rig"]
+__all__ = ["collect_on_rig", "toward_bounds", "ramp"]
 
 
-def _record(
-    runtime: RigRuntime, commands: np.ndarray, path: Path, metadata: dict[str, Any], root: dict[str, Any]
-) -> int:
-    """Send ``commands`` one per period and stream every frame (the skipped ones too) to ``path``."""
-    names, inputs = runtime.measurement_names, runtime.input_names
-    dt = runtime.sample_period
-    rows = 0
-    with IncrementalTrajectoryWriter(path, names, inputs, metadata=metadata, dataset_metadata=root) as writer:
-        held = commands[0]
-        for command in commands:
-            z = runtime.step(command)
-            for skipped in runtime.skipped_measurements:  # came while busy: recorded with the held command
-                writer.append(rows * dt, skipped, held)
-                rows += 1
-            writer.append(rows * dt, z, command)
-            rows += 1
-            held = command
-    return rows
+def toward_bounds(safe: np.ndarray, lower: np.ndarray, upper: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Commands ``x`` in [-1, 1] of the way from ``safe`` to ``upper`` (x > 0) or ``lower`` (x < 0)."""
+    x = np.asarray(x, float)
+    return np.where(x >= 0, safe + x * (upper - safe), safe + x * (safe - lower))
+
+
+def ramp(start: np.ndarray, stop: np.ndarray, max_step: float) -> np.ndarray:
+    """Commands from ``start`` (excluded) to ``stop`` (included), no input moving more than
+    ``max_step`` a step (one row ``stop`` when it is within reach)."""
+    gap = float(np.max(np.abs(np.asarray(stop) - np.asarray(start)), initial=0.0))
+    n = max(1, math.ceil(gap / max_step - 1e-9)) if math.isfinite(max_step) else 1
+    return start + (stop - start) * (np.arange(1, n + 1) / n)[:, None]
+
+
+def _smooth(commands: np.ndarray, max_step: float) -> np.ndarray:
+    """``commands`` with every step limited to ``max_step`` (the first row from the second on)."""
+    if not math.isfinite(max_step):
+        return commands
+    out = commands.copy()
+    for k in range(1, len(out)):
+        out[k] = np.clip(out[k], out[k - 1] - max_step, out[k - 1] + max_step)
+    return out
+
+
+class _Recorder:
+    """Rows as the module notes say: the frame before each command, the command applied."""
+
+    def __init__(self, runtime: RigRuntime, first: np.ndarray) -> None:
+        self.runtime = runtime
+        self.z = np.asarray(first, float)  # the newest frame, not yet recorded
+        self.held: np.ndarray | None = None
+
+    def record(
+        self,
+        commands: np.ndarray,
+        path: Path,
+        log_path: Path,
+        metadata: dict[str, Any],
+        root: dict[str, Any],
+        safe: np.ndarray | None = None,
+        latency_s: float = 0.0,
+    ) -> np.ndarray:
+        """Send ``commands`` one per slot; returns the applied commands of the rows recorded.
+
+        ``safe`` (a decay): its ``released_at_s`` is stored, from the rows' applied commands."""
+        runtime = self.runtime
+        dt = runtime.sample_period
+        applied_rows: list[np.ndarray] = []
+        with (
+            IncrementalTrajectoryWriter(
+                path, runtime.measurement_names, runtime.input_names, metadata=metadata, dataset_metadata=root
+            ) as writer,
+            IncrementalTrajectoryWriter(
+                log_path,
+                runtime.log_names,
+                runtime.input_names,
+                metadata={"kind": "runtime", "run": metadata.get("name", "")},
+                dataset_metadata=root,
+            ) as log,
+        ):
+            slot0 = runtime.slot
+            for command in commands:
+                before = runtime.slot
+                z = runtime.step(command)
+                applied = np.asarray(runtime.applied_command, float)
+                rows = [self.z, *runtime.skipped_measurements]  # one per slot of this step
+                for i, measured in enumerate(rows):
+                    writer.append((before - slot0 + i) * dt, measured, applied)
+                    applied_rows.append(applied)
+                log.append((runtime.slot - slot0) * dt, runtime.last_row, applied)
+                self.z = z
+            done = np.array(applied_rows).reshape(-1, len(runtime.input_names))
+            if safe is not None:  # the release: after the last row whose applied command is not safe
+                moving = np.flatnonzero(np.any(np.abs(done - safe) > 1e-9, axis=1))
+                released = (int(moving[-1]) + 1 if moving.size else 0) * dt + latency_s
+                writer.update_metadata(released_at_s=float(released))
+        return done
 
 
 def collect_on_rig(
@@ -62,63 +138,86 @@ def collect_on_rig(
     """Record decays and forced runs through ``rig`` into ``out_dir`` (see the module notes)."""
     config = config or ProtocolConfig()
     out = Path(out_dir)
-    safety = SafetyLayer(rig.actuator, limits, rig.sample_period)
-    plant = RigRuntime(rig, safety, runtime, policy)
+    safety = SafetyLayer(
+        rig.actuator,
+        limits,
+        rig.sample_period,
+        emergency_stop=getattr(rig, "emergency_stop", None),
+        laser=getattr(rig, "laser", None),
+    )
+    plant = RigRuntime(rig, safety, runtime, policy, laser_after_steps=None)  # the laser stays off
     dt = plant.sample_period
     lower, upper = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
-    span = upper - lower
     safe = np.asarray(limits.safe_command, float)
+    # a step the safety layer passes unchanged: below the rate limit and the spike threshold
+    max_step = 0.999 * min(limits.max_rate_n_s * dt, limits.spike_n)
+    latency = float(getattr(rig, "latency_s", 0.0))
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 15]))
-    root = {"rig": type(rig).__name__, "seed": int(seed), "protocol": config.to_dict()}
+    root: dict[str, Any] = {"rig": type(rig).__name__, "seed": int(seed), "protocol": config.to_dict()}
     files: dict[str, list[str]] = {"decays": [], "forced": []}
     started = time.perf_counter()
     reason = "collection finished"
     try:
-        with stop_on_signals(safety):
+        with stop_on_signals(safety), Watchdog(safety, stall_checks=runtime == "wallclock"):
             plant.start()
-            with Watchdog(safety) if runtime == "wallclock" else nullcontext():
-                plant.reset(seed)
-                hold_steps = max(1, int(round(config.hold_s / dt)))
-                decay_steps = int(round(config.decay_duration_s / dt)) + 1
-                low, high = config.decay_fraction
-                for index in range(config.n_decays):
-                    hold = np.clip(lower + span * rng.uniform(low, high, len(span)), lower, upper)
-                    commands = np.vstack([np.tile(hold, (hold_steps, 1)), np.tile(safe, (decay_steps, 1))])
-                    path = out / "decays" / f"decay{index:02d}.h5"
-                    meta = {
-                        "kind": "decay",
-                        "name": f"decay{index:02d}",
-                        "index": index,
-                        "release": "actuators",
-                        "hold_command": hold.tolist(),
-                        "released_at_s": hold_steps * dt,
-                        "sample_rate_hz": 1.0 / dt,
-                    }
-                    _record(plant, commands, path, meta, root)
-                    files["decays"].append(str(path))
-                    if progress:
-                        print(f"decay {index + 1}/{config.n_decays}: {path}", flush=True)
-                steps = int(round(config.forced_duration_s / dt))
-                t = np.arange(steps) * dt
-                for index in range(config.n_forced):
-                    amplitude = config.forced_amplitudes[index // 2 % len(config.forced_amplitudes)]
-                    make = multisine if index % 2 == 0 else smooth_random
-                    ramp = np.clip(t / 0.5, 0, 1)[:, None]
-                    signal = np.column_stack([make(rng, t, config.forced_bandwidth_hz) for _ in span])
-                    commands = np.clip(safe + ramp * amplitude * span * 0.5 * (1 + signal), lower, upper)
-                    path = out / "forced" / f"forced{index:02d}.h5"
-                    meta = {
-                        "kind": "forced",
-                        "name": f"forced{index:02d}",
-                        "index": index,
-                        "excitation": "periodic" if index % 2 == 0 else "random",
-                        "amplitude": amplitude,
-                        "sample_rate_hz": 1.0 / dt,
-                    }
-                    _record(plant, commands, path, meta, root)
-                    files["forced"].append(str(path))
-                    if progress:
-                        print(f"forced run {index + 1}/{config.n_forced}: {path}", flush=True)
+            first = plant.reset(seed)
+            rest = getattr(rig.tracker, "rest", None)
+            if rest is not None:
+                root["tracker_rest"] = np.asarray(rest, float).tolist()
+            recorder = _Recorder(plant, first)
+            hold_steps = max(1, int(round(config.hold_s / dt)))
+            decay_steps = int(round(config.decay_duration_s / dt)) + 1
+            low, high = config.decay_fraction
+            for index in range(config.n_decays):
+                # a pull toward the upper bound (toward either bound where the safe command is inside)
+                sign = np.where((safe > lower) & (rng.uniform(size=len(safe)) < 0.5), -1.0, 1.0)
+                hold = toward_bounds(safe, lower, upper, sign * rng.uniform(low, high, len(safe)))
+                commands = np.vstack(
+                    [
+                        ramp(safe, hold, max_step),
+                        np.tile(hold, (hold_steps, 1)),
+                        ramp(hold, safe, max_step),
+                        np.tile(safe, (decay_steps, 1)),
+                    ]
+                )
+                name = f"decay{index:02d}"
+                meta = {
+                    "kind": "decay",
+                    "name": name,
+                    "index": index,
+                    "release": "actuators",
+                    "hold_command": hold.tolist(),
+                    "sample_rate_hz": 1.0 / dt,
+                }
+                path = out / "decays" / f"{name}.h5"
+                recorder.record(commands, path, out / "runtime" / f"{name}.h5", meta, root, safe, latency)
+                files["decays"].append(str(path))
+                if progress:
+                    print(f"decay {index + 1}/{config.n_decays}: {path}", flush=True)
+            steps = int(round(config.forced_duration_s / dt))
+            t = np.arange(steps) * dt
+            for index in range(config.n_forced):
+                amplitude = config.forced_amplitudes[index // 2 % len(config.forced_amplitudes)]
+                make = multisine if index % 2 == 0 else smooth_random
+                ramp_in = np.clip(t / 0.5, 0, 1)[:, None]
+                signal = np.column_stack([make(rng, t, config.forced_bandwidth_hz) for _ in safe])
+                # one-sided about a safe command at a bound (cable tensions), two-sided about one inside
+                x = np.where(safe > lower, signal, 0.5 * (1 + signal))
+                commands = _smooth(toward_bounds(safe, lower, upper, ramp_in * amplitude * x), max_step)
+                name = f"forced{index:02d}"
+                meta = {
+                    "kind": "forced",
+                    "name": name,
+                    "index": index,
+                    "excitation": "periodic" if index % 2 == 0 else "random",
+                    "amplitude": amplitude,
+                    "sample_rate_hz": 1.0 / dt,
+                }
+                path = out / "forced" / f"{name}.h5"
+                recorder.record(commands, path, out / "runtime" / f"{name}.h5", meta, root)
+                files["forced"].append(str(path))
+                if progress:
+                    print(f"forced run {index + 1}/{config.n_forced}: {path}", flush=True)
     except BaseException as error:
         reason = f"{type(error).__name__}: {error}"
         raise

@@ -16,16 +16,30 @@ frame on the monotonic clock and the policy (:class:`RuntimePolicy`) handles wha
 * **missing frame** (none within ``frame_timeout`` of its due time) or a dropped one (NaN):
   the loop predicts the state with the model (``max_predict_s``), then holds; after ``max_gap_s``
   without a valid frame the run stops in the safe state (:class:`~ssmpc.hardware.safety.EmergencyStop`);
-* **late frame** (received more than ``LATE_FRAME`` = 0.2 period after it was due): used, counted
-  (``late_frames``);
+* **late frame** (received more than ``LATE_FRAME`` = 0.2 period after it was due, but before it
+  counted as missing): used in its slot, counted (``late_frames``);
+* **stale frame** (arrived after its slot was given up as missing): not used, counted
+  (``stale_frames``), so it never shifts the schedule;
 * **repeated frame** (a number not above the last one): ignored and counted (``repeated_frames``);
 * **a loop that cannot keep up**: more than ``max_overruns`` overruns in a row -> safe stop.
+
+The tracker's frame numbers are the clock: a step covers the slots from the frame expected next to
+the newest frame received (frames the tracker never delivered inside that span are missing
+samples), so steps plus skipped slots always equal the periods the tracker counted.
+
+**The laser** is off at the start and on only once the loop tracks: after ``laser_after_steps``
+steps in a row with a valid frame (None: never, as in data collection); a dropped or missing frame
+switches it off again, and so does every stop (:class:`~ssmpc.hardware.safety.SafetyLayer`).
+
+What the actuator received (after the safety layer's bounds, rate limit and spike guard) is
+``applied_command``; the closed loop's input history and every log take it, not the request.
 
 A policy stop raises :class:`~ssmpc.hardware.safety.EmergencyStop` (after the safe command)
 with the runtime attached as ``error.runtime`` so that its figures and log survive.
 
 Every step is logged (slot time, host time, frame number and timestamp, frame age and compute
-latency in ms, overrun / skipped / missing flags, and the command sent to the actuators). Use
+latency in ms, overrun / skipped / missing flags, the laser state, the requested command, and as
+inputs the command the actuators received). Use
 :func:`run_on_rig`: it wraps the run in the watchdog, the signal handlers and ``try/finally``.
 """
 
@@ -41,7 +55,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ssmpc.closed_loop.loop import ClosedLoopResult, track
+from ssmpc.closed_loop.loop import MAX_PREDICT_S, ClosedLoopResult, track
 from ssmpc.closed_loop.settings import TrackingSettings
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.hardware.policy import RuntimePolicy
@@ -67,6 +81,9 @@ RUNTIME_LOG_NAMES = (
     "missing",
 )
 
+#: The laser waits for this many tracked steps in a row with a valid frame (``safety.laser_after_steps``).
+LASER_AFTER_STEPS = 10
+
 
 class RigRuntime:
     """A rig as the closed loop's plant, in ``"simulated"`` or ``"wallclock"`` time (module notes).
@@ -87,6 +104,7 @@ class RigRuntime:
         policy: RuntimePolicy | None = None,
         log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        laser_after_steps: int | None = LASER_AFTER_STEPS,
     ) -> None:
         if runtime not in RUNTIMES:
             raise ValueError(f"`runtime` must be one of {list(RUNTIMES)}; received {runtime!r}")
@@ -100,8 +118,21 @@ class RigRuntime:
         self.input_upper = np.asarray(self.actuator.input_upper, float)
         self.sample_period = float(rig.sample_period)
         self.latency_s = float(rig.latency_s)
+        if laser_after_steps is not None and (
+            isinstance(laser_after_steps, bool)
+            or not isinstance(laser_after_steps, int)
+            or laser_after_steps < 1
+        ):
+            raise ValueError(
+                f"`laser_after_steps` must be an integer >= 1 or None; received {laser_after_steps!r}"
+            )
+        self.laser_after_steps = laser_after_steps
         self.skipped_measurements: list[np.ndarray] = []
         self.applied_tensions: np.ndarray | None = None
+        #: what the actuator received in the latest step (after the safety layer)
+        self.applied_command: np.ndarray | None = None
+        #: the log's channels: the base ones, the laser state and the requested command
+        self.log_names = RUNTIME_LOG_NAMES + ("laser_on",) + tuple(f"requested:{n}" for n in self.input_names)
         self.idle_work: Callable[[], Any] | None = None
         self.last_idle_s = 0.0
         self._log_to = log_to
@@ -112,6 +143,9 @@ class RigRuntime:
         self._frame: Any = None  # the latest frame used
         self._last_valid = -math.inf
         self._slot = 0
+        self._last_number = 0  # the newest frame number received (used or not)
+        self._expected = 1  # the frame number of the next slot
+        self._good_steps = 0  # steps in a row with a valid frame (the laser's condition)
         self._overruns_in_row = 0
         self._due = -math.inf  # host time of the latest frame used (or of the slot it went missing)
         self.counts = {
@@ -120,6 +154,7 @@ class RigRuntime:
             "missing_frames": 0,
             "repeated_frames": 0,
             "late_frames": 0,
+            "stale_frames": 0,
         }
         self.frames_used: list[int] = []
 
@@ -131,8 +166,9 @@ class RigRuntime:
         for part in (self.tracker, self.actuator):
             part.activate()
         self._active = True
+        self.safety.laser_off()  # whatever state the hardware was left in
         if self._log_to is not None and self._writer is None:
-            self._writer = self._log_to(RUNTIME_LOG_NAMES, self.input_names)
+            self._writer = self._log_to(self.log_names, self.input_names)
 
     def stop(self, reason: str) -> None:
         """Safe command, laser off, then deactivate the parts (errors there are not masked)."""
@@ -154,13 +190,21 @@ class RigRuntime:
         elif self.runtime == "simulated" and hasattr(self.rig, "restart"):
             self.rig.restart(seed)  # a lock-step simulation starts again from rest (as the plain loop)
         deadline = self.clock() + (self.policy.first_frame_s if self.runtime == "wallclock" else 0.0)
+        self.safety.set_laser(False)
+        self._good_steps = 0
         while True:
-            after = self._frame.frame_number if self._frame is not None else 0
-            frames = self.tracker.wait_frames(after, max(0.0, deadline - self.clock()))
+            if self.safety.poll_emergency_stop():
+                raise EmergencyStop("emergency stop pressed while waiting for the first tracker frame")
+            after = self._last_number
+            wait = max(0.0, deadline - self.clock())
+            frames = self.tracker.wait_frames(after, min(wait, 0.05) if self.runtime == "wallclock" else wait)
+            frames = [f for f in frames if f.frame_number > after]
+            if frames:
+                self._last_number = int(frames[-1].frame_number)
             valid = [f for f in frames if f.valid]
             if valid:
                 self._use(valid[-1])
-                self.safety.set_laser(True)
+                self._expected = int(valid[-1].frame_number) + 1
                 return valid[-1].measurement.copy()
             if frames:
                 self._frame = frames[-1]
@@ -184,10 +228,12 @@ class RigRuntime:
 
     # ------------------------------------------------------------------ one step
     def step(self, command: np.ndarray) -> np.ndarray:
-        """Send ``command`` (through the safety layer); the measurement of the next new frame."""
+        """Send ``command`` (through the safety layer); the measurement of the next slot's frame."""
         previous = self._frame
+        requested = np.asarray(command, float)
         sent_at = self.clock()
         applied = self.safety.send(command)
+        self.applied_command = applied.copy()
         feedback = self.actuator.feedback()
         self.applied_tensions = np.asarray(applied if feedback is None else feedback, float)
         if self.idle_work is not None:  # e.g. the RTI's preparation, while the next frame is on its way
@@ -201,35 +247,54 @@ class RigRuntime:
         due = self._due + period if wallclock else sent_at
         overrun = wallclock and sent_at > due
         timeout = max(0.0, due + self.policy.frame_timeout * period - self.clock()) if wallclock else 0.0
-        frames = []
         while True:
-            frames = self.tracker.wait_frames(previous.frame_number, timeout)
-            repeated = [f for f in frames if f.frame_number <= previous.frame_number]
+            frames = self.tracker.wait_frames(self._last_number, timeout)
+            repeated = [f for f in frames if f.frame_number <= self._last_number]
             self.counts["repeated_frames"] += len(repeated)
-            frames = [f for f in frames if f.frame_number > previous.frame_number]
+            frames = [f for f in frames if f.frame_number > self._last_number]
             if frames or not repeated:
                 break
+        if frames:
+            self._last_number = int(frames[-1].frame_number)
+        # frames whose slot was already given up as missing: never used, never shift the schedule
+        stale = [f for f in frames if f.frame_number < self._expected]
+        self.counts["stale_frames"] += len(stale)
+        frames = [f for f in frames if f.frame_number >= self._expected]
         self.counts["overruns"] += int(overrun)
         self._overruns_in_row = self._overruns_in_row + 1 if overrun else 0
-        self.skipped_measurements = [f.measurement.copy() for f in frames[:-1]]
-        self.counts["skipped_frames"] += len(frames[:-1])
-        self._slot += 1 + max(0, len(frames) - 1)
         now = self.clock()
-        if wallclock and frames and frames[0].host_time - due > LATE_FRAME * period:
-            self.counts["late_frames"] += 1  # arrived late (but before it counted as missing)
-        self._due = frames[-1].host_time if frames else due
+        nan = np.full(len(self.measurement_names), np.nan)
         if frames:
+            # one slot per frame number from the expected one to the newest: the tracker is the clock
+            by_number = {int(f.frame_number): f for f in frames}
+            numbers = range(self._expected, int(frames[-1].frame_number) + 1)
+            self.skipped_measurements = [
+                by_number[n].measurement.copy() if n in by_number else nan.copy() for n in numbers[:-1]
+            ]
+            self.counts["skipped_frames"] += len(frames) - 1
+            self.counts["missing_frames"] += len(numbers) - len(frames)  # never delivered by the tracker
+            self._slot += len(numbers)
+            self._expected = numbers[-1] + 1
+            if wallclock and frames[0].host_time - due > LATE_FRAME * period:
+                self.counts["late_frames"] += 1  # arrived late (but before it counted as missing)
             frame = frames[-1]
+            self._due = frame.host_time
             self._use(frame)
             z = frame.measurement.copy()
             missing = False
         else:
-            # no new frame in time: a dropped frame for the loop (it predicts with the model)
+            # no new frame in time: a dropped frame for the loop (it predicts with the model); its
+            # slot passes, and the frame is stale if it comes later
+            self.skipped_measurements = []
             self.counts["missing_frames"] += 1
-            z = np.full(len(self.measurement_names), np.nan)
+            self._slot += 1
+            self._expected += 1
+            self._due = due
+            z = nan
             missing = True
             frame = previous
         if not np.all(np.isfinite(z)):
+            self._good_steps = 0
             self.safety.set_laser(False)
             if wallclock and now - self._last_valid > self.policy.max_gap_s:
                 self.safety.safe_stop(f"no valid tracker frame for {now - self._last_valid:.2f} s")
@@ -237,17 +302,23 @@ class RigRuntime:
                     f"tracking lost: no valid frame for more than `max_gap_s` = {self.policy.max_gap_s:g} s"
                 )
         else:
-            self.safety.set_laser(True)
-        row = np.array(
+            self._good_steps += 1
+            if self.laser_after_steps is not None and self._good_steps >= self.laser_after_steps:
+                self.safety.set_laser(True)
+        row = np.concatenate(
             [
-                now if not missing else np.nan,
-                float(frame.frame_number) if not missing else np.nan,
-                float(frame.timestamp) if not missing else np.nan,
-                1e3 * (now - frame.host_time) if not missing else np.nan,
-                1e3 * (sent_at - previous.host_time),
-                float(overrun),
-                float(len(frames) - 1 if frames else 0),
-                float(missing),
+                [
+                    now if not missing else np.nan,
+                    float(frame.frame_number) if not missing else np.nan,
+                    float(frame.timestamp) if not missing else np.nan,
+                    1e3 * (now - frame.host_time) if not missing else np.nan,
+                    1e3 * (sent_at - previous.host_time),
+                    float(overrun),
+                    float(len(self.skipped_measurements)),
+                    float(missing),
+                    float(self.safety.laser_on),
+                ],
+                requested if requested.shape == applied.shape else np.full(applied.shape, np.nan),
             ]
         )
         self._rows.append(row)
@@ -262,16 +333,26 @@ class RigRuntime:
             raise EmergencyStop(f"the loop cannot keep up with the tracker: {reason}")
         return z
 
+    @property
+    def last_row(self) -> np.ndarray:
+        """The latest step's log row (:attr:`log_names`)."""
+        return self._rows[-1].copy()
+
+    @property
+    def slot(self) -> int:
+        """Tracker periods since the start (the frame-number clock)."""
+        return self._slot
+
     # ------------------------------------------------------------------ figures
     def log(self) -> Trajectory:
         """The runtime log so far (one row per step; inputs: the commands sent to the actuators)."""
-        rows = np.array(self._rows).reshape(-1, len(RUNTIME_LOG_NAMES))
+        rows = np.array(self._rows).reshape(-1, len(self.log_names))
         slots = np.cumsum(1 + np.nan_to_num(rows[:, 6])) * self.sample_period if len(rows) else np.zeros(0)
         return Trajectory(
             time=slots,
             measurements=rows,
             inputs=np.array(self._sent).reshape(-1, len(self.input_names)),
-            measurement_names=RUNTIME_LOG_NAMES,
+            measurement_names=self.log_names,
             input_names=self.input_names,
             metadata={"kind": "runtime", "runtime": self.runtime},
         )
@@ -279,7 +360,7 @@ class RigRuntime:
     def metrics(self) -> dict[str, Any]:
         """Step jitter (ms: |period - dt| between undisturbed steps), frames used twice, overruns,
         skipped / missing / repeated frames, the safety layer's counts."""
-        rows = np.array(self._rows).reshape(-1, len(RUNTIME_LOG_NAMES))
+        rows = np.array(self._rows).reshape(-1, len(self.log_names))
         used = np.array(self.frames_used)
         out: dict[str, Any] = {"runtime": self.runtime, **self.counts}
         out["frames_used_twice"] = int(used.size - np.unique(used).size)
@@ -310,13 +391,17 @@ def run_on_rig(
     log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
     runtime_log_to: Callable[[tuple[str, ...], tuple[str, ...]], Any] | None = None,
     progress: bool = False,
+    laser_after_steps: int = LASER_AFTER_STEPS,
+    max_predict_s: float = MAX_PREDICT_S,
 ) -> tuple[ClosedLoopResult, RigRuntime]:
     """Track ``reference`` on ``rig`` with the model's MPC (:func:`~ssmpc.closed_loop.track`).
 
     The safe command is sent on every way out: the end of the run, any exception, SIGINT / SIGTERM
-    (handlers send it at once), the watchdog (wall clock). ``limits`` default to the actuator's
-    bounds with the lower bound as the safe command and no rate or spike limit. Returns the
-    result (the runtime's figures merged into its metrics) and the runtime (its :meth:`log`).
+    (handlers send it at once), the watchdog (wall clock; in simulated time it polls the e-stop
+    only). ``limits`` default to the actuator's bounds with the lower bound as the safe command and
+    no rate or spike limit. The laser goes on after ``laser_after_steps`` tracked steps with valid
+    frames; ``max_predict_s`` of missing frames are bridged by the model. Returns the result (the
+    runtime's figures merged into its metrics) and the runtime (its :meth:`log`).
     """
     actuator = rig.actuator
     if limits is None:
@@ -335,15 +420,16 @@ def run_on_rig(
         emergency_stop=getattr(rig, "emergency_stop", None),
         laser=getattr(rig, "laser", None),
     )
-    plant = RigRuntime(rig, safety, runtime, policy, log_to=runtime_log_to)
+    plant = RigRuntime(
+        rig, safety, runtime, policy, log_to=runtime_log_to, laser_after_steps=laser_after_steps
+    )
     reason, failed = "end of run", False
     try:
         with ExitStack() as stack:
             stack.enter_context(stop_on_signals(safety))
             stack.enter_context(realtime_priority(plant.policy.realtime_priority))  # before any thread starts
+            stack.enter_context(Watchdog(safety, stall_checks=runtime == "wallclock"))
             plant.start()
-            if runtime == "wallclock":
-                stack.enter_context(Watchdog(safety))
             result = track(
                 plant,
                 model,
@@ -354,6 +440,7 @@ def run_on_rig(
                 latency_s=rig.latency_s,
                 progress=progress,
                 log_to=log_to,
+                max_predict_s=max_predict_s,
             )
     except BaseException as error:
         reason, failed = f"{type(error).__name__}: {error}", True

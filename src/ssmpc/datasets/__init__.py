@@ -1,5 +1,6 @@
 """Trajectories and datasets: one trajectory type, HDF5 / CSV / real-NPZ readers and writers."""
 
+from ssmpc.datasets.decays import free_decay, free_decays
 from ssmpc.datasets.incremental import IncrementalTrajectoryWriter
 from ssmpc.datasets.io import (
     SCHEMA_VERSION,
@@ -25,6 +26,8 @@ __all__ = [
     "TIP_CHANNELS",
     "Trajectory",
     "atomic_path",
+    "free_decay",
+    "free_decays",
     "held_fraction",
     "load_real_data",
     "read_csv",

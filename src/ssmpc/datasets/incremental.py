@@ -11,7 +11,11 @@ Between commits the file on disk is not touched, so a crash (even ``SIGKILL``) l
 rows of the last ``flush_interval_s`` and leaves a file that reads up to the last commit. While
 the writer is open the root attribute ``writer_state`` is ``"open"``; :meth:`close` commits the
 rest, stores the SHA-256 checksums of the arrays (checked by the reader) and sets it to
-``"closed"``. A file read while ``"open"`` gets ``metadata["incomplete"] = True``.
+``"closed"``. A file read while ``"open"`` gets ``metadata["incomplete"] = True``. A writer left
+by an exception (the ``with`` block raised, or :meth:`close` with ``aborted=``) commits what it has
+and sets ``"aborted"`` with the reason in the root attribute ``aborted_reason``: its trajectory
+reads with ``metadata["incomplete"] = True`` and ``metadata["aborted"]`` = the reason, so a fit can
+refuse a run that stopped half-way (``ssmpc fit`` does).
 """
 
 from __future__ import annotations
@@ -128,7 +132,8 @@ class IncrementalTrajectoryWriter:
             item.attrs["measurement_names"] = dumps_json(list(self.measurement_names))
             item.attrs["input_names"] = dumps_json(list(self.input_names))
             item.attrs["units"] = dumps_json(dict(units or {}))
-            item.attrs["metadata"] = dumps_json(dict(metadata or {}))
+            self._metadata = dict(metadata or {})
+            item.attrs["metadata"] = dumps_json(self._metadata)
             item.attrs["rows"] = 0
             file.flush()
         except BaseException:
@@ -226,14 +231,25 @@ class IncrementalTrajectoryWriter:
         self._rows = stop
         self._buffer, self._buffer_start = [], None
 
-    def close(self) -> Path:
-        """Commit the rest, store checksums, mark the file closed; returns the path."""
+    def update_metadata(self, **values: Any) -> None:
+        """Add ``values`` (JSON-serialisable) to the trajectory's metadata (e.g. what is known only
+        at the end of a run); written with the next commit."""
+        if self._file is None:
+            raise ValueError(f"{self.path}: the writer is closed; its metadata can no longer change")
+        self._metadata = dict(self._metadata, **values)
+        self._item.attrs["metadata"] = dumps_json(self._metadata)
+
+    def close(self, aborted: str | None = None) -> Path:
+        """Commit the rest, store checksums, mark the file closed (or ``aborted``, with that reason:
+        the run stopped before its end); returns the path."""
         if self._file is None:
             return self.path
         try:
             self.flush()
             self._item.attrs["checksums"] = dumps_json({k: h.hexdigest() for k, h in self._hashes.items()})
-            self._file.attrs["writer_state"] = "closed"
+            if aborted is not None:
+                self._file.attrs["aborted_reason"] = str(aborted) or "aborted"
+            self._file.attrs["writer_state"] = "closed" if aborted is None else "aborted"
             self._file.flush()
         finally:
             self._file.close()
@@ -249,7 +265,7 @@ class IncrementalTrajectoryWriter:
         exc: BaseException | None,
         traceback: TracebackType | None,
     ) -> None:
-        self.close()
+        self.close(None if exc_type is None else f"{exc_type.__name__}: {exc}")
 
     def __repr__(self) -> str:
         state = "closed" if self.closed else "open"

@@ -280,8 +280,9 @@ def read_hdf5(path: str | os.PathLike[str]) -> list[Trajectory]:
 
     A file whose :class:`~ssmpc.datasets.IncrementalTrajectoryWriter` has not closed (root
     attribute ``writer_state = "open"``: a crash, or a run still going) is read up to the last
-    committed row and its trajectories get ``metadata["incomplete"] = True``. Stored checksums
-    are verified.
+    committed row and its trajectories get ``metadata["incomplete"] = True``; one the writer left
+    ``"aborted"`` (the run stopped before its end) is read whole, with ``incomplete = True`` and
+    ``metadata["aborted"]`` = the reason. Stored checksums are verified.
     """
     path = Path(path)
     trajectories = []
@@ -293,7 +294,9 @@ def read_hdf5(path: str | os.PathLike[str]) -> list[Trajectory]:
             raise DatasetFormatError(
                 f"{path}: `trajectories` must be a group; received a {type(group).__name__}"
             )
-        incomplete = _plain(file.attrs.get("writer_state")) == "open"
+        state = _plain(file.attrs.get("writer_state"))
+        incomplete = state in ("open", "aborted")
+        aborted = str(_plain(file.attrs.get("aborted_reason")) or "aborted") if state == "aborted" else None
         try:
             keys = sorted(group)
         except (OSError, RuntimeError) as error:
@@ -303,7 +306,12 @@ def read_hdf5(path: str | os.PathLike[str]) -> list[Trajectory]:
                 item = group[key]
             except (OSError, KeyError, RuntimeError) as error:
                 raise DatasetFormatError(f"{path}: trajectory {key}: damaged ({error})") from error
-            trajectories.append(_read_group(path, key, item, incomplete))
+            trajectory = _read_group(path, key, item, incomplete and state == "open")
+            if aborted is not None:
+                trajectory = trajectory.replace(
+                    metadata=dict(trajectory.metadata, incomplete=True, aborted=aborted)
+                )
+            trajectories.append(trajectory)
     return trajectories
 
 

@@ -1,6 +1,7 @@
 """The safety layer between the controller and the actuators.
 
-Every command passes :meth:`SafetyLayer.filter` before it is sent:
+Every command passes :meth:`SafetyLayer.filter` before it is sent (what it returns is what the
+actuator receives, kept as ``applied``: the data a rig records and the loop's input history):
 
 1. a non-finite command -> the previous command is held (``spikes``);
 2. spike guard: a jump larger than ``spike_n`` on any input from the previous command -> the
@@ -8,12 +9,27 @@ Every command passes :meth:`SafetyLayer.filter` before it is sent:
 3. rate limit: at most ``max_rate_n_s * sample_period`` change per step (``rate_limited``);
 4. bounds: clipped into ``[lower, upper]`` (``clipped``).
 
-:class:`SafetyLayer` also owns the stop path: :meth:`SafetyLayer.safe_stop` sends the safe command
-through ``actuator.safe_stop`` (once per stop; idempotent), switches the laser interlock off and
-is called from ``finally``, from the signal handlers of :func:`stop_on_signals`, and from the
-:class:`Watchdog` thread when the loop stalls (no command sent for ``watchdog_s``) or a ``send``
-hangs (longer than ``send_timeout_s``). Hooks: ``emergency_stop()`` (polled every step; True
-stops) and ``laser(on)`` (on only while tracking with valid frames).
+:class:`SafetyLayer` also owns the stop path. :meth:`SafetyLayer.safe_stop` marks the layer
+stopped (nothing is sent after it), sends the safe command through ``actuator.safe_stop`` and
+retries it (``stop_attempts`` times, ``stop_retry_s`` apart) until the actuator confirms it
+(returns without raising and not ``False``); an unconfirmed stop is retried by every later call
+(the watchdog's polls, ``finally``) and :attr:`SafetyLayer.stop_confirmed` says whether it took.
+It switches the laser off whatever happened to the actuator. It is called from ``finally``, from
+the signal handlers of :func:`stop_on_signals` (SIGINT, SIGTERM, SIGHUP), and from the
+:class:`Watchdog` thread when the loop stalls (no command sent for ``watchdog_s``), a ``send`` hangs
+(longer than ``send_timeout_s``) or the e-stop hook fires.
+
+Hooks: ``emergency_stop()`` (True stops; polled before every send and by the watchdog thread, so
+also while nothing is sent: waiting for the first frame, building the controller; it must be
+cheap and thread-safe) and ``laser(on)``. The laser state changes under one lock with the stop:
+``set_laser(True)`` after a stop does nothing, and a stop that races a slow ``laser(True)`` waits for
+it and then switches the laser off. The runtime switches it on only once the loop tracks (see
+:class:`~ssmpc.closed_loop.runtime.RigRuntime`).
+
+A Python watchdog shares the interpreter with the loop (a thread that holds the GIL delays it), and
+nothing in a killed process runs at all: the last line of defence is the drive's own command
+timeout (the SIL server's ``sil.command_timeout_s``; on a CAN drive its own setting), which puts it
+in its safe state when commands stop coming.
 """
 
 from __future__ import annotations
@@ -55,6 +71,9 @@ class SafetyLimits:
     spike_n: float = math.inf
     watchdog_s: float = 0.1
     send_timeout_s: float = 0.02
+    #: how often a safe stop is tried before it is left to the next call (the watchdog's, finally's)
+    stop_attempts: int = 5
+    stop_retry_s: float = 0.002
 
     def __post_init__(self) -> None:
         n = len(self.lower)
@@ -76,6 +95,13 @@ class SafetyLimits:
         _positive("spike_n", self.spike_n, allow_inf=True)
         _positive("watchdog_s", self.watchdog_s)
         _positive("send_timeout_s", self.send_timeout_s)
+        _positive("stop_retry_s", self.stop_retry_s)
+        if (
+            isinstance(self.stop_attempts, bool)
+            or not isinstance(self.stop_attempts, int)
+            or self.stop_attempts < 1
+        ):
+            raise ValueError(f"`stop_attempts` must be an integer >= 1; received {self.stop_attempts!r}")
 
 
 class SafetyLayer:
@@ -99,14 +125,20 @@ class SafetyLayer:
         self.lower, self.upper = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
         self.safe_command = np.asarray(limits.safe_command, float)
         self.previous = self.safe_command.copy()
+        #: what the actuator received in the latest send (after the filter); None before the first
+        self.applied: np.ndarray | None = None
         self.spikes = self.rate_limited = self.clipped = self.sent = 0
         self.stopped = False
+        self.stop_confirmed = False
+        self.stop_failures = 0
         self.stop_reason = ""
         self.stop_time: float | None = None
         self.laser_on = False
         self.send_started: float | None = None  # set while a send is in progress
         self.last_send = clock()
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()  # the laser changes under it (and checks `stopped` there)
+        self._stop_lock = threading.RLock()
+        self.last_stop_error: BaseException | None = None
 
     def filter(self, command: np.ndarray) -> np.ndarray:
         """The command the actuator may receive (see the module notes)."""
@@ -128,8 +160,7 @@ class SafetyLayer:
         """Check the emergency stop, filter and send; returns what the actuator applied."""
         if self.stopped:
             raise EmergencyStop(f"the safety layer has stopped ({self.stop_reason}); nothing is sent")
-        if self.emergency_stop is not None and self.emergency_stop():
-            self.safe_stop("emergency stop")
+        if self.poll_emergency_stop():
             raise EmergencyStop("emergency stop pressed")
         safe = self.filter(command)
         self.send_started = self.clock()
@@ -140,27 +171,74 @@ class SafetyLayer:
         self.previous = safe
         self.last_send = self.clock()
         self.sent += 1
-        return np.asarray(applied, float)
+        self.applied = np.asarray(applied, float).copy()
+        return self.applied.copy()
+
+    def poll_emergency_stop(self) -> bool:
+        """Call the e-stop hook; True (and the safe stop done) when it fires."""
+        if self.emergency_stop is None or self.stopped:
+            return False
+        if self.emergency_stop():
+            self.safe_stop("emergency stop")
+            return True
+        return False
 
     def set_laser(self, on: bool) -> None:
-        """The laser interlock: on only while tracking (never after a stop)."""
-        on = bool(on) and not self.stopped
-        if self.laser is not None and on != self.laser_on:
-            self.laser(on)
-        self.laser_on = on
-
-    def safe_stop(self, reason: str) -> None:
-        """Laser off, the safe command through ``actuator.safe_stop``; once (later calls do nothing)."""
+        """The laser interlock: on only while tracking (never after a stop; see the module notes)."""
         with self._lock:
-            if self.stopped:
+            on = bool(on) and not self.stopped
+            if on == self.laser_on:
                 return
-            self.stopped, self.stop_reason, self.stop_time = True, reason, self.clock()
+            if self.laser is not None:
+                self.laser(on)
+            self.laser_on = on
+
+    def laser_off(self) -> None:
+        """Switch the laser off now, whatever the interlock believes its state is (start of a run)."""
+        with self._lock:
+            if self.laser is not None:
+                self.laser(False)
+            self.laser_on = False
+
+    def safe_stop(self, reason: str) -> bool:
+        """Stop (see the module notes): laser off, the safe command until the actuator confirms it.
+
+        The first call's ``reason`` is kept; later calls retry what has not taken. Returns whether
+        the stop is confirmed.
+        """
+        try:
+            with self._stop_lock:  # not the laser's lock: a slow laser call never delays the actuator
+                if not self.stopped:
+                    self.stopped, self.stop_reason, self.stop_time = True, reason, self.clock()
+                self._confirm_stop()
+        finally:
+            with self._lock:  # after a racing laser(True) has returned, never before
+                if self.laser_on:
+                    try:
+                        if self.laser is not None:
+                            self.laser(False)
+                    finally:
+                        self.laser_on = False
+        return self.stop_confirmed
+
+    def _confirm_stop(self) -> None:
+        if self.stop_confirmed:
+            return
+        last: BaseException | None = None
+        for attempt in range(self.limits.stop_attempts):
             try:
-                if self.laser is not None and self.laser_on:
-                    self.laser(False)
-            finally:
-                self.laser_on = False
-                self.actuator.safe_stop(self.safe_command.copy())
+                confirmed = self.actuator.safe_stop(self.safe_command.copy())
+            except Exception as error:  # a transient bus error: try again
+                last = error
+                confirmed = False
+            if confirmed is not False:
+                self.stop_confirmed = True
+                return
+            self.stop_failures += 1
+            if attempt + 1 < self.limits.stop_attempts:
+                time.sleep(self.limits.stop_retry_s)
+        if last is not None:
+            self.last_stop_error = last
 
     def counts(self) -> dict[str, Any]:
         return {
@@ -169,17 +247,23 @@ class SafetyLayer:
             "rate_limited": self.rate_limited,
             "clipped": self.clipped,
             "stopped": self.stopped,
+            "stop_confirmed": self.stop_confirmed,
+            "stop_failures": self.stop_failures,
             "stop_reason": self.stop_reason,
         }
 
 
 class Watchdog:
-    """A daemon thread: safe stop when no command was sent for ``watchdog_s`` or a send hangs."""
+    """A daemon thread: safe stop when no command was sent for ``watchdog_s``, a send hangs or the
+    e-stop hook fires (polled from the start, before the first command too); an unconfirmed stop is
+    retried every poll. ``stall_checks=False`` (a lock-step simulation, where wall time means
+    nothing) keeps only the e-stop and the retries."""
 
-    def __init__(self, safety: SafetyLayer, poll_s: float | None = None) -> None:
+    def __init__(self, safety: SafetyLayer, poll_s: float | None = None, stall_checks: bool = True) -> None:
         self.safety = safety
         limits = safety.limits
         self.poll_s = poll_s or min(limits.watchdog_s, limits.send_timeout_s) / 10.0
+        self.stall_checks = stall_checks
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ssmpc-watchdog", daemon=True)
         self.fired = ""
@@ -197,7 +281,20 @@ class Watchdog:
         safety, limits = self.safety, self.safety.limits
         while not self._stop.wait(self.poll_s):
             if safety.stopped:
-                return
+                if safety.stop_confirmed:
+                    return
+                safety.safe_stop(safety.stop_reason)  # retry until the actuator confirms it
+                continue
+            try:
+                if safety.poll_emergency_stop():
+                    self.fired = "emergency stop"
+                    continue
+            except Exception as error:  # a broken e-stop hook is a stop, not a silent thread death
+                self.fired = f"the emergency-stop hook failed ({error!r})"
+                safety.safe_stop("watchdog: " + self.fired)
+                continue
+            if not self.stall_checks:
+                continue
             if safety.sent == 0 and safety.send_started is None:
                 continue  # armed by the first command (the actuator holds its safe state until then)
             now = safety.clock()
@@ -208,12 +305,12 @@ class Watchdog:
                 self.fired = f"no command sent for more than {limits.watchdog_s:g} s (loop stalled)"
             if self.fired:
                 safety.safe_stop("watchdog: " + self.fired)
-                return
 
 
 @contextmanager
 def stop_on_signals(safety: SafetyLayer) -> Iterator[None]:
-    """SIGTERM and SIGINT send the safe command at once, then stop the run (KeyboardInterrupt)."""
+    """SIGTERM, SIGINT and SIGHUP (a closed terminal or SSH session) send the safe command at once,
+    then stop the run (KeyboardInterrupt)."""
     if threading.current_thread() is not threading.main_thread():
         yield  # signal handlers can only be installed from the main thread
         return
@@ -222,7 +319,8 @@ def stop_on_signals(safety: SafetyLayer) -> Iterator[None]:
         safety.safe_stop(f"signal {signal.Signals(number).name}")
         raise KeyboardInterrupt(f"stopped by {signal.Signals(number).name}")
 
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signals = [signal.SIGINT, signal.SIGTERM] + ([signal.SIGHUP] if hasattr(signal, "SIGHUP") else [])
+    previous = {sig: signal.signal(sig, handler) for sig in signals}
     try:
         yield
     finally:

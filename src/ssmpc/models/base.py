@@ -25,6 +25,7 @@ from typing import Any, ClassVar, Literal, Self
 
 import numpy as np
 
+from ssmpc.datasets.decays import free_decays
 from ssmpc.datasets.trajectory import Trajectory
 
 __all__ = ["SurrogateModel", "NotFittedError", "batched", "delay_inputs"]
@@ -76,6 +77,9 @@ class SurrogateModel(abc.ABC):
     ) -> Self:
         """Learn from free decays (autonomous dynamics) and forced runs (input effect).
 
+        Decays recorded with a hold before their release (``metadata["released_at_s"]``, a rig's)
+        are used from the release on (:func:`ssmpc.datasets.free_decay`).
+
         ``input_delay`` (samples): the forced runs' inputs are taken to act that many samples late
         (see :mod:`ssmpc.models.delay`); recorded as ``input_delay_`` and applied by :meth:`predict`.
         """
@@ -85,6 +89,8 @@ class SurrogateModel(abc.ABC):
             raise ValueError(f"`input_delay` must be an integer >= 0; received {input_delay!r}")
         if input_delay:
             forced = [delay_inputs(t, int(input_delay)) for t in forced]
+        if not (isinstance(decays, Trajectory | str) or not isinstance(decays, Sequence)):
+            decays = free_decays(decays)
         self.input_delay_ = 0
         self._fit(decays, forced)
         self.input_delay_ = int(input_delay)

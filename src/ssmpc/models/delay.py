@@ -405,9 +405,11 @@ def fit_model(
     Returns the model and a report: ``input_delay``, ``scores_mm``, ``horizon_s`` and, for the
     shared path, ``input_path`` and what :func:`select_input_path` chose.
     """
+    from ssmpc.datasets.decays import free_decays
     from ssmpc.models.defaults import default_input_path, fit_defaults
     from ssmpc.models.io import model_class
 
+    decays = free_decays(decays)  # a rig's decays from their release on (the hold is no free decay)
     resolved = ""
     if input_path is None:
         input_path, options = default_input_path(kind)

@@ -12,7 +12,19 @@ from ssmpc.datasets.trajectory import TIP_CHANNELS, Trajectory
 if TYPE_CHECKING:
     from ssmpc.models.base import SurrogateModel
 
-__all__ = ["check_predictable", "predict_trajectory", "prediction_errors", "nmte_percent"]
+__all__ = [
+    "check_predictable",
+    "predict_trajectory",
+    "prediction_errors",
+    "nmte_percent",
+    "training_fit_warning",
+    "TRAINING_NMTE_WARNING_PERCENT",
+]
+
+#: ``ssmpc fit`` warns when a model predicts its own training forced runs open loop with a larger
+#: NMTE than this (percent). Good testbed fits are near 3 %, the real data's about 10 %; a fit on
+#: decays that include a hold phase (the failure this catches) was above 60 %.
+TRAINING_NMTE_WARNING_PERCENT = 25.0
 
 
 def check_predictable(model: SurrogateModel, trajectory: Trajectory) -> None:
@@ -121,3 +133,25 @@ def prediction_errors(
         "nmte_percent": float(np.mean(nmtes)),
         "n_samples": int(pooled.size),
     }
+
+
+def training_fit_warning(
+    model: SurrogateModel, forced: Sequence[Trajectory], threshold: float = TRAINING_NMTE_WARNING_PERCENT
+) -> tuple[dict[str, float] | None, str | None]:
+    """The model's open-loop errors on its own training forced runs, and a warning (None: none)
+    when their NMTE exceeds ``threshold`` percent or the prediction diverges."""
+    if not forced:
+        return None, None
+    try:
+        predicted = [model.predict(t) for t in forced]
+        errors = prediction_errors(forced, predicted, skip=model.n_history_)
+    except (ValueError, FloatingPointError, np.linalg.LinAlgError) as error:
+        return None, f"the model cannot predict its own training forced runs ({error}); do not track with it"
+    if not np.isfinite(errors["nmte_percent"]) or errors["nmte_percent"] > threshold:
+        return errors, (
+            f"the model predicts its own training forced runs at NMTE {errors['nmte_percent']:.1f} % "
+            f"(mean tip error {errors['mean_error_mm']:.2f} mm), above the {threshold:g} % a usable fit "
+            "stays under: check the data (decays that start at their release, inputs that are the "
+            "applied commands) before tracking with it"
+        )
+    return errors, None
