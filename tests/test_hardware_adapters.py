@@ -258,7 +258,7 @@ def test_ndi_adapter_plumbing_on_the_dummy_tracker(example) -> None:
 def test_sil_server_streams_frames_at_the_tracker_rate_and_applies_the_safe_command() -> None:
     from ssmpc.hardware.sil import SILRig
 
-    rig = SILRig(design="diamond_70A", seed=0)
+    rig = SILRig(design="diamond_70A", seed=0, command_timeout_s=5.0)
     rig.tracker.configure()
     try:
         first = rig.tracker.wait_frames(0, 5.0)[-1]
@@ -270,12 +270,39 @@ def test_sil_server_streams_frames_at_the_tracker_rate_and_applies_the_safe_comm
         time.sleep(0.1)
     finally:
         rig.tracker.deactivate()
-    assert 16 <= len(frames) <= 24  # 0.5 s at 40 Hz
-    assert np.all(np.diff([f.frame_number for f in frames]) == 1)
+    numbers = np.array([f.frame_number for f in frames])
+    # the frame numbers count the server's periods (0.5 s at 40 Hz), lost ones included
+    assert 16 <= numbers[-1] - first.frame_number <= 26 and np.all(np.diff(numbers) >= 1)
     assert frames[-1].true_measurement is not None and np.all(np.isfinite(frames[-1].true_measurement))
     assert rig.server_events and rig.server_events[0][0] == "safe"
     assert rig.server_events[0][1] - sent < rig.sample_period  # latched within one period
     assert not rig.running
+
+
+def test_the_sil_drive_times_out_to_its_safe_state_while_the_client_holds_the_gil() -> None:
+    """The last line of defence does not depend on the client's Python: the server's own command
+    timeout puts it in its safe state while this process cannot run a single thread."""
+    import sys
+
+    from ssmpc.hardware.sil import SILRig
+
+    rig = SILRig(design="diamond_70A", seed=0, command_timeout_s=0.2)
+    rig.tracker.configure()
+    interval = sys.getswitchinterval()
+    try:
+        rig.actuator.send(np.full(4, 2.0))
+        sent = time.monotonic()
+        sys.setswitchinterval(10.0)  # no other thread of this process runs while the loop spins
+        while time.monotonic() - sent < 1.0:
+            pass  # a frozen loop: no commands, no watchdog, no reader thread
+        sys.setswitchinterval(interval)
+        time.sleep(0.2)  # the reader thread catches up with the server's messages
+    finally:
+        sys.setswitchinterval(interval)
+        rig.tracker.deactivate()
+    events = [e for e in rig.server_events if e[0] == "timeout"]
+    assert len(events) == 1 and 0.2 <= events[0][1] - sent < 0.2 + 0.5  # during the freeze
+    assert not any(e[0] == "safe" for e in rig.server_events)  # nobody sent a safe command
 
 
 def test_the_readme_rig_configuration_is_valid() -> None:

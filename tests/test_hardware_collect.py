@@ -20,7 +20,16 @@ from ssmpc.testbed.protocols import ProtocolConfig
 
 DT = 0.025
 LOWER, UPPER = np.full(4, 0.5), np.full(4, 8.0)
-TINY = ProtocolConfig(n_decays=2, decay_duration_s=0.5, hold_s=0.25, n_forced=1, forced_duration_s=1.0)
+TINY = ProtocolConfig(
+    n_decays=2,
+    decay_duration_s=0.5,
+    hold_s=0.25,
+    n_forced=1,
+    forced_duration_s=1.0,
+    references=(),  # the tuning circle only
+    reference_periods=1.0,
+    reference_lead_in=0.25,
+)
 _MODEL = PolynomialTestModel().fit()
 
 
@@ -48,7 +57,9 @@ class SentRig(TestbedRig):
         return applied
 
 
-def test_collect_on_a_rig_records_the_applied_command_and_where_each_decay_is_released(tmp_path: Path) -> None:
+def test_collect_on_a_rig_records_the_applied_command_and_where_each_decay_is_released(
+    tmp_path: Path,
+) -> None:
     rig = SentRig()
     # safety bounds above the actuator's: its own clip (8 N) changes holds of up to 0.95 * 9 N
     wide = SafetyLimits((0.5,) * 4, (9.0,) * 4, (0.5,) * 4, max_rate_n_s=200.0)
@@ -58,10 +69,11 @@ def test_collect_on_a_rig_records_the_applied_command_and_where_each_decay_is_re
     forced = read_trajectories(result["files"]["forced"][0])
     assert len(decays) == 2 and len(forced) == 1
     # ramp in (5 N steps), 10 hold rows, ramp out (its last row the safe command), then 21 more rows
-    assert decays[0].time.size == 2 + 10 + 2 + 21 and forced[0].time.size == 40
+    assert decays[0].time.size == 2 + 10 + 2 + 21 and forced[0].time.size in (41, 42)  # + ramp to rest
     assert decays[0].measurement_names == tuple(_MODEL.measurement_names_)
     assert decays[0].metadata["kind"] == "decay" and decays[0].metadata["release"] == "actuators"
-    recorded = np.vstack([t.inputs for t in decays + forced])
+    (circle_run,) = read_hdf5(tmp_path / "references" / "raw" / "tuning_circle_3s.h5")
+    recorded = np.vstack([t.inputs for t in decays + forced + [circle_run]])
     np.testing.assert_array_equal(recorded, np.array(rig.received))  # what the actuator received
     assert np.max(recorded) == 8.0 and max(decays[0].metadata["hold_command"]) > 8.0  # not the request
     runtime_log = read_hdf5(tmp_path / "runtime" / "decay00.h5")[0]
@@ -105,7 +117,9 @@ def test_models_fitted_on_rig_decays_use_them_from_the_release(tmp_path: Path) -
     np.testing.assert_allclose(model.input_rest_, lower)  # the pretension, not the hold's mean
     errors, warning = training_fit_warning(model, forced)
     assert warning is None and errors["nmte_percent"] < 20.0
-    whole = [d.replace(metadata={k: v for k, v in d.metadata.items() if k != "released_at_s"}) for d in decays]
+    whole = [
+        d.replace(metadata={k: v for k, v in d.metadata.items() if k != "released_at_s"}) for d in decays
+    ]
     bad = model_class("ssm")(n_state=4, order=1, alpha=1e-3).fit(whole, forced)
     assert np.all(bad.input_rest_ > np.asarray(lower) + 0.05)
     _, warning = training_fit_warning(bad, forced)
@@ -130,55 +144,97 @@ def test_a_crash_mid_collection_leaves_the_runs_recorded_so_far_readable(tmp_pat
     assert not (tmp_path / "m.npz").exists()
 
 
-def test_collect_and_track_commands_through_a_plant_class(tmp_path: Path, capsys) -> None:
-
-    code = main(
-        [
-            "collect",
-            "--plant",
-            "test_hardware_collect:FastRig",
-            "--runtime",
-            "simulated",
-            "--out",
-            str(tmp_path / "rig"),
-            "--quick",
-            "--json",
-        ]
-    )
-    assert code == 0
+def test_collect_fit_tune_and_track_through_a_plant_class(tmp_path: Path, capsys) -> None:
+    """The rig workflow as a user runs it: every step through `--plant`, references from the collection."""
+    rig_args = ["--plant", "test_hardware_collect:FastRig", "--runtime", "simulated"]
+    data = tmp_path / "rig"
+    assert main(["collect", *rig_args, "--out", str(data), "--quick", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["counts"] == {"decays": 4, "forced": 2}
-    assert read_trajectories(summary["files"]["forced"][1])[0].time.size == 200
-    decays = sorted(str(p) for p in (tmp_path / "rig" / "decays").glob("*.h5"))
-    forced = sorted(str(p) for p in (tmp_path / "rig" / "forced").glob("*.h5"))
+    assert summary["counts"] == {"decays": 4, "forced": 2, "references": 7}  # the tuning circle + 6
+    assert read_trajectories(summary["files"]["forced"][1])[0].time.size >= 200
+    collection = json.loads((data / "collection.json").read_text())
+    assert collection["workspace"]["channels"] == list(_MODEL.measurement_names_)
+    (circle,) = read_trajectories(data / "references" / "circle_2s.h5")
+    assert circle.time.size == 80 and circle.metadata["period_s"] == 2.0  # one period, measured
+    decays = sorted(str(p) for p in (data / "decays").glob("*.h5"))
+    forced = sorted(str(p) for p in (data / "forced").glob("*.h5"))
     fit = ["fit", "koopman", "--decays", *decays, "--forced", *forced, "--input-delay", "0"]
     assert main(fit + ["--out", str(tmp_path / "model.npz"), "--json"]) == 0  # fit reads what collect wrote
     capsys.readouterr()
-    reference = tmp_path / "rig" / "forced" / "forced00.h5"
+    model = ["--model", str(tmp_path / "model.npz")]
+    grid = '{"r_weight": [0.01, 0.1], "cost": ["tip"]}'
+    settings = tmp_path / "settings.json"
+    tune = ["tune", *model, *rig_args, "--data", str(data), "--grid", grid, "--duration", "2"]
+    assert main(tune + ["--settle", "0", "--out", str(settings), "--json"]) == 0
+    tuned = json.loads(capsys.readouterr().out)
+    assert tuned["reference"] == "tuning_circle_3s" and tuned["data"] == str(data)
+    assert tuned["settings"]["cost"] == "tip" and tuned["settings"]["r_weight"] > 0 and settings.is_file()
+    track = ["track", *model, *rig_args, "--data", str(data), "--settings", str(settings)]
     code = main(
-        [
-            "track",
-            "--model",
-            str(tmp_path / "model.npz"),
-            "--plant",
-            "test_hardware_collect:FastRig",
-            "--runtime",
-            "simulated",
-            "--reference",
-            str(reference),
-            "--duration",
-            "2",
-            "--out",
-            str(tmp_path / "log.h5"),
-            "--json",
-        ]
+        track + ["--reference", "circle_2s", "--duration", "2", "--out", str(tmp_path / "log.h5"), "--json"]
     )
     out = capsys.readouterr()
     assert code == 0, out.err
     figures = json.loads(out.out)
     assert figures["frames_used_twice"] == 0 and figures["safety_stop_reason"] == "end of run"
+    assert figures["measured_mean_error_mm"] < 5.0
     assert read_hdf5(tmp_path / "log.h5")[0].time.size == 80
     assert read_hdf5(tmp_path / "log.runtime.h5")[0].time.size == 80
+
+
+class CountingRig(FastRig):
+    """FastRig that counts every command any instance was sent."""
+
+    sent = 0
+
+    def send(self, command: np.ndarray) -> np.ndarray:
+        CountingRig.sent += 1
+        return super().send(command)
+
+
+def test_a_testbed_reference_or_one_outside_the_workspace_is_refused_before_anything_moves(
+    tmp_path: Path, capsys
+) -> None:
+    from ssmpc.datasets import write_hdf5
+
+    rig_args = ["--plant", "test_hardware_collect:CountingRig", "--runtime", "simulated"]
+    data = tmp_path / "rig"
+    assert (
+        main(
+            [
+                "collect",
+                "--plant",
+                "test_hardware_collect:FastRig",
+                "--runtime",
+                "simulated",
+                "--out",
+                str(data),
+                "--quick",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    decays = sorted(str(p) for p in (data / "decays").glob("*.h5"))
+    forced = sorted(str(p) for p in (data / "forced").glob("*.h5"))
+    fit = ["fit", "koopman", "--decays", *decays, "--forced", *forced, "--input-delay", "0"]
+    assert main(fit + ["--out", str(tmp_path / "model.npz"), "--json"]) == 0
+    capsys.readouterr()
+    CountingRig.sent = 0
+    track = ["track", "--model", str(tmp_path / "model.npz"), *rig_args, "--duration", "1"]
+    assert main(track + ["--reference", "circle_4s"]) == 2  # a testbed name, no collection
+    assert "names a reference of the testbed" in capsys.readouterr().err
+    assert main(track + ["--reference", "circle_4s", "--data", str(data), "--json"]) == 0
+    capsys.readouterr()
+    moved = CountingRig.sent
+    assert moved > 0
+    (circle,) = read_trajectories(data / "references" / "circle_4s.h5")
+    far = circle.replace(measurements=circle.measurements + np.array([0.0, 40.0, 0.0] * 2))
+    write_hdf5(tmp_path / "far.h5", [far])
+    assert main(track + ["--reference", str(tmp_path / "far.h5"), "--data", str(data)]) == 2
+    err = capsys.readouterr().err
+    assert "leaves the workspace measured during the collection" in err and "tip_y" in err
+    assert CountingRig.sent == moved  # nothing was sent
 
 
 def test_a_rig_whose_inputs_do_not_match_the_model_is_refused_before_it_opens() -> None:

@@ -1,4 +1,4 @@
-"""Killing a wall-clock run (SIGINT, SIGTERM) sends the safe command within one period (issue 15)."""
+"""Killing a wall-clock run (SIGINT, SIGTERM, SIGHUP) sends the safe command within one period (issues 15, 24)."""
 
 from __future__ import annotations
 
@@ -57,7 +57,9 @@ SCRIPT = textwrap.dedent(
 )
 
 
-@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize(
+    "signal_number", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["SIGINT", "SIGTERM", "SIGHUP"]
+)
 def test_a_signal_mid_run_sends_the_safe_command_within_one_period(
     tmp_path: Path, signal_number: int
 ) -> None:

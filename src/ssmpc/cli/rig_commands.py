@@ -10,12 +10,20 @@ default with ``--plant``) paces the loop by the tracker; without ``--plant`` it 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
 from ssmpc.cli.common import CommandError, model_label, print_json
 
-__all__ = ["add_rig_arguments", "build_rig", "run_track_on_rig", "run_collect_on_rig"]
+__all__ = [
+    "add_rig_arguments",
+    "build_rig",
+    "rig_reference",
+    "run_track_on_rig",
+    "run_tune_on_rig",
+    "run_collect_on_rig",
+]
 
 
 def add_rig_arguments(parser: argparse.ArgumentParser, runtime_default: str | None) -> None:
@@ -33,6 +41,17 @@ def add_rig_arguments(parser: argparse.ArgumentParser, runtime_default: str | No
         choices=("simulated", "wallclock"),
         default=runtime_default,
         help="simulated time (the testbed's default) or wall-clock time (the default with --plant)",
+    )
+
+
+def add_data_argument(parser: argparse.ArgumentParser) -> None:
+    """``--data DIR``: the collection a rig's references and workspace come from."""
+    parser.add_argument(
+        "--data",
+        metavar="DIR",
+        default=None,
+        help="with --plant: the directory `ssmpc collect --plant` wrote (its references, recorded "
+        "through the rig, and the workspace measured there, which every reference must stay inside)",
     )
 
 
@@ -102,8 +121,6 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
     from ssmpc.datasets import write_hdf5
     from ssmpc.hardware.rigs import runtime_policy, safety_limits
     from ssmpc.models import load_model
-    from ssmpc.testbed import load_reference
-    from ssmpc.testbed.design import resolve_design
 
     model = load_model(args.model)
     config, rig = build_rig(args, model)
@@ -112,9 +129,7 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
         policy = runtime_policy(config)
     except ValueError as error:
         raise CommandError(str(error)) from error
-    # the reference belongs to the design the rig simulates, if it simulates one (SIL)
-    design = getattr(rig, "design", None) or args.design or "diamond_70A"
-    reference = load_reference(args.reference, resolve_design(design), seed=args.seed)
+    reference = rig_reference(args, rig, args.reference)
     out = Path(args.out) if args.out else None
     root = {
         "plant": args.plant or "ssmpc.hardware.sil:SILRig",
@@ -137,6 +152,8 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
             seed=args.seed,
             log_to=_writer_factory(partial, "closed_loop", writers, root),
             runtime_log_to=_writer_factory(runtime_log, "runtime", writers, root),
+            laser_after_steps=int(config.safety["laser_after_steps"]),
+            max_predict_s=float(config.runtime["max_predict_s"]),
         )
     except BaseException as error:
         for writer in writers:
@@ -166,6 +183,140 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
     return 0
 
 
+def rig_reference(args: argparse.Namespace, rig: Any, name: str) -> Any:
+    """The reference ``name`` for ``rig``, checked against the workspace measured during the
+    collection in ``--data`` (see :mod:`ssmpc.closed_loop.rig_references`); nothing has moved yet.
+
+    Without ``--data`` only a rig that simulates a testbed design (SIL) takes a testbed reference
+    (its tracker reports the testbed's frame); a hardware rig needs the collection's workspace.
+    """
+    from ssmpc.closed_loop.rig_references import (
+        check_in_workspace,
+        load_rig_reference,
+        read_collection_summary,
+    )
+    from ssmpc.testbed import load_reference
+    from ssmpc.testbed.design import resolve_design
+
+    data = getattr(args, "data", None)
+    design = getattr(rig, "design", None)
+    try:
+        if data is None:
+            if design is None:
+                load_rig_reference(name, None)  # a testbed name: says why it cannot be used here
+                raise ValueError(
+                    f"`--data` is missing: on {type(rig).__name__} a reference is checked against the "
+                    "workspace measured during `ssmpc collect --plant`; pass that directory"
+                )
+            # the testbed the rig simulates: its references are in the rig's frame
+            return load_reference(name, resolve_design(design), seed=args.seed)
+        summary = read_collection_summary(data)
+        reference = load_rig_reference(name, data)
+        check_in_workspace(reference, summary["workspace"], f"--reference {name}")
+    except (ValueError, FileNotFoundError) as error:
+        raise CommandError(str(error)) from error
+    return reference
+
+
+def run_tune_on_rig(args: argparse.Namespace, grid: dict[str, Any]) -> int:
+    """``ssmpc tune --plant``: the shared tuning procedure run on the rig (module notes)."""
+    import math
+    import time
+
+    from ssmpc.closed_loop.runtime import run_on_rig
+    from ssmpc.closed_loop.settings_file import file_sha256, write_settings
+    from ssmpc.closed_loop.tuning import TUNING_BASE, tune_controller
+    from ssmpc.hardware.rigs import runtime_policy, safety_limits
+    from ssmpc.hardware.safety import EmergencyStop
+    from ssmpc.models import load_model
+
+    if getattr(args, "data", None) is None:
+        raise CommandError(
+            "`--data` is missing: tuning on a rig runs the tuning circle `ssmpc collect --plant` recorded "
+            "through it; pass that directory"
+        )
+    model = load_model(args.model)
+    config, rig = build_rig(args, model)
+    try:
+        limits = safety_limits(config, rig.actuator, rig.sample_period)
+        policy = runtime_policy(config)
+    except ValueError as error:
+        raise CommandError(str(error)) from error
+    reference = rig_reference(args, rig, "tuning_circle_3s")
+    runs = 0
+
+    def run(settings: Any) -> dict[str, Any]:
+        nonlocal runs
+        if runs and args.settle > 0:
+            time.sleep(args.settle)  # the safe command of the last run holds; the manipulator settles
+        runs += 1
+        try:
+            result, _ = run_on_rig(
+                rig,
+                model,
+                reference,
+                settings,
+                limits=limits,
+                runtime=args.runtime or "wallclock",
+                policy=policy,
+                duration=args.duration,
+                seed=args.seed,
+                laser_after_steps=int(config.safety["laser_after_steps"]),
+                max_predict_s=float(config.runtime["max_predict_s"]),
+            )
+        except EmergencyStop as error:
+            if "emergency stop" in str(error) or "signal" in str(error):
+                raise CommandError(f"tuning stopped by the operator ({error}); nothing written") from error
+            raise ValueError(f"the run stopped safely: {error}") from error  # this setting failed
+        if not args.json and not args.no_progress:
+            print(
+                f"  setting {runs}: measured error {result.metrics['measured_mean_error_mm']:.3f} mm",
+                file=sys.stderr,
+                flush=True,
+            )
+        return result.metrics
+
+    started = time.perf_counter()
+    tuned = tune_controller(
+        None, model, reference, grid, TUNING_BASE, args.duration, args.seed, rig.latency_s, run=run
+    )
+    seconds = time.perf_counter() - started
+    best_row = min(tuned.table, key=lambda row: row["score"])
+    if not math.isfinite(best_row["score"]):
+        raise CommandError(
+            f"no setting of the grid tracked the tuning reference with the {model.kind} model on "
+            f"{type(rig).__name__} (every run failed or stopped); nothing written"
+        )
+    tuned_for = {
+        "model": str(args.model),
+        "model_sha256": file_sha256(args.model),
+        "model_kind": model.kind,
+        "plant": args.plant or "ssmpc.hardware.sil:SILRig",
+        "config": args.config,
+        "data": str(args.data),
+        "seed": args.seed,
+        "reference": tuned.reference,
+        "objective": tuned.objective,
+        "score": best_row["score"],
+        "duration_s": args.duration,
+    }
+    out = Path(args.out)
+    write_settings(out, tuned.best, tuned_for, {"grid": grid, "table": tuned.table, "seconds": seconds})
+    if args.json:
+        print_json(
+            {"settings_file": str(out), "settings": tuned.best.to_dict(), **tuned_for, "tune_s": seconds}
+        )
+    else:
+        varied = {f for key in grid for f in key.split("+")}
+        chosen = {k: v for k, v in tuned.best.to_dict().items() if k in varied}
+        print(
+            f"tuned {model_label(model)}-MPC on {type(rig).__name__} over {len(tuned.table)} settings in "
+            f"{seconds:.0f} s: {chosen}, measured error {best_row['score']:.3f} mm on {tuned.reference}; "
+            f"wrote {out}"
+        )
+    return 0
+
+
 def run_collect_on_rig(args: argparse.Namespace) -> int:
     """``ssmpc collect --plant``: decays and forced runs on a rig (:mod:`~ssmpc.closed_loop.rig_collect`)."""
     from ssmpc.closed_loop.rig_collect import collect_on_rig
@@ -179,21 +330,41 @@ def run_collect_on_rig(args: argparse.Namespace) -> int:
     except ValueError as error:
         raise CommandError(str(error)) from error
     protocol = ProtocolConfig.quick() if args.quick else ProtocolConfig()
-    result = collect_on_rig(
-        rig,
-        args.out,
-        limits,
-        protocol,
-        runtime=args.runtime or "wallclock",
-        policy=policy,
-        seed=args.seed,
-        progress=not args.no_progress and not args.json,
-    )
+    try:
+        result = collect_on_rig(
+            rig,
+            args.out,
+            limits,
+            protocol,
+            runtime=args.runtime or "wallclock",
+            policy=policy,
+            seed=args.seed,
+            progress=not args.no_progress and not args.json,
+            input_axes=config.rig["input_axes"],
+            metadata={"plant": args.plant or "ssmpc.hardware.sil:SILRig", "config": config.to_dict()},
+        )
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except Exception as error:
+        out = Path(args.out)
+        done = sorted(str(p) for p in out.glob("*/*.h5")) if out.is_dir() else []
+        kept = f"; the runs recorded so far ({len(done)} files, the last one marked aborted) are in {out}"
+        hint = ""
+        if "watchdog" in str(error):
+            hint = (
+                " (the loop stalled: a busy machine? `[safety] watchdog_s` in the config sets how long "
+                "a stall may last, `[runtime] realtime_priority` runs the loop at real-time priority)"
+            )
+        raise CommandError(
+            f"collection on {type(rig).__name__} stopped ({type(error).__name__}: {error}){hint}"
+            f"{kept if done else ''}"
+        ) from error
     if args.json:
         print_json(result)
     else:
         print(
             f"collected {result['counts']} through {type(rig).__name__} in {result['wall_time_s']:.1f} s: "
-            f"fit with ssmpc fit KIND --decays {args.out}/decays/*.h5 --forced {args.out}/forced/*.h5"
+            f"fit with ssmpc fit KIND --decays {args.out}/decays/*.h5 --forced {args.out}/forced/*.h5, "
+            f"then tune and track with --data {args.out}"
         )
     return 0

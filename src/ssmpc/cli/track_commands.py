@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ssmpc.cli.common import CommandError, model_label, print_json
-from ssmpc.cli.rig_commands import add_rig_arguments, run_track_on_rig
+from ssmpc.cli.rig_commands import add_data_argument, add_rig_arguments, run_track_on_rig
 from ssmpc.cli.tune_commands import check_model_fits_testbed
 from ssmpc.closed_loop.loop import track
 from ssmpc.closed_loop.settings import TrackingSettings
@@ -78,6 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--out", metavar="LOG", default=None, help="write the step-by-step log (HDF5)")
     add_rig_arguments(parser, runtime_default=None)
+    add_data_argument(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
     parser.set_defaults(handler=run_track)

@@ -1,9 +1,14 @@
-"""``ssmpc tune``: tune a fitted model's MPC on the testbed by the reproduce's procedure.
+"""``ssmpc tune``: tune a fitted model's MPC on the testbed (or a rig) by the reproduce's procedure.
 
 The same grid (:data:`ssmpc.closed_loop.tuning.DEFAULT_GRID`), tuning reference (a 3 s circle that
 no evaluation uses), run length, seeds and objective (the error the tracker measures) as
 ``ssmpc reproduce``, so that ``collect -> fit -> tune -> track`` gives the reproduce's figures.
 The chosen settings go to a JSON file that ``ssmpc track --settings FILE`` reads.
+
+With ``--plant MODULE:CLASS --config HW.toml --data DIR`` the same grid, run length, seed and
+objective run on the rig, through its safety layer, on the tuning circle that ``ssmpc collect
+--plant`` recorded through it into ``DIR`` (checked against the workspace measured there);
+``--settle`` seconds at the safe command separate two settings.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from ssmpc.cli.common import CommandError, model_label, print_json
+from ssmpc.cli.rig_commands import add_data_argument, add_rig_arguments, run_tune_on_rig
 from ssmpc.closed_loop.settings_file import file_sha256, write_settings
 from ssmpc.closed_loop.tuning import (
     DEFAULT_GRID,
@@ -53,6 +59,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="JSON",
         help="tuning grid as JSON, e.g. '{\"r_weight\": [0.1, 1.0]}' (default: the reproduce's grid)",
     )
+    add_rig_arguments(parser, runtime_default=None)
+    add_data_argument(parser)
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=2.0,
+        metavar="SECONDS",
+        help="with --plant: seconds at the safe command between two settings (the manipulator settles)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no per-setting progress (stderr)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     parser.set_defaults(handler=run_tune)
 
@@ -103,6 +119,10 @@ def run_tune(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise CommandError(f"`--seed` must be an integer >= 0; received {args.seed}")
     grid = _grid(args.grid)
+    if args.plant or args.config or args.runtime == "wallclock":
+        if not (math.isfinite(args.settle) and args.settle >= 0):
+            raise CommandError(f"`--settle` must be seconds >= 0; received {args.settle}")
+        return run_tune_on_rig(args, grid)  # the same procedure, on the rig
     model = load_model(args.model)
     plant = TestbedPlant(args.design, seed=args.seed + PLANT_SEED_OFFSET)
     check_model_fits_testbed(model, plant, args.model)

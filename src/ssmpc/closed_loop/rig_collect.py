@@ -33,13 +33,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 
 from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy
-from ssmpc.datasets import IncrementalTrajectoryWriter
+from ssmpc.datasets import IncrementalTrajectoryWriter, Trajectory
 from ssmpc.hardware.safety import SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
 from ssmpc.testbed.protocols import ProtocolConfig, multisine, smooth_random
 
@@ -134,9 +135,16 @@ def collect_on_rig(
     policy: RuntimePolicy | None = None,
     seed: int = 0,
     progress: bool = False,
+    input_axes: Sequence[str] | None = None,
+    metadata: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Record decays and forced runs through ``rig`` into ``out_dir`` (see the module notes)."""
+    """Record decays, forced runs and the references through ``rig`` into ``out_dir`` (see the
+    module notes; ``input_axes``: which way each input pulls, :mod:`~ssmpc.closed_loop.rig_references`;
+    ``metadata`` goes into every file's root metadata and ``collection.json``)."""
+    from ssmpc.closed_loop.rig_references import check_input_axes
+
     config = config or ProtocolConfig()
+    axes = check_input_axes(input_axes, tuple(rig.actuator.input_names))
     out = Path(out_dir)
     safety = SafetyLayer(
         rig.actuator,
@@ -154,7 +162,8 @@ def collect_on_rig(
     latency = float(getattr(rig, "latency_s", 0.0))
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 15]))
     root: dict[str, Any] = {"rig": type(rig).__name__, "seed": int(seed), "protocol": config.to_dict()}
-    files: dict[str, list[str]] = {"decays": [], "forced": []}
+    root |= dict(metadata or {})
+    files: dict[str, list[str]] = {"decays": [], "forced": [], "references": []}
     started = time.perf_counter()
     reason = "collection finished"
     try:
@@ -204,6 +213,7 @@ def collect_on_rig(
                 # one-sided about a safe command at a bound (cable tensions), two-sided about one inside
                 x = np.where(safe > lower, signal, 0.5 * (1 + signal))
                 commands = _smooth(toward_bounds(safe, lower, upper, ramp_in * amplitude * x), max_step)
+                commands = np.vstack([commands, ramp(commands[-1], safe, max_step)])  # back to rest
                 name = f"forced{index:02d}"
                 meta = {
                     "kind": "forced",
@@ -218,15 +228,121 @@ def collect_on_rig(
                 files["forced"].append(str(path))
                 if progress:
                     print(f"forced run {index + 1}/{config.n_forced}: {path}", flush=True)
+            specs = _reference_specs(config)
+            for index, spec in enumerate(specs):
+                path = _record_reference(
+                    recorder, spec, config, out, root, lower, upper, safe, axes, max_step
+                )
+                files["references"].append(str(path))
+                if progress:
+                    print(f"reference {index + 1}/{len(specs)}: {path}", flush=True)
     except BaseException as error:
         reason = f"{type(error).__name__}: {error}"
         raise
     finally:
         plant.stop(reason)
-    return {
+    summary = {
         "out": str(out),
         "files": files,
         "counts": {k: len(v) for k, v in files.items()},
         "runtime": plant.metrics(),
         "wall_time_s": time.perf_counter() - started,
     }
+    _write_summary(out, summary, root, axes, limits)
+    return summary
+
+
+def _reference_specs(config: ProtocolConfig) -> list[Any]:
+    """The tuning circle, then the protocol's references."""
+    from ssmpc.closed_loop.tuning import TUNING_AMPLITUDE
+    from ssmpc.testbed.references import ReferenceSpec, reference_spec
+
+    tuning = ReferenceSpec(name="tuning_circle_3s", shape="circle", period_s=3.0, amplitude=TUNING_AMPLITUDE)
+    return [tuning] + [reference_spec(name) for name in config.references]
+
+
+def _record_reference(
+    recorder: _Recorder,
+    spec: Any,
+    config: ProtocolConfig,
+    out: Path,
+    root: dict[str, Any],
+    lower: np.ndarray,
+    upper: np.ndarray,
+    safe: np.ndarray,
+    axes: Sequence[str],
+    max_step: float,
+) -> Path:
+    """Drive one reference's pattern open loop and store its phase average (module notes)."""
+    from ssmpc.closed_loop.rig_references import average_periods, finite_period, reference_commands
+    from ssmpc.datasets import read_hdf5, write_hdf5
+
+    dt = recorder.runtime.sample_period
+    period = finite_period(spec.period_s, dt)
+    lead = int(round(config.reference_lead_in * period))
+    whole = max(1, int(math.floor(config.reference_periods)))
+    t = np.arange(lead + whole * period) * dt
+    pattern = reference_commands(spec, t, lower, upper, safe, axes)
+    ramp_in = np.clip(t / max(lead * dt, dt), 0, 1)[:, None]  # ease in from the safe command
+    commands = _smooth(safe + ramp_in * (pattern - safe), max_step)
+    commands = np.vstack([commands, ramp(commands[-1], safe, max_step)])  # back to rest
+    raw = out / "references" / "raw" / f"{spec.name}.h5"
+    meta = {"kind": "reference_run", "name": spec.name, "spec": spec.to_dict(), "sample_rate_hz": 1.0 / dt}
+    recorder.record(commands, raw, out / "runtime" / f"reference_{spec.name}.h5", meta, root)
+    (run,) = read_hdf5(raw)
+    measured = run.measurements[lead : lead + whole * period]
+    path = out / "references" / f"{spec.name}.h5"
+    reference = Trajectory(
+        time=np.arange(period) * dt,
+        measurements=average_periods(measured, period),
+        inputs=pattern[lead : lead + period],
+        measurement_names=run.measurement_names,
+        input_names=run.input_names,
+        metadata={
+            "kind": "reference",
+            "name": spec.name,
+            "period_s": spec.period_s,
+            "shape": spec.shape,
+            "spec": spec.to_dict(),
+            "source": f"measured through the rig, the mean of {whole} period(s) after a lead-in",
+            "periods_averaged": whole,
+        },
+    )
+    write_hdf5(path, [reference], metadata=root)
+    return path
+
+
+def _write_summary(
+    out: Path, summary: dict[str, Any], root: dict[str, Any], axes: Sequence[str], limits: SafetyLimits
+) -> None:
+    """``collection.json``: the measured workspace and rest pose, the files, the limits, the axes."""
+    from ssmpc.closed_loop.rig_references import measured_workspace, write_collection_summary
+    from ssmpc.datasets import read_trajectories
+
+    runs = [
+        t for group in ("decays", "forced") for p in summary["files"][group] for t in read_trajectories(p)
+    ]
+    runs += [t for p in sorted((out / "references" / "raw").glob("*.h5")) for t in read_trajectories(p)]
+    decays = [t for p in summary["files"]["decays"] for t in read_trajectories(p)]
+    ends = [np.nanmean(t.measurements[-10:], axis=0) for t in decays]
+    write_collection_summary(
+        out,
+        {
+            "workspace": measured_workspace(runs),
+            "rest": {
+                "channels": list(runs[0].measurement_names),
+                "values": np.nanmean(ends, axis=0).tolist() if ends else None,
+                "source": "the mean of the decays' last 10 frames",
+            },
+            "input_axes": list(axes),
+            "limits": {
+                "lower": list(limits.lower),
+                "upper": list(limits.upper),
+                "safe": list(limits.safe_command),
+            },
+            "files": summary["files"],
+            "runtime": summary["runtime"],
+            "wall_time_s": summary["wall_time_s"],
+            "metadata": root,
+        },
+    )

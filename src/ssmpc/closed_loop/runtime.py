@@ -69,6 +69,10 @@ RUNTIMES = ("simulated", "wallclock")
 #: A frame received this many periods after its due time is counted as late (``late_frames``).
 LATE_FRAME = 0.2
 
+#: How much of a late frame's lateness moves the wall-clock schedule (follows a tracker whose clock
+#: drifts against the host's, without letting single late frames shift it).
+DRIFT_GAIN = 0.02
+
 #: The channels of the runtime log (its inputs are the commands sent to the actuators).
 RUNTIME_LOG_NAMES = (
     "host_time_s",
@@ -246,20 +250,21 @@ class RigRuntime:
         # when frames went missing)
         due = self._due + period if wallclock else sent_at
         overrun = wallclock and sent_at > due
-        timeout = max(0.0, due + self.policy.frame_timeout * period - self.clock()) if wallclock else 0.0
+        deadline = due + self.policy.frame_timeout * period
         while True:
+            timeout = max(0.0, deadline - self.clock()) if wallclock else 0.0
             frames = self.tracker.wait_frames(self._last_number, timeout)
             repeated = [f for f in frames if f.frame_number <= self._last_number]
             self.counts["repeated_frames"] += len(repeated)
             frames = [f for f in frames if f.frame_number > self._last_number]
-            if frames or not repeated:
-                break
-        if frames:
-            self._last_number = int(frames[-1].frame_number)
-        # frames whose slot was already given up as missing: never used, never shift the schedule
-        stale = [f for f in frames if f.frame_number < self._expected]
-        self.counts["stale_frames"] += len(stale)
-        frames = [f for f in frames if f.frame_number >= self._expected]
+            if frames:
+                self._last_number = int(frames[-1].frame_number)
+            # frames whose slot was already given up as missing: never used, never shift the schedule
+            stale = [f for f in frames if f.frame_number < self._expected]
+            self.counts["stale_frames"] += len(stale)
+            frames = [f for f in frames if f.frame_number >= self._expected]
+            if frames or not (repeated or stale):
+                break  # a frame for this slot, or none in time
         self.counts["overruns"] += int(overrun)
         self._overruns_in_row = self._overruns_in_row + 1 if overrun else 0
         now = self.clock()
@@ -278,8 +283,14 @@ class RigRuntime:
             if wallclock and frames[0].host_time - due > LATE_FRAME * period:
                 self.counts["late_frames"] += 1  # arrived late (but before it counted as missing)
             frame = frames[-1]
-            self._due = frame.host_time
             self._use(frame)
+            # the schedule follows the tracker: an early frame resets it, a late one moves it only
+            # by DRIFT_GAIN of its lateness (clock drift), so late frames never shift the slots
+            predicted = due + (len(numbers) - 1) * period
+            lateness = frame.host_time - predicted
+            self._due = (
+                frame.host_time if lateness < 0 or not wallclock else predicted + DRIFT_GAIN * lateness
+            )
             z = frame.measurement.copy()
             missing = False
         else:

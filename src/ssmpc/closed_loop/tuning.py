@@ -127,7 +127,7 @@ def tuning_reference(design: Any, seed: int = 0, amplitude: float = TUNING_AMPLI
 
 
 def tune_controller(
-    plant: Plant,
+    plant: Plant | None,
     model: SurrogateModel,
     reference: Trajectory,
     grid: Mapping[str, Sequence[Any]] = DEFAULT_GRID,
@@ -137,8 +137,13 @@ def tune_controller(
     latency_s: float | None = None,
     extend: Sequence[str] = EXTENDABLE,
     max_extensions: int = MAX_EXTENSIONS,
+    run: Callable[[TrackingSettings], Mapping[str, Any]] | None = None,
 ) -> TuningResult:
     """Run every setting of ``grid`` on ``reference`` and keep the best by the measured error.
+
+    ``run(settings) -> metrics`` replaces the closed loop on ``plant`` (e.g. a run on a rig through
+    its safety layer, :func:`~ssmpc.closed_loop.runtime.run_on_rig`); a ``ValueError`` from it scores
+    the setting as failed, anything else ends the tuning.
 
     When the best value of a geometric grid axis named in ``extend`` (the input weight) sits at
     the axis' edge, the search continues outward along that axis with the same ratio, the other
@@ -151,7 +156,12 @@ def tune_controller(
     def evaluate(settings: TrackingSettings, extension: bool = False) -> float:
         nonlocal best
         try:
-            metrics = track(plant, model, reference, settings, duration, seed, latency_s).metrics
+            if run is not None:
+                metrics = dict(run(settings))
+            else:
+                if plant is None:
+                    raise TypeError("`plant` must be given unless `run` runs the settings")
+                metrics = track(plant, model, reference, settings, duration, seed, latency_s).metrics
             score = float(metrics[OBJECTIVE])
         except (ValueError, FloatingPointError, ArithmeticError) as error:
             metrics, score = {"error": str(error)}, math.inf

@@ -32,7 +32,12 @@ PAYLOAD_FORMATS = ("<h", ">h", "<H", ">H", "<i", ">i", "<f", ">f")
 TRACKER_CHANNELS = ("tip_x", "tip_y", "tip_z", "tip2_x", "tip2_y", "tip2_z")
 
 _SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
-    "rig": {"sample_rate_hz": ((int, float), 40.0), "latency_s": ((int, float), 0.0), "name": (str, "rig")},
+    "rig": {
+        "sample_rate_hz": ((int, float), 40.0),
+        "latency_s": ((int, float), 0.0),
+        "name": (str, "rig"),
+        "input_axes": (list, None),
+    },
     "tracker": {
         "kind": (str, "aurora"),
         "port": (str, None),
@@ -63,6 +68,7 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
         "spike_n": ((int, float), math.inf),
         "watchdog_s": ((int, float), None),
         "send_timeout_s": ((int, float), None),
+        "laser_after_steps": (int, 10),
     },
     "runtime": {
         "frame_timeout": ((int, float), 0.5),
@@ -78,6 +84,7 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
         "sensor_noise_mm": ((int, float), None),
         "command_phase": ((int, float), 0.5),
         "realtime_priority": (int, 0),
+        "command_timeout_s": ((int, float), 0.25),
     },
 }
 _MOTOR: dict[str, tuple[type | tuple[type, ...], Any]] = {
@@ -205,6 +212,12 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
         raise ValueError(
             f"{source}: `rig.latency_s` must be seconds in [0, 1); received {rig['latency_s']!r}"
         )
+    axes = rig["input_axes"]
+    allowed_axes = ("y+", "y-", "z+", "z-", "y", "z")
+    if axes is not None and (not axes or any(a not in allowed_axes for a in axes)):
+        raise ValueError(
+            f"{source}: `rig.input_axes` must give one of {list(allowed_axes)} per input; received {axes!r}"
+        )
     kinds = ("aurora", "dummy", "sil")
     if tracker["kind"] not in kinds:
         raise ValueError(
@@ -235,6 +248,11 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
     for key in ("max_error_mm", "spacing_mm", "poll_hz"):
         if not tracker[key] > 0:
             raise ValueError(f"{source}: `tracker.{key}` must be positive; received {tracker[key]!r}")
+    if tracker["tool"] < 0:
+        raise ValueError(
+            f"{source}: `tracker.tool` must be the index of a tool (an integer >= 0); "
+            f"received {tracker['tool']!r}"
+        )
     if tracker["rest_frames"] < 1:
         raise ValueError(f"{source}: `tracker.rest_frames` must be >= 1; received {tracker['rest_frames']!r}")
     motors = _motors(source, actuator)
@@ -250,6 +268,36 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
     for key in ("max_rate_n_s", "spike_n", "watchdog_s", "send_timeout_s"):
         if safety[key] is not None and not safety[key] > 0:
             raise ValueError(f"{source}: `safety.{key}` must be positive; received {safety[key]!r}")
+    period = 1.0 / float(rig["sample_rate_hz"])
+    if safety["watchdog_s"] is not None and safety["watchdog_s"] <= period:
+        raise ValueError(
+            f"{source}: `safety.watchdog_s` must be longer than one sample period ({period:g} s at "
+            f"`rig.sample_rate_hz` = {rig['sample_rate_hz']:g}), or every step would stop the rig; "
+            f"received {safety['watchdog_s']!r}"
+        )
+    if safety["send_timeout_s"] is not None and safety["send_timeout_s"] > period:
+        raise ValueError(
+            f"{source}: `safety.send_timeout_s` must be at most one sample period ({period:g} s): a send "
+            f"that takes longer has missed its slot; received {safety['send_timeout_s']!r}"
+        )
+    rate_step = safety["max_rate_n_s"] * period
+    if math.isfinite(safety["spike_n"]) and math.isfinite(rate_step) and safety["spike_n"] <= rate_step:
+        raise ValueError(
+            f"{source}: `safety.spike_n` ({safety['spike_n']:g}) must be above the rate limit's step "
+            f"`max_rate_n_s` * period = {rate_step:g}, or the rate limiter can never engage (every "
+            "jump it would limit is held as a spike); raise `spike_n` or lower `max_rate_n_s`"
+        )
+    if safety["laser_after_steps"] < 1:
+        raise ValueError(
+            f"{source}: `safety.laser_after_steps` must be an integer >= 1 (tracked steps before the "
+            f"laser may go on); received {safety['laser_after_steps']!r}"
+        )
+    timeout = tables["sil"]["command_timeout_s"]
+    if not timeout > period:
+        raise ValueError(
+            f"{source}: `sil.command_timeout_s` must be longer than one sample period ({period:g} s); "
+            f"received {timeout!r}"
+        )
     for key, value in tables["runtime"].items():
         if not (value > 0 or (key in ("max_overruns", "realtime_priority") and value == 0)):
             raise ValueError(f"{source}: `runtime.{key}` must be positive; received {value!r}")

@@ -9,6 +9,14 @@ client side is a :class:`SILTracker` (a reader thread stamps each frame with the
 time) and a :class:`SILActuator`; the frames carry the true tip (``SimulatedPlant``), which the
 closed loop only logs. ``safe_stop`` is a separate message the server applies at once and
 records (``server_events``), so tests can check when the safe command arrived.
+
+Like a motor drive, the server has its own **command timeout** (``sil.command_timeout_s``, 0.25 s
+by default): once it has received a command, a gap longer than that puts it in its safe state (the
+lower bounds, the pretension) and records a ``"timeout"`` event. This is the last line of defence
+that does not depend on the client's Python process: a frozen interpreter, SIGSTOP, SIGKILL or a
+segfault of the loop all end there. Frame numbers count the server's periods: when the
+simulation falls behind the wall clock, the lost periods are skipped and the numbers jump by them,
+so the client's frame-number clock stays the wall clock.
 """
 
 from __future__ import annotations
@@ -36,14 +44,21 @@ def _sleep_until(deadline: float) -> None:
 
 
 def _serve(
-    design: Any, seed: int, noise: float | None, phase: float, priority: int, frames: Any, commands: Any
+    design: Any,
+    seed: int,
+    noise: float | None,
+    phase: float,
+    priority: int,
+    command_timeout: float,
+    frames: Any,
+    commands: Any,
 ) -> None:
     from ssmpc.hardware.interface import TestbedRig
     from ssmpc.hardware.realtime import realtime_priority
     from ssmpc.testbed import TestbedPlant
 
     with realtime_priority(priority):
-        _serve_loop(TestbedRig, TestbedPlant, design, seed, noise, phase, frames, commands)
+        _serve_loop(TestbedRig, TestbedPlant, design, seed, noise, phase, command_timeout, frames, commands)
 
 
 def _serve_loop(
@@ -53,6 +68,7 @@ def _serve_loop(
     seed: int,
     noise: float | None,
     phase: float,
+    command_timeout: float,
     frames: Any,
     commands: Any,
 ) -> None:
@@ -66,12 +82,15 @@ def _serve_loop(
     )
     start = time.monotonic()
     k = 0
+    lost = 0  # periods skipped when the simulation fell behind (the frame numbers jump by them)
+    last_command: float | None = None  # the drive's command timeout is armed by the first command
+    timed_out = False
     while True:
         frame = rig._frame
         frames.send(
             (
                 "frame",
-                frame.frame_number,
+                frame.frame_number + lost,
                 frame.timestamp,
                 frame.measurement,
                 frame.true_measurement,
@@ -87,14 +106,21 @@ def _serve_loop(
             if message[0] == "safe":
                 command = np.asarray(message[1], float)
                 frames.send(("event", "safe", time.monotonic()))
+                last_command, timed_out = None, False  # in its safe state: nothing to time out
             elif message[0] == "command":
                 command = np.asarray(message[1], float)
+                last_command, timed_out = time.monotonic(), False
+        now = time.monotonic()
+        if last_command is not None and not timed_out and now - last_command > command_timeout:
+            command, timed_out = rig.input_lower.copy(), True  # the drive's own safe state
+            frames.send(("event", "timeout", now))
         rig.send(command)
         k += 1
         late = time.monotonic() - (start + k * dt)
         if late > dt:  # the simulation fell behind the wall clock: skip the lost slots
             skip = int(late // dt)
             start += skip * dt
+            lost += skip
         _sleep_until(start + k * dt)
 
 
@@ -173,7 +199,8 @@ class SILRig:
 
     ``SILRig(config)`` takes a :class:`~ssmpc.hardware.config.HardwareConfig` (its ``[sil]``
     table: ``design``, ``seed``, ``sensor_noise_mm``, ``command_phase``, ``realtime_priority``: the
-    server under SCHED_FIFO, see :mod:`ssmpc.hardware.realtime`) or keywords.
+    server under SCHED_FIFO, see :mod:`ssmpc.hardware.realtime`; ``command_timeout_s``: the drive's
+    own timeout) or keywords.
     """
 
     def __init__(
@@ -184,6 +211,7 @@ class SILRig:
         sensor_noise_mm: float | None = None,
         command_phase: float = 0.5,
         realtime_priority: int = 0,
+        command_timeout_s: float = 0.25,
     ) -> None:
         from ssmpc.hardware.realtime import check_priority
 
@@ -195,6 +223,11 @@ class SILRig:
         self.seed = int(sil.get("seed", seed))
         self.sensor_noise_mm = sil.get("sensor_noise_mm", sensor_noise_mm)
         self.command_phase = float(sil.get("command_phase", command_phase))
+        self.command_timeout_s = float(sil.get("command_timeout_s", command_timeout_s))
+        if not self.command_timeout_s > 0:
+            raise ValueError(
+                f"`sil.command_timeout_s` must be a positive number of s; received {self.command_timeout_s!r}"
+            )
         if not 0 < self.command_phase < 1:
             raise ValueError(f"`sil.command_phase` must be in (0, 1); received {self.command_phase!r}")
         from ssmpc.testbed import TestbedPlant
@@ -206,6 +239,18 @@ class SILRig:
         self.input_lower = np.full(4, resolved.actuation.pretension_n)
         self.input_upper = np.full(4, resolved.actuation.max_tension_n)
         self.sample_period = 1.0 / resolved.sensor.rate_hz
+        tracker_table = getattr(config, "tracker", None)
+        if tracker_table is not None and tuple(tracker_table["channels"]) != self.measurement_names:
+            raise ValueError(
+                f"`tracker.channels` of a SIL rig must be the testbed's {list(self.measurement_names)} "
+                f"(or left out); received {list(tracker_table['channels'])}"
+            )
+        rig_table = getattr(config, "rig", None)
+        if rig_table is not None and abs(float(rig_table["sample_rate_hz"]) - resolved.sensor.rate_hz) > 1e-9:
+            raise ValueError(
+                f"`rig.sample_rate_hz` must be the SIL design's tracker rate {resolved.sensor.rate_hz:g} Hz "
+                f"(`sil.design` = {self.design!r}); received {rig_table['sample_rate_hz']!r}"
+            )
         self.latency_s = float(resolved.sensor.latency_s)
         self.tracker = SILTracker(self)
         self.actuator = SILActuator(self)
@@ -218,6 +263,9 @@ class SILRig:
         """Start the server (once) and wait for its first frame."""
         if self._process is not None:
             return
+        with self.tracker._ready:  # a restarted server numbers its frames from 1 again
+            self.tracker._frames.clear()
+        self.server_events = []
         context = mp.get_context("spawn")
         frames_in, frames_out = context.Pipe(duplex=False)
         commands_in, self.commands = context.Pipe(duplex=False)
@@ -230,6 +278,7 @@ class SILRig:
                 self.sensor_noise_mm,
                 self.command_phase,
                 self.realtime_priority,
+                self.command_timeout_s,
                 frames_out,
                 commands_in,
             ),
