@@ -6,6 +6,7 @@ import copy
 import time
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -175,6 +176,163 @@ def test_can_actuator_sends_the_mapped_ids_and_payloads_on_a_virtual_bus(example
     assert payloads[3] == payloads[4] == bytes([0xA1, 0x00, 0x00, 0x00])
     assert np.allclose(applied, [1.23, -2.0])  # the command the drives receive, after rounding
     assert not any(m.is_extended_id for m in received)
+
+
+def _virtual(example: dict, channel: str, **actuator) -> Any:
+    values = copy.deepcopy(example)
+    values["actuator"] |= {"interface": "virtual", "channel": channel} | actuator
+    return values
+
+
+def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_counter(example) -> None:
+    can = pytest.importorskip("can", reason="python-can is in the [hardware] extra")
+    from ssmpc.hardware.can_bus import CANActuator
+
+    values = _virtual(example, "ssmpc-template", enable_id=0x18FF0001, enable_extended_id=True)
+    for motor, motor_id in zip(values["actuator"]["motors"], (0x141, 0x142), strict=True):
+        motor.pop("prefix")
+        motor |= {
+            "template": [0xA1, 0, 0, 0, 0, 0, 0, 0xEE],
+            "value_offset": 4,
+            "dlc": 8,
+            "counter_offset": 1,
+        }
+        motor["arbitration_id"] = motor_id
+    config = parse_hardware_config(values, "hw.toml")
+    listener = can.Bus(interface="virtual", channel="ssmpc-template")
+    actuator = CANActuator(config)
+    try:
+        actuator.configure()
+        actuator.activate()
+        actuator.send(np.array([1.5, -2.0]))
+        actuator.send(np.array([1.5, -2.0]))
+        received = [listener.recv(1.0) for _ in range(5)]
+    finally:
+        actuator.deactivate()
+        listener.shutdown()
+    enable, first, _, again, _ = received
+    assert enable.is_extended_id and enable.arbitration_id == 0x18FF0001  # a 29-bit id stays 29-bit
+    assert first.dlc == 8 and bytes(first.data) == bytes([0xA1, 0, 0, 0]) + (150).to_bytes(
+        2, "little"
+    ) + bytes([0, 0xEE])  # value at bytes 4-5 of an 8-byte frame, the fixed bytes kept, counter 0 at byte 1
+    assert again.data[1] == 1 and again.data[4:6] == first.data[4:6]  # the counter advances per command
+    frames = actuator.frames_for(np.array([0.0, 0.0]))  # what `ssmpc rig check` shows; nothing is sent
+    assert frames == ["141#A1020000000000EE", "142#A1020000000000EE"]  # counter 2, value 0, fixed bytes
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda c: c["actuator"]["motors"][1].update(arbitration_id=0x141), r"must be distinct"),
+        (lambda c: c["actuator"].update(enable_id=0x18FF0001), r"`actuator.enable_id` must be a standard"),
+        (lambda c: c["actuator"]["motors"][0].update(scale=20000.0), r"cannot hold \(\[-32768, 32767\]\)"),
+        (lambda c: c["actuator"]["motors"][0].update(dlc=3), r"must fit the frame's 3 bytes"),
+        (
+            lambda c: c["actuator"]["motors"][0].update(counter_offset=2),
+            r"`actuator.motors\[0\].counter_offset`",
+        ),
+        (lambda c: c["actuator"].update(resend_period_s=0.05), r"`actuator.resend_period_s` must be 0"),
+        (lambda c: c["safety"].update(spike_n=1.5), r"`safety.spike_n` \(1.5\) must be above"),
+        (
+            lambda c: c["safety"].update(watchdog_s=0.02),
+            r"`safety.watchdog_s` must be longer than one sample",
+        ),
+        (lambda c: c["tracker"].update(tool=-1), r"`tracker.tool` must be the index of a tool"),
+        (lambda c: c["rig"].update(input_axes=["y", "w"]), r"`rig.input_axes` must give one of"),
+        (
+            lambda c: c["actuator"].update(feedback=[{"input": "x_motor", "arbitration_id": 0x241}]),
+            r"`actuator.feedback\[0\].input` must be one of the motors' inputs",
+        ),
+    ],
+)
+def test_bad_can_and_safety_fields_are_refused_by_name(example, edit, match) -> None:
+    values = copy.deepcopy(example)
+    edit(values)
+    with pytest.raises(ValueError, match=match):
+        parse_hardware_config(values, "hw.toml")
+
+
+def test_can_feedback_frames_are_decoded_and_an_error_frame_stops_the_sends(example) -> None:
+    can = pytest.importorskip("can", reason="python-can is in the [hardware] extra")
+    from ssmpc.hardware.can_bus import CANActuator
+
+    feedback = [
+        {"input": "y_motor_cmd", "arbitration_id": 0x241, "value_offset": 2, "scale": 100.0},
+        {"input": "z_motor_cmd", "arbitration_id": 0x242, "value_offset": 2, "scale": 100.0},
+    ]
+    config = parse_hardware_config(_virtual(example, "ssmpc-feedback", feedback=feedback), "hw.toml")
+    drive = can.Bus(interface="virtual", channel="ssmpc-feedback")
+    actuator = CANActuator(config)
+    try:
+        actuator.configure()
+        actuator.activate()
+        assert np.all(np.isnan(actuator.feedback()))  # nothing reported yet
+        drive.send(
+            can.Message(
+                arbitration_id=0x241,
+                data=b"\x00\x00" + (-125).to_bytes(2, "little", signed=True),
+                is_extended_id=False,
+            )
+        )
+        deadline = time.monotonic() + 2.0
+        while np.isnan(actuator.feedback()[0]) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert actuator.feedback()[0] == pytest.approx(-1.25) and np.isnan(actuator.feedback()[1])
+        actuator.send(np.array([0.5, 0.5]))
+        drive.send(can.Message(is_error_frame=True, arbitration_id=0x20000004))
+        deadline = time.monotonic() + 2.0
+        while actuator.fault is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        with pytest.raises(OSError, match="CAN actuator fault: a CAN error frame"):
+            actuator.send(np.array([0.5, 0.5]))
+        actuator.safe_stop(np.array([0.0, 0.0]))  # the stop still goes out
+    finally:
+        actuator.deactivate()
+        drive.shutdown()
+
+
+def test_a_loop_that_stops_sending_ends_in_the_drives_supervision_though_frames_are_resent(example) -> None:
+    """The periodic task repeats the last frame, but only the loop advances its counter: a drive
+    that supervises the counter goes to its safe state when the loop freezes (here the GIL is held)."""
+    import sys
+
+    can = pytest.importorskip("can", reason="python-can is in the [hardware] extra")
+    from ssmpc.hardware.can_bus import CANActuator
+    from ssmpc.hardware.testing import CounterSupervisedDrive
+
+    values = _virtual(example, "ssmpc-resend", resend_period_s=0.005)
+    for motor in values["actuator"]["motors"]:
+        motor |= {"dlc": 8, "counter_offset": 7}
+    config = parse_hardware_config(values, "hw.toml")
+    drive = CounterSupervisedDrive(can.Bus(interface="virtual", channel="ssmpc-resend"), 0x141, 7, 0.1)
+    actuator = CANActuator(config)
+    interval = sys.getswitchinterval()
+    try:
+        actuator.configure()
+        actuator.activate()
+        for _ in range(10):  # the loop runs at 40 Hz
+            actuator.send(np.array([1.0, 1.0]))
+            time.sleep(0.025)
+        assert drive.safe_at(time.monotonic()) is None  # supervised and happy
+        frozen = time.monotonic()
+        sys.setswitchinterval(10.0)
+        while time.monotonic() - frozen < 0.5:
+            pass  # a frozen loop: this process runs nothing else, the periodic thread included
+        sys.setswitchinterval(interval)
+        time.sleep(0.3)  # the periodic task resends the last frame, with the same counter
+        resent = [stamp for stamp, _ in drive.frames if stamp > frozen + 0.5]
+        actuator.safe_stop(np.array([0.0, 0.0]))
+        time.sleep(0.05)
+    finally:
+        sys.setswitchinterval(interval)
+        actuator.deactivate()
+        drive.close()
+        drive.bus.shutdown()
+    assert len(resent) >= 10  # the frame is repeated ...
+    fired = drive.safe_at(frozen + 0.8)
+    assert fired is not None and frozen <= fired <= frozen + 0.1 + 0.05  # ... but the drive went safe
+    counters = [data[7] for _, data in drive.frames]
+    assert counters[-1] == 10 and sorted(set(counters)) == list(range(11))  # only sends advance it
 
 
 # ---------------------------------------------------------------------------------------------- NDI

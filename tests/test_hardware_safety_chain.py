@@ -315,3 +315,42 @@ def test_the_closed_loop_records_and_remembers_the_applied_command(model, refere
     figures = result.metrics
     changed = figures["safety_clipped"] + figures["safety_rate_limited"] + figures["safety_spikes_held"]
     assert changed > 0
+
+
+def test_the_safe_stop_ramps_within_the_rate_limit_where_the_drive_needs_it() -> None:
+    actuator = ScheduledRig(Clock())
+    safety = SafetyLayer(actuator, limits(max_rate_n_s=40.0, stop_ramp=True), DT)  # 1 N a step
+    for target in (1.5, 2.5, 3.5, 4.5):
+        safety.send(np.full(4, target))
+    assert safety.safe_stop("test")
+    ramp = [c[0] for c in actuator.received[4:]]
+    assert np.allclose(ramp, [3.5, 2.5, 1.5]) and np.allclose(actuator.safe[-1], 0.5)  # then the stop
+    plain = ScheduledRig(Clock())
+    safety = SafetyLayer(plain, limits(max_rate_n_s=40.0), DT)
+    safety.send(np.full(4, 1.5))
+    safety.safe_stop("test")
+    assert len(plain.received) == 1 and len(plain.safe) == 1  # no ramp: the safe command at once
+
+
+# ---------------------------------------------------------------------------- rig check
+def test_rig_check_measures_rate_rest_and_dead_time_and_shows_what_it_would_send(model) -> None:
+    from ssmpc.closed_loop.rig_check import check_rig
+    from ssmpc.hardware.testing import ThreadedRig
+
+    rig = ThreadedRig(ModelPlant(model, DT, LOWER, UPPER))
+    result = check_rig(rig, limits(), 1 / DT, rest_still_mm=0.5, duration_s=0.5, step_fraction=0.25)
+    assert result["ok"], result
+    assert result["frames"]["rate_hz"] == pytest.approx(40.0, rel=0.05)
+    assert result["rest"]["largest_move_mm"] < 1e-6  # a noise-free model at rest
+    assert result["would_send"]["upper"] == ["8"] * 4 and result["would_send"]["safe"] == ["0.5"] * 4
+    assert result["step"]["dead_time_samples"] >= 1 and result["step"]["response_mm"] > 0.05
+    assert rig.sent > 0 and result["safety"]["stopped"]  # only the step test moved it; then the safe stop
+    wrong = check_rig(
+        ThreadedRig(ModelPlant(model, DT, LOWER, UPPER)),
+        limits(),
+        50.0,
+        0.5,
+        duration_s=0.5,
+        step_fraction=None,
+    )
+    assert not wrong["ok"] and "50 configured" in wrong["frames"]["why"] and "step" not in wrong

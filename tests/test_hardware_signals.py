@@ -1,4 +1,4 @@
-"""Killing a wall-clock run (SIGINT, SIGTERM, SIGHUP) sends the safe command within one period (issues 15, 24)."""
+"""Killing a wall-clock run (SIGINT, SIGTERM, SIGHUP) sends the safe command at once (issues 15, 24)."""
 
 from __future__ import annotations
 

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 from ssmpc import __version__
 from ssmpc.cli.common import CommandError, OneLineArgumentParser
+from ssmpc.hardware.safety import EmergencyStop
 
 #: Sub-command modules; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
@@ -25,6 +26,7 @@ COMMAND_MODULES = (
     "ssmpc.cli.track_commands",
     "ssmpc.cli.reproduce_commands",
     "ssmpc.cli.sweep_commands",
+    "ssmpc.cli.rig_commands",
 )
 
 
@@ -48,6 +50,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ssmpc: interrupted", file=sys.stderr)
         return 130
+    except EmergencyStop as error:  # a rig stopped in its safe state: say why, no traceback
+        if os.environ.get("SSMPC_DEBUG"):
+            raise
+        print(f"ssmpc: error: the rig stopped in its safe state ({error})", file=sys.stderr)
+        return 2
     except (
         CommandError,
         ValueError,

@@ -1,4 +1,5 @@
-"""``ssmpc track`` and ``ssmpc collect`` on any rig: ``--plant module:Class --config hw.toml``.
+"""``ssmpc rig check``, and ``ssmpc collect`` / ``tune`` / ``track`` on any rig: ``--plant module:Class
+--config hw.toml``.
 
 The rig class is built from the validated configuration (``Class(config)``); the model, the
 configuration's motor mapping and channels and the rig's inputs are checked against each other
@@ -17,6 +18,8 @@ from typing import Any
 from ssmpc.cli.common import CommandError, model_label, print_json
 
 __all__ = [
+    "register",
+    "run_rig_check",
     "add_rig_arguments",
     "build_rig",
     "rig_reference",
@@ -181,6 +184,92 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
             f"skipped / {summary['missing_frames']} missing frames, stop: {summary['safety_stop_reason']}"
         )
     return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """``ssmpc rig check``."""
+    rig = subparsers.add_parser("rig", help="check a rig (tracker, actuator, safety) before an experiment")
+    commands = rig.add_subparsers(dest="rig_command", metavar="RIG_COMMAND", required=True)
+    check = commands.add_parser(
+        "check",
+        help="frame rate and quality, rest stillness, the frames it would send, a step test (latency)",
+        description="A dry run of the rig: what the tracker delivers, how still the rest is, the frames "
+        "the actuator would get for the lower / upper bounds and the safe command (none is sent), and "
+        "a small step through the safety layer that measures the dead time (--no-step skips it).",
+    )
+    add_rig_arguments(check, runtime_default=None)
+    check.add_argument("--design", default=None, help=argparse.SUPPRESS)
+    check.add_argument("--duration", type=float, default=2.0, help="seconds of frames to read (default 2)")
+    check.add_argument(
+        "--step",
+        type=float,
+        default=0.25,
+        metavar="FRACTION",
+        help="the step test's size, of the way from the safe command to the upper bounds (default 0.25)",
+    )
+    check.add_argument("--no-step", action="store_true", help="send nothing (no step test)")
+    check.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
+    check.set_defaults(handler=run_rig_check)
+
+
+def run_rig_check(args: argparse.Namespace) -> int:
+    """``ssmpc rig check`` (:mod:`ssmpc.closed_loop.rig_check`); exit 1 when a check fails."""
+    import math
+
+    from ssmpc.closed_loop.rig_check import check_rig
+    from ssmpc.hardware.rigs import runtime_policy, safety_limits
+
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise CommandError(f"`--duration` must be positive seconds; received {args.duration}")
+    if not (0 < args.step <= 1):
+        raise CommandError(f"`--step` must be a fraction in (0, 1]; received {args.step}")
+    if args.runtime == "simulated":
+        raise CommandError(
+            "`--runtime` simulated: a rig check measures wall-clock timing; leave --runtime out"
+        )
+    config, rig = build_rig(args)
+    try:
+        limits = safety_limits(config, rig.actuator, rig.sample_period)
+        policy = runtime_policy(config)
+    except ValueError as error:
+        raise CommandError(str(error)) from error
+    result = check_rig(
+        rig,
+        limits,
+        float(config.rig["sample_rate_hz"]),
+        float(config.tracker["rest_still_mm"]),
+        policy,
+        duration_s=args.duration,
+        step_fraction=None if args.no_step else args.step,
+    )
+    if args.json:
+        print_json(result)
+    else:
+        frames, rest, sent = result["frames"], result["rest"], result["would_send"]
+        mark = {True: "ok", False: "FAILED"}
+        print(
+            f"frames     {mark[frames['ok']]}: {frames['rate_hz']:.2f} Hz (configured "
+            f"{frames['configured_rate_hz']:g}), {frames['valid_fraction']:.0%} valid, "
+            f"{frames['frame_number_gaps']} gaps in the frame numbers"
+        )
+        if "largest_move_mm" in rest:
+            print(
+                f"rest       {mark[rest['ok']]}: moved {rest['largest_move_mm']:.3f} mm at most "
+                f"(limit {rest['rest_still_mm']:g}), noise {rest['noise_mm']:.3f} mm"
+            )
+        for label in ("lower", "upper", "safe"):
+            print(f"would send {label}: {' '.join(sent[label])}")
+        if "step" in result:
+            step = result["step"]
+            latency = "-" if step["latency_s"] is None else f"{1e3 * step['latency_s']:.0f} ms"
+            print(
+                f"step test  {mark[step['ok']]}: dead time {step['dead_time_samples']} samples ({latency}), "
+                f"response {step['response_mm']:.2f} mm"
+            )
+        for name, check in result.items():
+            if isinstance(check, dict) and check.get("why"):
+                print(f"  {name}: {check['why']}")
+    return 0 if result["ok"] else 1
 
 
 def rig_reference(args: argparse.Namespace, rig: Any, name: str) -> Any:

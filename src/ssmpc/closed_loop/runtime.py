@@ -164,10 +164,12 @@ class RigRuntime:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        """configure -> activate the tracker and the actuator (nothing moves before ``step``)."""
+        """configure the tracker and the actuator, activate the actuator (the drives hold their safe
+        state), then the tracker (a rest pose it takes sees the manipulator as the drives hold it);
+        nothing moves before ``step``."""
         for part in (self.tracker, self.actuator):
             part.configure()
-        for part in (self.tracker, self.actuator):
+        for part in (self.actuator, self.tracker):
             part.activate()
         self._active = True
         self.safety.laser_off()  # whatever state the hardware was left in

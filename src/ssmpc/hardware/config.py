@@ -14,11 +14,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import struct
 import tomllib
 from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "FeedbackMapping",
     "HardwareConfig",
     "MotorMapping",
     "load_hardware_config",
@@ -48,7 +50,9 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
         "axis": (str, "z"),
         "rest_pose": ((str, list), "first"),
         "rest_frames": (int, 20),
+        "rest_still_mm": ((int, float), 0.5),
         "poll_hz": ((int, float), 200.0),
+        "frame_number_step": (int, 1),
     },
     "actuator": {
         "kind": (str, "can"),
@@ -57,8 +61,11 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
         "bitrate": (int, 1_000_000),
         "motors": (list, None),
         "enable_id": (int, None),
+        "enable_extended_id": (bool, False),
         "enable_payload": (list, []),
         "disable_payload": (list, []),
+        "resend_period_s": ((int, float), 0.0),
+        "feedback": (list, []),
     },
     "safety": {
         "lower": ((int, float, list), None),
@@ -69,6 +76,7 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
         "watchdog_s": ((int, float), None),
         "send_timeout_s": ((int, float), None),
         "laser_after_steps": (int, 10),
+        "stop_ramp": (bool, False),
     },
     "runtime": {
         "frame_timeout": ((int, float), 0.5),
@@ -95,12 +103,30 @@ _MOTOR: dict[str, tuple[type | tuple[type, ...], Any]] = {
     "format": (str, "<h"),
     "prefix": (list, []),
     "extended_id": (bool, False),
+    "template": (list, None),
+    "value_offset": (int, None),
+    "dlc": (int, None),
+    "counter_offset": (int, None),
+    "counter_modulo": (int, 256),
+}
+_FEEDBACK: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "input": (str, None),
+    "arbitration_id": (int, None),
+    "extended_id": (bool, False),
+    "value_offset": (int, 0),
+    "format": (str, "<h"),
+    "scale": ((int, float), 1.0),
+    "offset": ((int, float), 0.0),
 }
 
 
 @dataclasses.dataclass(frozen=True)
 class MotorMapping:
-    """One model input -> one CAN frame: ``prefix + pack(format, offset + scale * command)``."""
+    """One model input -> one CAN frame, a payload template (see :mod:`ssmpc.hardware.can_bus`):
+    ``dlc`` bytes starting from ``template`` (zero-padded), the value ``offset + scale * command``
+    packed with ``format`` at ``value_offset``, and an optional rolling counter byte at
+    ``counter_offset`` (advanced by every command the loop sends, modulo ``counter_modulo``).
+    ``prefix`` (older files) is a template that ends where the value starts."""
 
     input: str
     arbitration_id: int
@@ -109,6 +135,25 @@ class MotorMapping:
     format: str = "<h"
     prefix: tuple[int, ...] = ()
     extended_id: bool = False
+    template: tuple[int, ...] = ()
+    value_offset: int = 0
+    dlc: int = 2
+    counter_offset: int | None = None
+    counter_modulo: int = 256
+
+
+@dataclasses.dataclass(frozen=True)
+class FeedbackMapping:
+    """A drive's reply frame -> one model input's feedback (e.g. a load cell):
+    ``(unpack(format, data[value_offset:]) - offset) / scale``."""
+
+    input: str
+    arbitration_id: int
+    extended_id: bool = False
+    value_offset: int = 0
+    format: str = "<h"
+    scale: float = 1.0
+    offset: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,6 +168,7 @@ class HardwareConfig:
     sil: dict[str, Any]
     motors: tuple[MotorMapping, ...]
     source: str = "<config>"
+    feedback: tuple[FeedbackMapping, ...] = ()
 
     @property
     def sample_period(self) -> float:
@@ -150,6 +196,7 @@ class HardwareConfig:
     def to_dict(self) -> dict[str, Any]:
         out = {k: dict(getattr(self, k)) for k in ("rig", "tracker", "actuator", "safety", "runtime", "sil")}
         out["actuator"]["motors"] = [dataclasses.asdict(m) for m in self.motors]
+        out["actuator"]["feedback"] = [dataclasses.asdict(m) for m in self.feedback]
         return out
 
 
@@ -245,7 +292,12 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
         )
     if tracker["axis"] not in ("x", "y", "z"):
         raise ValueError(f"{source}: `tracker.axis` must be 'x', 'y' or 'z'; received {tracker['axis']!r}")
-    for key in ("max_error_mm", "spacing_mm", "poll_hz"):
+    if tracker["frame_number_step"] < 1:
+        raise ValueError(
+            f"{source}: `tracker.frame_number_step` must be an integer >= 1 (how much the tracker's frame "
+            f"number advances per sample); received {tracker['frame_number_step']!r}"
+        )
+    for key in ("max_error_mm", "spacing_mm", "poll_hz", "rest_still_mm"):
         if not tracker[key] > 0:
             raise ValueError(f"{source}: `tracker.{key}` must be positive; received {tracker[key]!r}")
     if tracker["tool"] < 0:
@@ -304,7 +356,14 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
     phase = tables["sil"]["command_phase"]
     if not 0 < phase < 1:
         raise ValueError(f"{source}: `sil.command_phase` must be in (0, 1); received {phase!r}")
-    return HardwareConfig(**tables, motors=motors, source=source)
+    feedback = _feedback(source, actuator, motors)
+    _check_payload_ranges(source, motors, safety)
+    if not (actuator["resend_period_s"] == 0 or 0 < actuator["resend_period_s"] < period):
+        raise ValueError(
+            f"{source}: `actuator.resend_period_s` must be 0 (off) or below one sample period "
+            f"({period:g} s); received {actuator['resend_period_s']!r}"
+        )
+    return HardwareConfig(**tables, motors=motors, source=source, feedback=feedback)
 
 
 def _motors(source: str, actuator: dict[str, Any]) -> tuple[MotorMapping, ...]:
@@ -312,9 +371,13 @@ def _motors(source: str, actuator: dict[str, Any]) -> tuple[MotorMapping, ...]:
         raise ValueError(f"{source}: `actuator.kind` must be 'can' or 'sil'; received {actuator['kind']!r}")
     for key in ("enable_payload", "disable_payload"):
         _bytes(source, f"actuator.{key}", actuator[key])
-    if actuator["enable_id"] is not None and not 0 <= actuator["enable_id"] <= 0x1FFFFFFF:
+    top = 0x1FFFFFFF if actuator["enable_extended_id"] else 0x7FF
+    if actuator["enable_id"] is not None and not 0 <= actuator["enable_id"] <= top:
+        kind = "an extended (29-bit)" if actuator["enable_extended_id"] else "a standard (11-bit)"
         raise ValueError(
-            f"{source}: `actuator.enable_id` must be a CAN id; received {actuator['enable_id']!r}"
+            f"{source}: `actuator.enable_id` must be {kind} CAN id in [0, {top:#x}] "
+            f"(`enable_extended_id` = {str(actuator['enable_extended_id']).lower()}); "
+            f"received {actuator['enable_id']!r}"
         )
     raw = actuator["motors"]
     if raw is None:
@@ -340,27 +403,125 @@ def _motors(source: str, actuator: dict[str, Any]) -> tuple[MotorMapping, ...]:
                 f"received {table['format']!r}"
             )
         prefix = _bytes(source, f"{where}.prefix", table["prefix"])
-        import struct
-
-        if len(prefix) + struct.calcsize(table["format"]) > 8:
+        size = struct.calcsize(table["format"])
+        if table["template"] is not None and prefix:
+            raise ValueError(f"{source}: `{where}`: give `template` or `prefix`, not both")
+        template = _bytes(source, f"{where}.template", table["template"]) if table["template"] else prefix
+        value_offset = table["value_offset"] if table["value_offset"] is not None else len(prefix)
+        dlc = table["dlc"] if table["dlc"] is not None else max(len(template), value_offset + size)
+        if not 0 <= dlc <= 8:
+            raise ValueError(f"{source}: `{where}.dlc` must be 0-8 bytes (classic CAN); received {dlc!r}")
+        if value_offset < 0 or value_offset + size > dlc:
             raise ValueError(
-                f"{source}: `{where}`: prefix + value must fit 8 bytes; received {len(prefix)} + "
-                f"{struct.calcsize(table['format'])}"
+                f"{source}: `{where}`: the value ({size} bytes at `value_offset` {value_offset}) must fit "
+                f"the frame's {dlc} bytes (`dlc`)"
             )
+        if len(template) > dlc:
+            raise ValueError(
+                f"{source}: `{where}.template` ({len(template)} bytes) must fit the frame's {dlc} "
+                "bytes (`dlc`)"
+            )
+        counter = table["counter_offset"]
+        if counter is not None:
+            if not 0 <= counter < dlc or value_offset <= counter < value_offset + size:
+                raise ValueError(
+                    f"{source}: `{where}.counter_offset` must be a byte of the frame (0-{dlc - 1}) outside "
+                    f"the value's bytes {value_offset}-{value_offset + size - 1}; received {counter!r}"
+                )
+            if not 2 <= table["counter_modulo"] <= 256:
+                raise ValueError(
+                    f"{source}: `{where}.counter_modulo` must be 2-256; received {table['counter_modulo']!r}"
+                )
         if table["scale"] == 0:
             raise ValueError(f"{source}: `{where}.scale` must not be 0")
         motors.append(
             MotorMapping(
                 **(
                     table
-                    | {"prefix": prefix, "scale": float(table["scale"]), "offset": float(table["offset"])}
+                    | {
+                        "prefix": prefix,
+                        "template": template,
+                        "value_offset": value_offset,
+                        "dlc": dlc,
+                        "scale": float(table["scale"]),
+                        "offset": float(table["offset"]),
+                    }
                 )
             )
         )
     names = [m.input for m in motors]
     if len(set(names)) != len(names):
         raise ValueError(f"{source}: `actuator.motors[].input` must be unique; received {names}")
+    ids = [(m.arbitration_id, m.extended_id) for m in motors]
+    if actuator["enable_id"] is not None:
+        ids.append((actuator["enable_id"], actuator["enable_extended_id"]))
+    if len(set(ids)) != len(ids):
+        raise ValueError(
+            f"{source}: `actuator.motors[].arbitration_id` (and `enable_id`) must be distinct; received "
+            f"{[hex(i) for i, _ in ids]}"
+        )
     return tuple(motors)
+
+
+def _feedback(
+    source: str, actuator: dict[str, Any], motors: tuple[MotorMapping, ...]
+) -> tuple[FeedbackMapping, ...]:
+    out = []
+    inputs = [m.input for m in motors]
+    for index, entry in enumerate(actuator["feedback"]):
+        where = f"actuator.feedback[{index}]"
+        table = _table(source, where, entry, _FEEDBACK)
+        for key in ("input", "arbitration_id"):
+            if table[key] is None:
+                raise ValueError(f"{source}: `{where}.{key}` is missing")
+        if table["input"] not in inputs:
+            raise ValueError(
+                f"{source}: `{where}.input` must be one of the motors' inputs {inputs}; "
+                f"received {table['input']!r}"
+            )
+        if table["format"] not in PAYLOAD_FORMATS:
+            raise ValueError(
+                f"{source}: `{where}.format` must be one of {list(PAYLOAD_FORMATS)}; "
+                f"received {table['format']!r}"
+            )
+        if table["value_offset"] < 0 or table["value_offset"] + struct.calcsize(table["format"]) > 8:
+            raise ValueError(
+                f"{source}: `{where}.value_offset`: the value must fit 8 bytes; "
+                f"received {table['value_offset']!r}"
+            )
+        if table["scale"] == 0:
+            raise ValueError(f"{source}: `{where}.scale` must not be 0")
+        out.append(
+            FeedbackMapping(**(table | {"scale": float(table["scale"]), "offset": float(table["offset"])}))
+        )
+    names = [f.input for f in out]
+    if len(set(names)) != len(names):
+        raise ValueError(f"{source}: `actuator.feedback[].input` must be unique; received {names}")
+    return tuple(out)
+
+
+#: the raw range of each integer payload format
+_INTEGER_RANGES = {"h": (-(2**15), 2**15 - 1), "H": (0, 2**16 - 1), "i": (-(2**31), 2**31 - 1)}
+
+
+def _check_payload_ranges(source: str, motors: tuple[MotorMapping, ...], safety: dict[str, Any]) -> None:
+    """Every command the safety layer lets through must fit its motor's payload (no silent saturation)."""
+    if not motors or safety["lower"] is None or safety["upper"] is None:
+        return
+    for k, motor in enumerate(motors):
+        kind = motor.format[-1]
+        if kind not in _INTEGER_RANGES:
+            continue
+        low, high = _INTEGER_RANGES[kind]
+        raws = [motor.offset + motor.scale * v for v in (safety["lower"][k], safety["upper"][k])]
+        if min(raws) < low or max(raws) > high:
+            raise ValueError(
+                f"{source}: `actuator.motors[{k}]`: commands in [`safety.lower`, `safety.upper`] = "
+                f"[{safety['lower'][k]:g}, {safety['upper'][k]:g}] map to raw values "
+                f"[{min(raws):g}, {max(raws):g}] that `format` {motor.format!r} cannot hold "
+                f"([{low}, {high}]); "
+                "change `scale`, `offset` or the bounds"
+            )
 
 
 def _bytes(source: str, field: str, values: Any) -> tuple[int, ...]:

@@ -40,6 +40,8 @@ class TrackerFrame:
     quality: float = float("nan")  # tracker-specific (NDI: RMS error, lower is better)
     #: a simulation's noise-free tip at the frame's time (NaN on hardware)
     true_measurement: np.ndarray | None = None
+    #: the tracker's tip position before the rest pose is subtracted (mm), where the adapter has it
+    raw_position: np.ndarray | None = None
 
     @property
     def valid(self) -> bool:

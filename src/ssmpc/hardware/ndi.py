@@ -2,14 +2,20 @@
 
 A polling thread calls ``get_frame()`` at ``tracker.poll_hz`` (faster than the tracker's rate) and
 keeps each *new* frame: a frame whose tracker frame number equals the previous one is a repeat
-(counted in ``repeated_frames``, never handed out); new frames are numbered 1, 2, ... in order
-of arrival and stamped with the host's monotonic time. The tool ``tracker.tool`` gives the
-channels: ``tip_*`` = the tool position (mm), ``tip2_*`` = ``spacing_mm`` behind it along the
-tool's ``axis`` (z for an Aurora 5-DOF coil), minus the rest pose as in the training data
-(``rest_pose = "first"``: the mean of the first ``rest_frames`` valid frames after ``activate``;
-3 numbers: that position; ``"none"``). A missing tool (NaN matrix), a quality figure (RMS error,
-mm) above ``max_error_mm`` or NaN -> a dropped frame (NaN measurement). ``kind = "dummy"``
-opens scikit-surgerynditracker's dummy tracker (no hardware, NaN poses).
+(counted in ``repeated_frames``, never handed out). **The tracker's own frame counter is the
+clock**: a frame is numbered ``(raw - first) / frame_number_step + 1`` from the device's frame
+number (``frame_number_step``: how much it advances per sample period), so a frame the tracker
+measured but the host never saw is a gap in the numbers, not a shift of the schedule; its
+timestamp is the same counter in seconds (``number / sample_rate_hz``), and the host's monotonic
+receive time is ``host_time``. The tool ``tracker.tool`` gives the channels: ``tip_*`` = the tool
+position (mm), ``tip2_*`` = ``spacing_mm`` behind it along the tool's ``axis`` (z for an Aurora
+5-DOF coil). The rest *position* of the tip is subtracted from both points, so ``tip - tip2`` is
+still the coil's direction (``rest_pose = "first"``: the mean tip of the first ``rest_frames``
+valid frames after ``activate``, refused when the tip moved more than ``rest_still_mm`` meanwhile;
+3 numbers: that position; ``"none"``); it is kept in :attr:`rest` (the collection and the logs
+record it). A missing tool (NaN matrix), a quality figure (RMS error, mm) above ``max_error_mm``
+or NaN -> a dropped frame (NaN measurement). ``kind = "dummy"`` opens scikit-surgerynditracker's
+dummy tracker (no hardware, NaN poses).
 """
 
 from __future__ import annotations
@@ -46,6 +52,10 @@ class NDIAuroraTracker:
         self.spacing_mm = float(table["spacing_mm"])
         self.axis = _AXES[table["axis"]]
         self.poll_s = 1.0 / float(table["poll_hz"])
+        self.frame_number_step = int(table["frame_number_step"])
+        self.rest_still_mm = float(table["rest_still_mm"])
+        self.sample_period = config.sample_period
+        self._first_raw: int | None = None
         self.device = device
         self._owns_device = device is None
         self._frames: deque[TrackerFrame] = deque(maxlen=256)
@@ -57,7 +67,8 @@ class NDIAuroraTracker:
         self.repeated_frames = 0
         self.dropped_frames = 0
         self.error: BaseException | None = None
-        self.rest = np.zeros(len(self.measurement_names))
+        #: the rest position of the tip (mm, tracker frame) subtracted from both points
+        self.rest = np.zeros(3)
         self._index = [
             ("tip_x", "tip_y", "tip_z", "tip2_x", "tip2_y", "tip2_z").index(c) for c in self.measurement_names
         ]
@@ -84,7 +95,7 @@ class NDIAuroraTracker:
             self.device.start_tracking()
         rest = self.config.tracker["rest_pose"]
         if isinstance(rest, list):
-            self.rest = np.tile(np.asarray(rest, float), 2)[self._index]
+            self.rest = np.asarray(rest, float)
         self._stop.clear()
         self._thread = threading.Thread(target=self._poll, name="ssmpc-ndi-poll", daemon=True)
         self._thread.start()
@@ -96,6 +107,7 @@ class NDIAuroraTracker:
                 self._frames.clear()
 
     def _rest_from_frames(self, count: int, timeout: float = 5.0) -> np.ndarray:
+        """The mean tip position of ``count`` valid frames (the rest is 0 while they come)."""
         deadline = time.monotonic() + timeout
         rows: list[np.ndarray] = []
         after = 0
@@ -107,8 +119,16 @@ class NDIAuroraTracker:
                     f"{timeout:g} s (is the tool `tracker.tool` = {self.tool} in the field?)"
                 )
             after = frames[-1].frame_number
-            rows += [f.measurement for f in frames if f.valid]
-        return np.mean(rows[:count], axis=0)
+            rows += [f.raw_position for f in frames if f.valid and f.raw_position is not None]
+        tips = np.array(rows[:count])
+        mean = tips.mean(axis=0)
+        moved = float(np.max(np.linalg.norm(tips - mean, axis=1)))
+        if moved > self.rest_still_mm:
+            raise RuntimeError(
+                f"`tracker.rest_pose` = 'first': the tip moved {moved:.2f} mm while the rest pose was "
+                f"taken, more than `tracker.rest_still_mm` = {self.rest_still_mm:g}; wait until it is still"
+            )
+        return mean
 
     def deactivate(self) -> None:
         self._stop.set()
@@ -123,14 +143,15 @@ class NDIAuroraTracker:
 
     # ------------------------------------------------------------------ frames
     def measurement_of(self, matrix: Any, quality: Any) -> np.ndarray:
-        """The channels of one tool pose (4x4, mm) minus the rest pose; NaN if missing or poor."""
+        """The channels of one tool pose (4x4, mm) minus the tip's rest position (both points, so the
+        coil direction is kept); NaN if missing or poor."""
         matrix = np.asarray(matrix, float)
         q = float(quality) if quality is not None else float("nan")
         if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix[:3])) or not q <= self.max_error_mm:
             return np.full(len(self.measurement_names), np.nan)
-        tip = matrix[:3, 3]
+        tip = matrix[:3, 3] - self.rest
         tip2 = tip - self.spacing_mm * matrix[:3, self.axis]
-        return np.concatenate([tip, tip2])[self._index] - self.rest
+        return np.concatenate([tip, tip2])[self._index]
 
     def _poll(self) -> None:
         while not self._stop.is_set():
@@ -145,19 +166,30 @@ class NDIAuroraTracker:
             self._stop.wait(self.poll_s)
 
     def _accept(self, stamp: Any, number: Any, matrix: Any, quality: Any) -> None:
-        if self._last_raw is not None and number == self._last_raw:
-            self.repeated_frames += 1
+        raw = int(number)
+        if self._last_raw is not None and raw <= self._last_raw:
+            self.repeated_frames += 1  # the same frame again (or an older one): never handed out
             return
-        self._last_raw = number
+        self._last_raw = raw
+        if self._first_raw is None:
+            self._first_raw = raw
         measurement = self.measurement_of(matrix, quality)
         self.dropped_frames += int(not np.all(np.isfinite(measurement)))
+        counted = (raw - self._first_raw) // self.frame_number_step + 1  # the tracker's clock
         with self._ready:
-            self._count += 1
-            self._frames.append(
-                TrackerFrame(
-                    time.monotonic(), float(stamp), self._count, measurement, float(quality or np.nan)
-                )
+            if self._frames and counted <= self._frames[-1].frame_number:
+                return  # within one sample period of the last frame: not a new sample
+            self._count = counted
+            tip = np.asarray(matrix, float)[:3, 3] if np.shape(matrix) == (4, 4) else np.full(3, np.nan)
+            frame = TrackerFrame(
+                time.monotonic(),
+                (counted - 1) * self.sample_period,
+                counted,
+                measurement,
+                float(quality or np.nan),
+                raw_position=tip.copy(),  # the rest pose is taken from these
             )
+            self._frames.append(frame)
             self._ready.notify_all()
 
     def wait_frames(self, after: int, timeout: float) -> list[TrackerFrame]:

@@ -68,6 +68,7 @@ def safety_limits(config: HardwareConfig, actuator: Any, sample_period: float) -
         spike_n=float(table["spike_n"]),
         watchdog_s=float(table["watchdog_s"] or 4 * sample_period),
         send_timeout_s=float(table["send_timeout_s"] or 0.8 * sample_period),
+        stop_ramp=bool(table["stop_ramp"]),
     )
 
 

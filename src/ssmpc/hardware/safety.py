@@ -14,8 +14,10 @@ stopped (nothing is sent after it), sends the safe command through ``actuator.sa
 retries it (``stop_attempts`` times, ``stop_retry_s`` apart) until the actuator confirms it
 (returns without raising and not ``False``); an unconfirmed stop is retried by every later call
 (the watchdog's polls, ``finally``) and :attr:`SafetyLayer.stop_confirmed` says whether it took.
-It switches the laser off whatever happened to the actuator. It is called from ``finally``, from
-the signal handlers of :func:`stop_on_signals` (SIGINT, SIGTERM, SIGHUP), and from the
+It switches the laser off whatever happened to the actuator. With ``stop_ramp`` it first ramps
+from the last command to the safe one within the rate limit (drives that must not jump). It is
+called from ``finally``, from the signal handlers of :func:`stop_on_signals` (SIGINT, SIGTERM,
+SIGHUP), and from the
 :class:`Watchdog` thread when the loop stalls (no command sent for ``watchdog_s``), a ``send`` hangs
 (longer than ``send_timeout_s``) or the e-stop hook fires.
 
@@ -74,6 +76,9 @@ class SafetyLimits:
     #: how often a safe stop is tried before it is left to the next call (the watchdog's, finally's)
     stop_attempts: int = 5
     stop_retry_s: float = 0.002
+    #: ramp to the safe command within ``max_rate_n_s`` (one step a sample period) before the safe
+    #: stop, for drives that must not jump (position drives); off: the safe command at once
+    stop_ramp: bool = False
 
     def __post_init__(self) -> None:
         n = len(self.lower)
@@ -208,8 +213,10 @@ class SafetyLayer:
         """
         try:
             with self._stop_lock:  # not the laser's lock: a slow laser call never delays the actuator
-                if not self.stopped:
+                first = not self.stopped
+                if first:
                     self.stopped, self.stop_reason, self.stop_time = True, reason, self.clock()
+                    self._ramp_down()
                 self._confirm_stop()
         finally:
             with self._lock:  # after a racing laser(True) has returned, never before
@@ -220,6 +227,22 @@ class SafetyLayer:
                     finally:
                         self.laser_on = False
         return self.stop_confirmed
+
+    def _ramp_down(self) -> None:
+        """With ``stop_ramp``: steps of at most the rate limit from the last command to the safe one
+        (never while a send hangs; a failing step ends the ramp, the safe stop follows anyway)."""
+        limits = self.limits
+        if not limits.stop_ramp or not math.isfinite(limits.max_rate_n_s) or self.send_started is not None:
+            return
+        start = self.previous
+        step = limits.max_rate_n_s * self.sample_period
+        count = int(math.ceil(float(np.max(np.abs(self.safe_command - start), initial=0.0)) / step - 1e-9))
+        for k in range(1, count):  # the last step is the safe stop itself
+            try:
+                self.actuator.send(start + (self.safe_command - start) * (k / count))
+            except Exception:  # noqa: BLE001 - the safe stop below is what matters
+                return
+            time.sleep(self.sample_period)
 
     def _confirm_stop(self) -> None:
         if self.stop_confirmed:

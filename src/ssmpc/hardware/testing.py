@@ -7,6 +7,9 @@ command is latched at ``command_phase`` of each period). Faults for the safety t
 the safe stop).
 Every ``safe_stop`` is recorded with its monotonic time in ``safe_stops`` (and appended to
 ``safe_stop_file`` when given, for tests that kill the process).
+
+:class:`CounterSupervisedDrive` listens on a python-can bus like a drive whose command supervision
+watches a rolling counter, and says when it would have gone to its safe state.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 
 from ssmpc.hardware.interface import TrackerFrame
 
-__all__ = ["ThreadedRig"]
+__all__ = ["ThreadedRig", "CounterSupervisedDrive"]
 
 
 class ThreadedRig:
@@ -132,3 +135,42 @@ class ThreadedRig:
         if self.safe_stop_file is not None:
             with open(self.safe_stop_file, "a", encoding="utf-8") as handle:
                 handle.write(f"{now!r}\n")
+
+
+class CounterSupervisedDrive:
+    """A motor drive on a python-can bus, for tests: it records every frame of one arbitration id
+    and says when its command supervision would have put it in its safe state: the first moment the
+    rolling counter byte (``counter_offset``) had not advanced for ``timeout_s`` (frames repeated by
+    a cyclic task carry the same counter; no frame at all counts the same)."""
+
+    def __init__(self, bus: Any, arbitration_id: int, counter_offset: int, timeout_s: float) -> None:
+        self.bus, self.arbitration_id = bus, arbitration_id
+        self.counter_offset, self.timeout_s = counter_offset, timeout_s
+        self.frames: list[tuple[float, bytes]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._listen, name="ssmpc-test-drive", daemon=True)
+        self._thread.start()
+
+    def _listen(self) -> None:
+        while not self._stop.is_set():
+            message = self.bus.recv(0.01)
+            if message is not None and message.arbitration_id == self.arbitration_id:
+                self.frames.append((time.monotonic(), bytes(message.data)))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+
+    def safe_at(self, until: float) -> float | None:
+        """When the supervision fired (monotonic s), or None if the counter kept advancing to ``until``."""
+        last_change: float | None = None
+        counter: int | None = None
+        for stamp, data in self.frames:
+            value = data[self.counter_offset]
+            if last_change is not None and stamp - last_change > self.timeout_s:
+                return last_change + self.timeout_s
+            if value != counter:
+                counter, last_change = value, stamp
+        if last_change is not None and until - last_change > self.timeout_s:
+            return last_change + self.timeout_s
+        return None
