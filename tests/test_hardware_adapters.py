@@ -384,6 +384,90 @@ def test_ndi_adapter_replays_real_poses_drops_poor_frames_and_skips_repeats(exam
     assert np.allclose(got, expected)  # the real poses back, rest pose subtracted
 
 
+class PoseDevice:
+    """get_frame() with given poses (4x4) and the tracker's own frame numbers."""
+
+    def __init__(self, poses: list[np.ndarray], numbers: list[int]) -> None:
+        self.poses, self.numbers, self.index = poses, numbers, 0
+
+    def get_frame(self):
+        k = min(self.index, len(self.poses) - 1)
+        self.index += 1
+        return [1], [0.0], [self.numbers[k]], [self.poses[k]], [0.1]
+
+
+def _pose(position, yaw_deg: float = 0.0) -> np.ndarray:
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    matrix = np.eye(4)
+    matrix[:3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]  # the coil axis (z) tilted toward x
+    matrix[:3, 3] = position
+    return matrix
+
+
+def _ndi(example: dict, device: Any, **tracker) -> Any:
+    from ssmpc.hardware.ndi import NDIAuroraTracker
+
+    values = copy.deepcopy(example)
+    values["tracker"] |= {"channels": ["tip_x", "tip_y", "tip_z", "tip2_x", "tip2_y", "tip2_z"]}
+    values["tracker"] |= {"poll_hz": 2000.0, "rest_frames": 5} | tracker
+    return NDIAuroraTracker(parse_hardware_config(values, "hw.toml"), device=device)
+
+
+def _frames(tracker: Any, count: int) -> list[Any]:
+    frames, after = [], 0
+    while len(frames) < count:
+        new = tracker.wait_frames(after, 1.0)
+        assert new, "the device stopped delivering frames"
+        frames += new
+        after = new[-1].frame_number
+    return frames
+
+
+def test_ndi_rest_subtraction_keeps_the_coil_direction(example) -> None:
+    rest = [_pose([100.0, 5.0, -30.0])] * 5
+    rotated = [_pose([100.0, 5.0, -30.0], yaw_deg=10.0)] * 5
+    tracker = _ndi(example, PoseDevice(rest + rotated, list(range(1, 11))), rest_pose="first")
+    tracker.configure()
+    tracker.activate()
+    try:
+        (frame,) = _frames(tracker, 1)[:1]
+    finally:
+        tracker.deactivate()
+    np.testing.assert_allclose(tracker.rest, [100.0, 5.0, -30.0])  # the tip's rest position, recorded
+    tip, tip2 = frame.measurement[:3], frame.measurement[3:]
+    np.testing.assert_allclose(tip, 0.0, atol=1e-12)
+    direction = tip - tip2  # spacing 1 mm along the tilted coil axis, not a change from rest
+    np.testing.assert_allclose(
+        direction, [np.sin(np.radians(10.0)), 0.0, np.cos(np.radians(10.0))], atol=1e-12
+    )
+
+
+def test_ndi_frame_numbers_follow_the_trackers_counter(example) -> None:
+    numbers = [10, 12, 14, 20, 22]  # the device counts 2 per sample; it skipped two samples after 14
+    tracker = _ndi(
+        example, PoseDevice([_pose([0.0, 0.0, 0.0])] * 5, numbers), rest_pose="none", frame_number_step=2
+    )
+    tracker.configure()
+    tracker.activate()
+    try:
+        frames = _frames(tracker, 5)
+    finally:
+        tracker.deactivate()
+    assert [f.frame_number for f in frames] == [1, 2, 3, 6, 7]  # a gap, not a shift
+    assert frames[3].timestamp == pytest.approx(5 * 0.025)  # the tracker's clock, not the host's
+
+
+def test_ndi_refuses_a_rest_pose_taken_while_the_tip_moves(example) -> None:
+    moving = [_pose([100.0 + k, 5.0, -30.0]) for k in range(10)]
+    tracker = _ndi(example, PoseDevice(moving, list(range(1, 11))), rest_pose="first")
+    tracker.configure()
+    try:
+        with pytest.raises(RuntimeError, match=r"the tip moved 2.00 mm .* `tracker.rest_still_mm` = 0.5"):
+            tracker.activate()
+    finally:
+        tracker.deactivate()
+
+
 def test_ndi_adapter_plumbing_on_the_dummy_tracker(example) -> None:
     pytest.importorskip("sksurgerynditracker", reason="scikit-surgerynditracker is in the [hardware] extra")
     from ssmpc.hardware.ndi import NDIAuroraTracker

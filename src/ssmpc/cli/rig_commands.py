@@ -187,7 +187,7 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """``ssmpc rig check``."""
+    """``ssmpc rig check`` and ``ssmpc rig register``."""
     rig = subparsers.add_parser("rig", help="check a rig (tracker, actuator, safety) before an experiment")
     commands = rig.add_subparsers(dest="rig_command", metavar="RIG_COMMAND", required=True)
     check = commands.add_parser(
@@ -210,6 +210,40 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--no-step", action="store_true", help="send nothing (no step test)")
     check.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
     check.set_defaults(handler=run_rig_check)
+    register_ = commands.add_parser(
+        "register",
+        help="the tracker-to-robot transform from paired points (CSV), for `tracker.registration`",
+        description="Fit robot = R @ tracker + t to point pairs recorded in both frames (a CSV file with "
+        "tracker_x, tracker_y, tracker_z, robot_x, robot_y, robot_z in mm; at least 3 points not on a line) "
+        "and write it as JSON for the rig configuration's `tracker.registration`.",
+    )
+    register_.add_argument("--points", required=True, metavar="CSV", help="the point pairs (mm)")
+    register_.add_argument("--out", required=True, metavar="JSON", help="the registration file to write")
+    register_.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    register_.set_defaults(handler=run_rig_register)
+
+
+def run_rig_register(args: argparse.Namespace) -> int:
+    """``ssmpc rig register`` (:mod:`ssmpc.hardware.registration`)."""
+    import json
+
+    from ssmpc.hardware.registration import fit_registration, read_registration_points
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".json":
+        raise CommandError(f"`--out` must be a .json file; received {args.out!r}")
+    tracker, robot = read_registration_points(args.points)
+    registration = fit_registration(tracker, robot)
+    result = registration.to_dict() | {"points": str(args.points)}
+    out.write_text(json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    if args.json:
+        print_json(result | {"out": str(out)})
+    else:
+        print(
+            f"registered {registration.n_points} points: FRE {registration.fre_mm:.3f} mm RMS, largest "
+            f"residual {registration.max_residual_mm:.3f} mm; wrote {out} (set `tracker.registration` to it)"
+        )
+    return 0
 
 
 def run_rig_check(args: argparse.Namespace) -> int:

@@ -53,6 +53,8 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
         "rest_still_mm": ((int, float), 0.5),
         "poll_hz": ((int, float), 200.0),
         "frame_number_step": (int, 1),
+        "registration": (str, None),
+        "tissue_tool": (int, None),
     },
     "actuator": {
         "kind": (str, "can"),
@@ -292,6 +294,18 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
         )
     if tracker["axis"] not in ("x", "y", "z"):
         raise ValueError(f"{source}: `tracker.axis` must be 'x', 'y' or 'z'; received {tracker['axis']!r}")
+    if tracker["tissue_tool"] is not None and not (0 <= tracker["tissue_tool"] != tracker["tool"]):
+        raise ValueError(
+            f"{source}: `tracker.tissue_tool` must be the index of another tool than `tracker.tool` "
+            f"({tracker['tool']}); received {tracker['tissue_tool']!r}"
+        )
+    if tracker["registration"] is not None:
+        from ssmpc.hardware.registration import load_registration
+
+        try:
+            load_registration(tracker["registration"])
+        except (ValueError, FileNotFoundError) as error:
+            raise ValueError(f"{source}: `tracker.registration`: {error}") from error
     if tracker["frame_number_step"] < 1:
         raise ValueError(
             f"{source}: `tracker.frame_number_step` must be an integer >= 1 (how much the tracker's frame "
@@ -543,4 +557,8 @@ def load_hardware_config(path: str | os.PathLike[str]) -> HardwareConfig:
         values = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as error:
         raise ValueError(f"{path}: not valid TOML ({error})") from error
+    tracker = values.get("tracker")
+    if isinstance(tracker, dict) and isinstance(tracker.get("registration"), str):
+        # a registration file is found beside the configuration, wherever the command runs
+        tracker["registration"] = str(path.parent / tracker["registration"])
     return parse_hardware_config(values, source=str(path))

@@ -42,6 +42,8 @@ class TrackerFrame:
     true_measurement: np.ndarray | None = None
     #: the tracker's tip position before the rest pose is subtracted (mm), where the adapter has it
     raw_position: np.ndarray | None = None
+    #: the tissue coil's position (mm, registered frame) where the rig tracks one
+    tissue_position: np.ndarray | None = None
 
     @property
     def valid(self) -> bool:

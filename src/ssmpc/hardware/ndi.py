@@ -14,8 +14,10 @@ still the coil's direction (``rest_pose = "first"``: the mean tip of the first `
 valid frames after ``activate``, refused when the tip moved more than ``rest_still_mm`` meanwhile;
 3 numbers: that position; ``"none"``); it is kept in :attr:`rest` (the collection and the logs
 record it). A missing tool (NaN matrix), a quality figure (RMS error, mm) above ``max_error_mm``
-or NaN -> a dropped frame (NaN measurement). ``kind = "dummy"`` opens scikit-surgerynditracker's
-dummy tracker (no hardware, NaN poses).
+or NaN -> a dropped frame (NaN measurement). ``tracker.registration`` (a file of ``ssmpc rig
+register``, :mod:`ssmpc.hardware.registration`) maps every pose into the robot's frame first;
+``tracker.tissue_tool`` adds the tissue coil's position to each frame (``tissue_position``).
+``kind = "dummy"`` opens scikit-surgerynditracker's dummy tracker (no hardware, NaN poses).
 """
 
 from __future__ import annotations
@@ -56,6 +58,12 @@ class NDIAuroraTracker:
         self.rest_still_mm = float(table["rest_still_mm"])
         self.sample_period = config.sample_period
         self._first_raw: int | None = None
+        self.tissue_tool = table["tissue_tool"]
+        self.registration = None
+        if table["registration"] is not None:
+            from ssmpc.hardware.registration import load_registration
+
+            self.registration = load_registration(table["registration"])
         self.device = device
         self._owns_device = device is None
         self._frames: deque[TrackerFrame] = deque(maxlen=256)
@@ -157,7 +165,14 @@ class NDIAuroraTracker:
         while not self._stop.is_set():
             try:
                 _, stamps, numbers, tracking, quality = self.device.get_frame()
-                self._accept(stamps[self.tool], numbers[self.tool], tracking[self.tool], quality[self.tool])
+                tissue = None if self.tissue_tool is None else self._registered(tracking[self.tissue_tool])
+                self._accept(
+                    stamps[self.tool],
+                    numbers[self.tool],
+                    self._registered(tracking[self.tool]),
+                    quality[self.tool],
+                    tissue,
+                )
             except BaseException as error:  # a dead device: stop handing out frames (the loop stops)
                 self.error = error
                 with self._ready:
@@ -165,7 +180,14 @@ class NDIAuroraTracker:
                 return
             self._stop.wait(self.poll_s)
 
-    def _accept(self, stamp: Any, number: Any, matrix: Any, quality: Any) -> None:
+    def _registered(self, matrix: Any) -> Any:
+        """A tool pose in the robot's frame (``tracker.registration``), as it is without one."""
+        pose = np.asarray(matrix, float)
+        if self.registration is None or pose.shape != (4, 4) or not np.all(np.isfinite(pose[:3])):
+            return matrix
+        return self.registration.apply(pose)
+
+    def _accept(self, stamp: Any, number: Any, matrix: Any, quality: Any, tissue: Any = None) -> None:
         raw = int(number)
         if self._last_raw is not None and raw <= self._last_raw:
             self.repeated_frames += 1  # the same frame again (or an older one): never handed out
@@ -188,6 +210,9 @@ class NDIAuroraTracker:
                 measurement,
                 float(quality or np.nan),
                 raw_position=tip.copy(),  # the rest pose is taken from these
+                tissue_position=None
+                if tissue is None or np.shape(tissue) != (4, 4)
+                else np.asarray(tissue, float)[:3, 3].copy(),
             )
             self._frames.append(frame)
             self._ready.notify_all()
