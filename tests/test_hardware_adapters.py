@@ -154,7 +154,7 @@ def test_can_actuator_sends_the_mapped_ids_and_payloads_on_a_virtual_bus(example
     from ssmpc.hardware.can_bus import CANActuator
 
     values = copy.deepcopy(example)
-    values["actuator"] |= {"interface": "virtual", "channel": "ssmpc-test"}
+    values["actuator"] |= {"interface": "virtual", "channel": "ssmpc-test", "resend_period_s": 0.0}
     config = parse_hardware_config(values, "hw.toml")
     listener = can.Bus(interface="virtual", channel="ssmpc-test")
     actuator = CANActuator(config)
@@ -171,9 +171,10 @@ def test_can_actuator_sends_the_mapped_ids_and_payloads_on_a_virtual_bus(example
     payloads = [bytes(m.data) for m in received]
     assert ids == [0x100, 0x141, 0x142, 0x141, 0x142, 0x100]
     assert payloads[0] == b"\x01" and payloads[-1] == b"\x00"  # enable, then disable after the safe command
-    assert payloads[1] == bytes([0xA1, 0x00]) + (123).to_bytes(2, "little", signed=True)  # 1.234 * 100 -> 123
-    assert payloads[2] == bytes([0xA1, 0x00]) + (-200).to_bytes(2, "little", signed=True)
-    assert payloads[3] == payloads[4] == bytes([0xA1, 0x00, 0x00, 0x00])
+    value = (123).to_bytes(2, "little", signed=True)  # 1.234 * 100 -> 123, at bytes 4-5, counter 0 at byte 7
+    assert payloads[1] == bytes([0xA1, 0, 0, 0]) + value + bytes([0, 0])
+    assert payloads[2] == bytes([0xA1, 0, 0, 0]) + (-200).to_bytes(2, "little", signed=True) + bytes([0, 0])
+    assert payloads[3] == payloads[4] == bytes([0xA1, 0, 0, 0, 0, 0, 0, 1])  # the safe command, counter 1
     assert np.allclose(applied, [1.23, -2.0])  # the command the drives receive, after rounding
     assert not any(m.is_extended_id for m in received)
 
@@ -188,9 +189,11 @@ def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_
     can = pytest.importorskip("can", reason="python-can is in the [hardware] extra")
     from ssmpc.hardware.can_bus import CANActuator
 
-    values = _virtual(example, "ssmpc-template", enable_id=0x18FF0001, enable_extended_id=True)
+    values = _virtual(
+        example, "ssmpc-template", enable_id=0x18FF0001, enable_extended_id=True, resend_period_s=0.0
+    )
     for motor, motor_id in zip(values["actuator"]["motors"], (0x141, 0x142), strict=True):
-        motor.pop("prefix")
+        motor.pop("prefix", None)
         motor |= {
             "template": [0xA1, 0, 0, 0, 0, 0, 0, 0xEE],
             "value_offset": 4,
@@ -228,7 +231,7 @@ def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_
         (lambda c: c["actuator"]["motors"][0].update(scale=20000.0), r"cannot hold \(\[-32768, 32767\]\)"),
         (lambda c: c["actuator"]["motors"][0].update(dlc=3), r"must fit the frame's 3 bytes"),
         (
-            lambda c: c["actuator"]["motors"][0].update(counter_offset=2),
+            lambda c: c["actuator"]["motors"][0].update(counter_offset=5),
             r"`actuator.motors\[0\].counter_offset`",
         ),
         (lambda c: c["actuator"].update(resend_period_s=0.05), r"`actuator.resend_period_s` must be 0"),
@@ -550,12 +553,22 @@ def test_the_sil_drive_times_out_to_its_safe_state_while_the_client_holds_the_gi
 def test_the_readme_rig_configuration_is_valid() -> None:
     import re
 
+    from ssmpc.hardware.sil import SILRig
+
     readme = (EXAMPLE.parents[1] / "README.md").read_text(encoding="utf-8")
     section = readme.split("## On your own manipulator", 1)[1].split("\n## ", 1)[0]
-    (block,) = re.findall(r"```toml\n(.*?)```", section, flags=re.S)
-    config = parse_hardware_config(tomllib.loads(block), "README.md")
+    sil_block, rig_block = re.findall(r"```toml\n(.*?)```", section, flags=re.S)
+    # the SIL configuration works as written, and is the example file's
+    sil = parse_hardware_config(tomllib.loads(sil_block), "README.md")
+    example = load_hardware_config(EXAMPLE.parent / "sil_rig.toml")
+    assert sil.to_dict() | {"rig": {}} == example.to_dict() | {"rig": {}}  # the example also names itself
+    assert SILRig(sil).design == "diamond_70A"
+    assert "--config examples/sil_rig.toml" in section
+    config = parse_hardware_config(tomllib.loads(rig_block), "README.md")
     config.check_model(RealModel())
     assert config.runtime["max_overruns"] == 8
+    for key in ("template", "value_offset", "dlc", "counter_offset"):  # the README's core is the example's
+        assert getattr(config.motors[0], key) == getattr(load_hardware_config(EXAMPLE).motors[0], key)
 
 
 @pytest.mark.slow

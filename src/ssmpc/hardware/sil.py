@@ -291,7 +291,13 @@ class SILRig:
         if not frames_in.poll(timeout):
             self.close()
             raise RuntimeError(f"the SIL server did not start within {timeout:g} s")
-        message = frames_in.recv()
+        try:
+            message = frames_in.recv()
+        except (EOFError, OSError) as error:
+            self.close()
+            raise RuntimeError(
+                "the SIL server exited while it started (its error is printed above)"
+            ) from error
         if message[0] != "info":
             raise RuntimeError(f"the SIL server sent {message[0]!r} before its info")
         self.running = True
