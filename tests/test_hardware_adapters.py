@@ -241,6 +241,11 @@ def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_
             r"`safety.watchdog_s` must be longer than one sample",
         ),
         (lambda c: c["tracker"].update(tool=-1), r"`tracker.tool` must be the index of a tool"),
+        (lambda c: c.update(sil={"design": "diamond_70A"}), r"the `\[sil\]` table is used only with"),
+        (
+            lambda c: c.update(tracker={"kind": "sil", "port": "/dev/ttyUSB0"}, actuator={"kind": "sil"}),
+            r"`tracker.port` is not used by a SIL tracker",
+        ),
         (lambda c: c["rig"].update(input_axes=["y", "w"]), r"`rig.input_axes` must give one of"),
         (
             lambda c: c["actuator"].update(feedback=[{"input": "x_motor", "arbitration_id": 0x241}]),
@@ -249,6 +254,7 @@ def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_
     ],
 )
 def test_bad_can_and_safety_fields_are_refused_by_name(example, edit, match) -> None:
+    """Every field is used or refused with a message naming it."""
     values = copy.deepcopy(example)
     edit(values)
     with pytest.raises(ValueError, match=match):

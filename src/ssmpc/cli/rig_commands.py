@@ -172,7 +172,11 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
         partial.unlink(missing_ok=True)
     m = result.metrics
     keys = ("mean_error_mm", "measured_mean_error_mm", "p95_error_mm", "solve_ms_median", "solve_ms_p99")
-    summary = {k: m[k] for k in keys} | runtime.metrics() | {"log": args.out, "runtime_log": str(runtime_log)}
+    summary = (
+        {k: m[k] for k in keys}
+        | runtime.metrics()
+        | {"log": args.out, "runtime_log": None if runtime_log is None else str(runtime_log)}
+    )
     if args.json:
         print_json(summary)
     else:

@@ -388,6 +388,12 @@ class RigRuntime:
         age = rows[:, 3][np.isfinite(rows[:, 3])]
         out["frame_age_ms_p99"] = float(np.percentile(age, 99)) if age.size else float("nan")
         out["compute_ms_p99"] = float(np.percentile(rows[:, 4], 99)) if len(rows) else float("nan")
+        # the tracker's rate as observed: its frame numbers over the host's receive times
+        seen = np.isfinite(rows[:, 0]) & np.isfinite(rows[:, 1])
+        span = rows[seen, 0][-1] - rows[seen, 0][0] if seen.sum() > 1 else 0.0
+        out["frame_rate_hz"] = (
+            float((rows[seen, 1][-1] - rows[seen, 1][0]) / span) if span > 0 else float("nan")
+        )
         return out | {f"safety_{k}": v for k, v in self.safety.counts().items()}
 
 

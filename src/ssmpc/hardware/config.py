@@ -253,6 +253,7 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
         raise ValueError(f"{source}: unknown table(s) {unknown}; expected some of {sorted(_SCHEMA)}")
     tables = {name: _table(source, name, values.get(name, {}), schema) for name, schema in _SCHEMA.items()}
     rig, tracker, actuator, safety = tables["rig"], tables["tracker"], tables["actuator"], tables["safety"]
+    _refuse_unused(source, values, tracker["kind"], actuator["kind"])
     if not rig["sample_rate_hz"] > 0:
         raise ValueError(
             f"{source}: `rig.sample_rate_hz` must be positive; received {rig['sample_rate_hz']!r}"
@@ -378,6 +379,27 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
             f"({period:g} s); received {actuator['resend_period_s']!r}"
         )
     return HardwareConfig(**tables, motors=motors, source=source, feedback=feedback)
+
+
+#: the keys a SIL tracker / actuator uses (the others configure hardware adapters)
+_SIL_KEYS = {"tracker": {"kind", "channels"}, "actuator": {"kind"}}
+
+
+def _refuse_unused(source: str, values: dict[str, Any], tracker_kind: str, actuator_kind: str) -> None:
+    """A key the configured kinds would not use is an error, never silently ignored."""
+    for table, kind in (("tracker", tracker_kind), ("actuator", actuator_kind)):
+        given = set(values.get(table, {}) or {})
+        if kind == "sil" and given - _SIL_KEYS[table]:
+            unused = sorted(given - _SIL_KEYS[table])
+            raise ValueError(
+                f"{source}: `{table}.{unused[0]}` is not used by a SIL {table} (`{table}.kind` = 'sil'); "
+                f"remove {['`' + table + '.' + k + '`' for k in unused]}"
+            )
+    if values.get("sil") and "sil" not in (tracker_kind, actuator_kind):
+        raise ValueError(
+            f"{source}: the `[sil]` table is used only with `tracker.kind` / `actuator.kind` = 'sil'; "
+            f"received kinds {tracker_kind!r} / {actuator_kind!r}"
+        )
 
 
 def _motors(source: str, actuator: dict[str, Any]) -> tuple[MotorMapping, ...]:
