@@ -83,8 +83,10 @@ def test_collect_on_a_rig_records_the_applied_command_and_where_each_decay_is_re
     assert np.all(np.diff(runtime_log.channels(["frame_number"])[:, 0]) == 1)  # the tracker's own numbers
     for decay in decays:
         free = free_decay(decay)
-        assert decay.metadata["released_at_s"] == pytest.approx(13 * DT)
-        assert free.n_samples == 22 and np.all(free.inputs == 0.5)  # from the release on
+        # the command is safe from row 13; this plant reports no feedback: `release_s` (0.1 s) later
+        assert decay.metadata["released_at_s"] == pytest.approx(13 * DT + 0.1)
+        assert decay.metadata["release_from"] == "actuator.release_s"
+        assert free.n_samples == 35 - 17 and np.all(free.inputs == 0.5)  # from the release on
     assert np.all(np.abs(np.diff(forced[0].inputs, axis=0)) <= 200.0 * DT + 1e-9)  # rate limited
     assert rig.safe_commands == 1
 
@@ -113,6 +115,11 @@ def test_models_fitted_on_rig_decays_use_them_from_the_release(tmp_path: Path) -
     result = collect_on_rig(rig, tmp_path, safety, ProtocolConfig.quick(), runtime="simulated")
     decays = [t for path in result["files"]["decays"] for t in read_trajectories(path)]
     forced = [t for path in result["files"]["forced"] for t in read_trajectories(path)]
+    for decay in decays:  # the testbed's load cells report the tensions: the release is measured
+        assert decay.metadata["release_from"] == "feedback"
+        safe_from = np.flatnonzero(np.any(decay.inputs != lower, axis=1))[-1] + 1
+        letting_go = decay.metadata["released_at_s"] - decay.time[safe_from]
+        assert 0.025 <= letting_go <= 0.2  # the lead screws take 60-70 ms; the tracker latency 5 ms
     model = model_class("ssm")(n_state=4, order=1, alpha=1e-3).fit(decays, forced)
     np.testing.assert_allclose(model.input_rest_, lower)  # the pretension, not the hold's mean
     errors, warning = training_fit_warning(model, forced)

@@ -468,6 +468,7 @@ def run_collect_on_rig(args: argparse.Namespace) -> int:
             seed=args.seed,
             progress=not args.no_progress and not args.json,
             input_axes=config.rig["input_axes"],
+            release_s=float(config.actuator["release_s"]),
             metadata={"plant": args.plant or "ssmpc.hardware.sil:SILRig", "config": config.to_dict()},
         )
     except (KeyboardInterrupt, SystemExit):

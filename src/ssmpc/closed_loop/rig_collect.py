@@ -12,9 +12,11 @@ limit and spike threshold), and what is recorded is what the actuators received 
 **What is recorded is what happened.** Row ``k`` holds the frame measured before command ``k``
 and that command as the safety layer passed it to the actuators (``inputs``, held to the next
 row), as the testbed's records do. Time is the tracker's frame-number clock (slots of the sample
-period). A decay's metadata ``released_at_s`` is when the applied command reached the safe command
-for good, plus the tracker latency (frames before it still show the held pose): a fit uses the
-decay from there on (:func:`ssmpc.datasets.free_decay`); the hold is kept in the file, nothing
+period). A decay's metadata ``released_at_s`` is when it is a free decay: after the applied command
+reached the safe command, once the actuators have let go (from their feedback where they report
+one, else ``actuator.release_s`` later; :func:`release_time`), plus the tracker latency (frames
+before it still show the held pose). A fit uses the decay from there on
+(:func:`ssmpc.datasets.free_decay`); the hold and the release are kept in the file, nothing
 measured is lost. Frames the runtime skipped are recorded too, with the command held over them.
 
 Every run is one file, ``DIR/decays/decayNN.h5`` / ``DIR/forced/forcedNN.h5``, streamed by
@@ -44,7 +46,7 @@ from ssmpc.datasets import IncrementalTrajectoryWriter, Trajectory
 from ssmpc.hardware.safety import SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
 from ssmpc.testbed.protocols import ProtocolConfig, multisine, smooth_random
 
-__all__ = ["collect_on_rig", "toward_bounds", "ramp"]
+__all__ = ["collect_on_rig", "toward_bounds", "ramp", "release_time"]
 
 
 def toward_bounds(safe: np.ndarray, lower: np.ndarray, upper: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -88,10 +90,11 @@ class _Recorder:
         root: dict[str, Any],
         safe: np.ndarray | None = None,
         latency_s: float = 0.0,
+        release_s: float = 0.0,
     ) -> np.ndarray:
         """Send ``commands`` one per slot; returns the applied commands of the rows recorded.
 
-        ``safe`` (a decay): its ``released_at_s`` is stored, from the rows' applied commands."""
+        ``safe`` (a decay): its ``released_at_s`` is stored (:func:`release_time`)."""
         runtime = self.runtime
         dt = runtime.sample_period
         applied_rows: list[np.ndarray] = []
@@ -108,22 +111,58 @@ class _Recorder:
             ) as log,
         ):
             slot0 = runtime.slot
+            feedback_rows: list[np.ndarray] = []
+            nan = np.full(len(runtime.input_names), np.nan)
             for command in commands:
                 before = runtime.slot
                 z = runtime.step(command)
                 applied = np.asarray(runtime.applied_command, float)
+                # the drives' feedback read right after the command: at the frame before it (row k)
+                reported = nan if runtime.feedback is None else runtime.feedback
                 rows = [self.z, *runtime.skipped_measurements]  # one per slot of this step
                 for i, measured in enumerate(rows):
                     writer.append((before - slot0 + i) * dt, measured, applied)
                     applied_rows.append(applied)
+                    feedback_rows.append(reported if i == 0 else nan)
                 log.append((runtime.slot - slot0) * dt, runtime.last_row, applied)
                 self.z = z
             done = np.array(applied_rows).reshape(-1, len(runtime.input_names))
-            if safe is not None:  # the release: after the last row whose applied command is not safe
-                moving = np.flatnonzero(np.any(np.abs(done - safe) > 1e-9, axis=1))
-                released = (int(moving[-1]) + 1 if moving.size else 0) * dt + latency_s
-                writer.update_metadata(released_at_s=float(released))
+            if safe is not None:
+                released, how = release_time(done, np.array(feedback_rows), safe, dt, latency_s, release_s)
+                writer.update_metadata(released_at_s=released, release_from=how)
         return done
+
+
+def release_time(
+    applied: np.ndarray,
+    feedback: np.ndarray,
+    safe: np.ndarray,
+    dt: float,
+    latency_s: float,
+    release_s: float,
+) -> tuple[float, str]:
+    """When a decay recorded through the actuators is free (s on its clock), and from what.
+
+    The actuators let go after the command reached the safe one (the last row whose applied command
+    is not safe, plus one): with feedback, once every input's reported value is back within
+    ``max(10 % of its hold's excursion, 4 standard deviations of its reading at rest)`` of the safe
+    command for good; without, ``release_s`` later (``actuator.release_s``). The tracker latency is
+    added (frames before it still show the held pose).
+    """
+    moving = np.flatnonzero(np.any(np.abs(applied - safe) > 1e-9, axis=1))
+    commanded = int(moving[-1]) + 1 if moving.size else 0
+    held = np.max(np.abs(applied - safe), axis=0)
+    tail = feedback[commanded + (len(feedback) - commanded) // 2 :]
+    usable = feedback.size and np.all(np.isfinite(feedback[commanded:]).any(axis=0)) and len(tail) >= 4
+    if usable:
+        with np.errstate(invalid="ignore"):
+            noise = np.nanstd(tail, axis=0)
+        tolerance = np.maximum(0.1 * held, 4 * noise)
+        after = feedback[commanded:]
+        away = np.flatnonzero(np.any(np.abs(after - safe) > tolerance, axis=1))  # NaN rows are not away
+        free = commanded + (int(away[-1]) + 1 if away.size else 0)
+        return float(free * dt + latency_s), "feedback"
+    return float(commanded * dt + release_s + latency_s), "actuator.release_s"
 
 
 def collect_on_rig(
@@ -137,10 +176,12 @@ def collect_on_rig(
     progress: bool = False,
     input_axes: Sequence[str] | None = None,
     metadata: dict[str, Any] | None = None,
+    release_s: float = 0.1,
 ) -> dict[str, Any]:
     """Record decays, forced runs and the references through ``rig`` into ``out_dir`` (see the
     module notes; ``input_axes``: which way each input pulls, :mod:`~ssmpc.closed_loop.rig_references`;
-    ``metadata`` goes into every file's root metadata and ``collection.json``)."""
+    ``metadata`` goes into every file's root metadata and ``collection.json``; ``release_s``: how long
+    the actuators take to let go when they report no feedback, :func:`release_time`)."""
     from ssmpc.closed_loop.rig_references import check_input_axes
 
     config = config or ProtocolConfig()
@@ -199,7 +240,8 @@ def collect_on_rig(
                     "sample_rate_hz": 1.0 / dt,
                 }
                 path = out / "decays" / f"{name}.h5"
-                recorder.record(commands, path, out / "runtime" / f"{name}.h5", meta, root, safe, latency)
+                log_path = out / "runtime" / f"{name}.h5"
+                recorder.record(commands, path, log_path, meta, root, safe, latency, release_s)
                 files["decays"].append(str(path))
                 if progress:
                     print(f"decay {index + 1}/{config.n_decays}: {path}", flush=True)

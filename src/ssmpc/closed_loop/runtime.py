@@ -38,8 +38,8 @@ A policy stop raises :class:`~ssmpc.hardware.safety.EmergencyStop` (after the sa
 with the runtime attached as ``error.runtime`` so that its figures and log survive.
 
 Every step is logged (slot time, host time, frame number and timestamp, frame age and compute
-latency in ms, overrun / skipped / missing flags, the laser state, the requested command, and as
-inputs the command the actuators received). Use
+latency in ms, overrun / skipped / missing flags, the laser state, the requested command, the
+drives' feedback where they give one, and as inputs the command the actuators received). Use
 :func:`run_on_rig`: it wraps the run in the watchdog, the signal handlers and ``try/finally``.
 """
 
@@ -135,8 +135,15 @@ class RigRuntime:
         self.applied_tensions: np.ndarray | None = None
         #: what the actuator received in the latest step (after the safety layer)
         self.applied_command: np.ndarray | None = None
-        #: the log's channels: the base ones, the laser state and the requested command
-        self.log_names = RUNTIME_LOG_NAMES + ("laser_on",) + tuple(f"requested:{n}" for n in self.input_names)
+        #: what the drives reported in the latest step (``actuator.feedback()``; None without it)
+        self.feedback: np.ndarray | None = None
+        #: the log's channels: the base ones, the laser state, the requested command, the feedback
+        self.log_names = (
+            RUNTIME_LOG_NAMES
+            + ("laser_on",)
+            + tuple(f"requested:{n}" for n in self.input_names)
+            + tuple(f"feedback:{n}" for n in self.input_names)
+        )
         self.idle_work: Callable[[], Any] | None = None
         self.last_idle_s = 0.0
         self._log_to = log_to
@@ -241,6 +248,7 @@ class RigRuntime:
         applied = self.safety.send(command)
         self.applied_command = applied.copy()
         feedback = self.actuator.feedback()
+        self.feedback = None if feedback is None else np.asarray(feedback, float).copy()
         self.applied_tensions = np.asarray(applied if feedback is None else feedback, float)
         if self.idle_work is not None:  # e.g. the RTI's preparation, while the next frame is on its way
             started = time.perf_counter()
@@ -332,6 +340,9 @@ class RigRuntime:
                     float(self.safety.laser_on),
                 ],
                 requested if requested.shape == applied.shape else np.full(applied.shape, np.nan),
+                self.feedback
+                if self.feedback is not None and self.feedback.shape == applied.shape
+                else np.full(applied.shape, np.nan),
             ]
         )
         self._rows.append(row)

@@ -67,6 +67,7 @@ _SCHEMA: dict[str, dict[str, tuple[type | tuple[type, ...], Any]]] = {
         "enable_payload": (list, []),
         "disable_payload": (list, []),
         "resend_period_s": ((int, float), 0.0),
+        "release_s": ((int, float), 0.1),
         "feedback": (list, []),
     },
     "safety": {
@@ -371,6 +372,11 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
     phase = tables["sil"]["command_phase"]
     if not 0 < phase < 1:
         raise ValueError(f"{source}: `sil.command_phase` must be in (0, 1); received {phase!r}")
+    if not 0 <= actuator["release_s"] < 5:
+        raise ValueError(
+            f"{source}: `actuator.release_s` must be seconds in [0, 5) (how long the drives take to let go "
+            f"of a decay's hold, used without feedback); received {actuator['release_s']!r}"
+        )
     feedback = _feedback(source, actuator, motors)
     _check_payload_ranges(source, motors, safety)
     if not (actuator["resend_period_s"] == 0 or 0 < actuator["resend_period_s"] < period):
@@ -382,7 +388,7 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
 
 
 #: the keys a SIL tracker / actuator uses (the others configure hardware adapters)
-_SIL_KEYS = {"tracker": {"kind", "channels"}, "actuator": {"kind"}}
+_SIL_KEYS = {"tracker": {"kind", "channels"}, "actuator": {"kind", "release_s"}}
 
 
 def _refuse_unused(source: str, values: dict[str, Any], tracker_kind: str, actuator_kind: str) -> None:
