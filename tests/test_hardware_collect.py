@@ -167,7 +167,9 @@ def test_collect_fit_tune_and_track_through_a_plant_class(tmp_path: Path, capsys
     forced = sorted(str(p) for p in (data / "forced").glob("*.h5"))
     fit = ["fit", "koopman", "--decays", *decays, "--forced", *forced, "--input-delay", "0"]
     assert main(fit + ["--out", str(tmp_path / "model.npz"), "--json"]) == 0  # fit reads what collect wrote
-    capsys.readouterr()
+    fitted = json.loads(capsys.readouterr().out)
+    assert fitted["decays_cut_at_release"] == 4  # every rig decay from its release on
+    assert fitted["training_forced_errors"]["n_samples"] > 0 and isinstance(fitted["warnings"], list)
     model = ["--model", str(tmp_path / "model.npz")]
     grid = '{"r_weight": [0.01, 0.1], "cost": ["tip"]}'
     settings = tmp_path / "settings.json"
