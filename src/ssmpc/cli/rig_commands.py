@@ -271,15 +271,18 @@ def run_rig_check(args: argparse.Namespace) -> int:
         policy = runtime_policy(config)
     except ValueError as error:
         raise CommandError(str(error)) from error
-    result = check_rig(
-        rig,
-        limits,
-        float(config.rig["sample_rate_hz"]),
-        float(config.tracker["rest_still_mm"]),
-        policy,
-        duration_s=args.duration,
-        step_fraction=None if args.no_step else args.step,
-    )
+    try:
+        result = check_rig(
+            rig,
+            limits,
+            float(config.rig["sample_rate_hz"]),
+            float(config.tracker["rest_still_mm"]),
+            policy,
+            duration_s=args.duration,
+            step_fraction=None if args.no_step else args.step,
+        )
+    except (RuntimeError, OSError) as error:  # its stop was sent: one line, no traceback
+        raise CommandError(f"the rig check stopped ({type(error).__name__}: {error})") from error
     if args.json:
         print_json(result)
     else:
@@ -404,9 +407,15 @@ def run_tune_on_rig(args: argparse.Namespace, grid: dict[str, Any]) -> int:
         return result.metrics
 
     started = time.perf_counter()
-    tuned = tune_controller(
-        None, model, reference, grid, TUNING_BASE, args.duration, args.seed, rig.latency_s, run=run
-    )
+    try:
+        tuned = tune_controller(
+            None, model, reference, grid, TUNING_BASE, args.duration, args.seed, rig.latency_s, run=run
+        )
+    except (RuntimeError, OSError) as error:  # the rig failed (its stop was sent): one line, no traceback
+        raise CommandError(
+            f"tuning on {type(rig).__name__} stopped after {runs} setting(s) ({type(error).__name__}: "
+            f"{error}); nothing written"
+        ) from error
     seconds = time.perf_counter() - started
     best_row = min(tuned.table, key=lambda row: row["score"])
     if not math.isfinite(best_row["score"]):
