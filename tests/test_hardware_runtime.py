@@ -193,9 +193,11 @@ def test_an_actuator_that_stalls_ends_in_the_safe_command_within_one_period(mode
     rig = ThreadedRig(ModelPlant(model, DT, LOWER, UPPER), stall_after=20)
     with pytest.raises(EmergencyStop, match="watchdog"):
         run_on_rig(rig, model, reference, TrackingSettings(r_weight=1e-4), duration=3.0)
-    assert len(rig.safe_stops) == 1
-    stall_started = rig.send_times[-1] + DT  # the 21st send hangs one period after the 20th
+    stall_started = rig.send_times[-2] + DT  # the 21st send hangs one period after the 20th
     assert rig.safe_stops[0] - stall_started < DT, rig.safe_stops[0] - stall_started
+    # the hung command reached the drive after the stop (the stop released it): the safe command again
+    assert len(rig.safe_stops) == 2 and rig.safe_stops[1] >= rig.send_times[-1]
+    np.testing.assert_array_equal(rig._command, LOWER)  # the drive ends in the safe command
 
 
 def test_missing_frames_are_predicted_then_the_run_stops_after_max_gap(model, reference) -> None:

@@ -190,9 +190,10 @@ def test_a_stop_racing_a_slow_laser_switch_on_leaves_the_laser_off() -> None:
     release.set()
     switching.join(5.0)
     stopping.join(5.0)
-    assert calls == [True, False] and not safety.laser_on
+    assert calls[0] is True and set(calls[1:]) == {False} and not safety.laser_on  # never on after
+    count = len(calls)
     safety.safe_stop("finally")  # the final stop finds nothing left to do
-    assert calls == [True, False] and len(actuator.safe) == 1
+    assert len(calls) == count and len(actuator.safe) == 1
 
 
 # ---------------------------------------------------------------------------- stops
@@ -354,3 +355,68 @@ def test_rig_check_measures_rate_rest_and_dead_time_and_shows_what_it_would_send
         step_fraction=None,
     )
     assert not wrong["ok"] and "50 configured" in wrong["frames"]["why"] and "step" not in wrong
+
+
+def test_a_command_that_reaches_the_actuator_after_a_stop_is_followed_by_the_safe_command() -> None:
+    class RacingActuator(ScheduledRig):
+        def send(self, command):
+            safety.safe_stop("watchdog: a stop while this command was on its way")
+            return super().send(command)
+
+    actuator = RacingActuator(Clock())
+    safety = SafetyLayer(actuator, limits(), DT)
+    with pytest.raises(EmergencyStop, match="has stopped"):
+        safety.send(np.full(4, 3.0))
+    assert len(actuator.received) == 1 and len(actuator.safe) == 2  # the safe command went out again last
+    assert safety.stop_confirmed
+
+
+@pytest.mark.parametrize("how", ["a signal handler on this thread", "the hook raises"])
+def test_the_laser_is_off_after_a_stop_that_comes_while_it_switches_on(how: str) -> None:
+    calls: list[bool] = []
+
+    def laser(on: bool) -> None:
+        calls.append(on)
+        if on and how == "the hook raises":
+            raise OSError("the laser driver failed after switching on (injected)")
+        if on:
+            safety.safe_stop("signal SIGTERM")  # what a handler does between two bytecodes
+
+    safety = SafetyLayer(ScheduledRig(Clock()), limits(), DT, laser=laser)
+    try:
+        safety.set_laser(True)
+    except OSError:
+        safety.safe_stop("the run's finally")
+    assert calls[0] is True and calls[-1] is False and not safety.laser_on
+
+
+def test_a_stop_the_actuator_never_confirms_ends_the_run_loudly(model, reference) -> None:
+    from ssmpc.hardware.safety import StopNotConfirmed
+
+    class DeafRig(ReceivingRig):
+        def safe_stop(self, command):
+            raise OSError("No buffer space available (ENOBUFS, injected)")
+
+    with pytest.raises(StopNotConfirmed, match="did not confirm the safe stop"):
+        run_on_rig(
+            DeafRig(model),
+            model,
+            reference,
+            TrackingSettings(),
+            limits=limits(stop_attempts=2),
+            runtime="simulated",
+            duration=0.5,
+        )
+
+
+def test_an_emergency_stop_hook_that_raises_stops_as_the_operator_would() -> None:
+    from ssmpc.hardware.safety import OperatorStop
+
+    def broken() -> bool:
+        raise ValueError("the e-stop input is unplugged (injected)")
+
+    actuator = ScheduledRig(Clock())
+    safety = SafetyLayer(actuator, limits(), DT, emergency_stop=broken)
+    with pytest.raises(OperatorStop):
+        safety.send(np.full(4, 1.0))
+    assert actuator.received == [] and len(actuator.safe) == 1 and "hook failed" in safety.stop_reason

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy
+from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy, stopping
 from ssmpc.hardware.safety import SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
 
 __all__ = ["check_rig", "RATE_TOLERANCE", "MIN_RESPONSE_MM"]
@@ -63,7 +63,7 @@ def check_rig(
     checks: dict[str, Any] = {}
     reason = "rig check finished"
     try:
-        with stop_on_signals(safety), Watchdog(safety):
+        with stop_on_signals(safety), Watchdog(safety), stopping(runtime):
             runtime.start()
             frames = _read_frames(rig.tracker, duration_s)
             checks["frames"] = _frame_check(frames, sample_rate_hz)

@@ -41,7 +41,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy
+from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy, stopping
 from ssmpc.datasets import IncrementalTrajectoryWriter, Trajectory
 from ssmpc.hardware.safety import SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
 from ssmpc.testbed.protocols import ProtocolConfig, multisine, smooth_random
@@ -208,7 +208,7 @@ def collect_on_rig(
     started = time.perf_counter()
     reason = "collection finished"
     try:
-        with stop_on_signals(safety), Watchdog(safety, stall_checks=runtime == "wallclock"):
+        with stop_on_signals(safety), Watchdog(safety, stall_checks=runtime == "wallclock"), stopping(plant):
             plant.start()
             first = plant.reset(seed)
             rest = getattr(rig.tracker, "rest", None)

@@ -49,8 +49,8 @@ import dataclasses
 import math
 import time
 import warnings
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from typing import Any, Literal
 
 import numpy as np
@@ -60,9 +60,16 @@ from ssmpc.closed_loop.settings import TrackingSettings
 from ssmpc.datasets.trajectory import Trajectory
 from ssmpc.hardware.policy import RuntimePolicy
 from ssmpc.hardware.realtime import realtime_priority
-from ssmpc.hardware.safety import EmergencyStop, SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
+from ssmpc.hardware.safety import (
+    EmergencyStop,
+    SafetyLayer,
+    SafetyLimits,
+    StopNotConfirmed,
+    Watchdog,
+    stop_on_signals,
+)
 
-__all__ = ["RuntimePolicy", "RigRuntime", "run_on_rig", "RUNTIME_LOG_NAMES", "RUNTIMES"]
+__all__ = ["RuntimePolicy", "RigRuntime", "run_on_rig", "stopping", "RUNTIME_LOG_NAMES", "RUNTIMES"]
 
 RUNTIMES = ("simulated", "wallclock")
 
@@ -176,15 +183,17 @@ class RigRuntime:
         nothing moves before ``step``."""
         for part in (self.tracker, self.actuator):
             part.configure()
+        self.safety.laser_off()  # whatever state the hardware was left in
         for part in (self.actuator, self.tracker):
             part.activate()
         self._active = True
-        self.safety.laser_off()  # whatever state the hardware was left in
         if self._log_to is not None and self._writer is None:
             self._writer = self._log_to(self.log_names, self.input_names)
 
     def stop(self, reason: str) -> None:
-        """Safe command, laser off, then deactivate the parts (errors there are not masked)."""
+        """Safe command, laser off, then deactivate the parts (errors there are not masked); raises
+        :class:`~ssmpc.hardware.safety.StopNotConfirmed` when the actuator never confirmed the stop.
+        A second call retries an unconfirmed stop and deactivates again (both idempotent)."""
         try:
             self.safety.safe_stop(reason)
         finally:
@@ -195,6 +204,7 @@ class RigRuntime:
                 self._active = False
                 if self._writer is not None:
                     self._writer.close()
+        self.safety.require_confirmed_stop()
 
     def reset(self, seed: int | None = None) -> np.ndarray:
         """Start (once) and return the measurement of the next new valid frame."""
@@ -408,6 +418,24 @@ class RigRuntime:
         return out | {f"safety_{k}": v for k, v in self.safety.counts().items()}
 
 
+@contextmanager
+def stopping(plant: RigRuntime) -> Iterator[None]:
+    """Stop ``plant`` on the way out (the reason: the exception, or the end of the run); enter it
+    after the signal handlers and the watchdog, so that they still guard the stop itself."""
+    try:
+        yield
+    except BaseException as error:
+        try:
+            plant.stop(f"{type(error).__name__}: {error}")
+        except Exception as stop_error:  # noqa: BLE001 - the error that ended the run goes first
+            if not isinstance(error, StopNotConfirmed):
+                warnings.warn(
+                    f"the safe stop after {error!r} failed: {stop_error!r}", RuntimeWarning, stacklevel=3
+                )
+        raise
+    plant.stop("end of run")
+
+
 def run_on_rig(
     rig: Any,
     model: Any,
@@ -459,6 +487,7 @@ def run_on_rig(
             stack.enter_context(stop_on_signals(safety))
             stack.enter_context(realtime_priority(plant.policy.realtime_priority))  # before any thread starts
             stack.enter_context(Watchdog(safety, stall_checks=runtime == "wallclock"))
+            stack.enter_context(stopping(plant))  # the stop runs while the handlers and the watchdog watch
             plant.start()
             result = track(
                 plant,
@@ -483,9 +512,11 @@ def run_on_rig(
             if not failed:
                 raise
             # do not hide the error that stopped the run; say loudly that the safe stop failed too
-            warnings.warn(
-                f"the safe stop after {reason} failed: {stop_error!r}", RuntimeWarning, stacklevel=2
-            )
+            # (unless that error already says so)
+            if not reason.startswith(StopNotConfirmed.__name__):
+                warnings.warn(
+                    f"the safe stop after {reason} failed: {stop_error!r}", RuntimeWarning, stacklevel=2
+                )
     metrics = result.metrics | plant.metrics()
     log = dataclasses.replace(result.log, metadata=result.log.metadata | {"runtime": plant.metrics()})
     return ClosedLoopResult(log=log, metrics=metrics), plant

@@ -47,11 +47,27 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SafetyLimits", "SafetyLayer", "Watchdog", "EmergencyStop", "stop_on_signals"]
+__all__ = [
+    "SafetyLimits",
+    "SafetyLayer",
+    "Watchdog",
+    "EmergencyStop",
+    "OperatorStop",
+    "StopNotConfirmed",
+    "stop_on_signals",
+]
 
 
 class EmergencyStop(RuntimeError):
     """The loop was stopped by the emergency-stop hook, the watchdog or a lost tracker."""
+
+
+class OperatorStop(EmergencyStop):
+    """The stop came from the operator's side: the e-stop hook fired (or failed)."""
+
+
+class StopNotConfirmed(RuntimeError):
+    """The actuator never confirmed the safe stop (every attempt failed): check the drives now."""
 
 
 def _positive(name: str, value: Any, allow_inf: bool = False) -> float:
@@ -134,6 +150,7 @@ class SafetyLayer:
         self.applied: np.ndarray | None = None
         self.spikes = self.rate_limited = self.clipped = self.sent = 0
         self.stopped = False
+        self.operator_stop = False  # the stop came from the e-stop hook
         self.stop_confirmed = False
         self.stop_failures = 0
         self.stop_reason = ""
@@ -161,18 +178,29 @@ class SafetyLayer:
         self.clipped += int(not np.array_equal(bounded, limited))
         return bounded
 
+    def _stopped_error(self) -> EmergencyStop:
+        kind = OperatorStop if self.operator_stop else EmergencyStop
+        return kind(f"the safety layer has stopped ({self.stop_reason}); nothing is sent")
+
     def send(self, command: np.ndarray) -> np.ndarray:
         """Check the emergency stop, filter and send; returns what the actuator applied."""
         if self.stopped:
-            raise EmergencyStop(f"the safety layer has stopped ({self.stop_reason}); nothing is sent")
+            raise self._stopped_error()
         if self.poll_emergency_stop():
-            raise EmergencyStop("emergency stop pressed")
+            raise OperatorStop("emergency stop pressed")
         safe = self.filter(command)
         self.send_started = self.clock()
         try:
             applied = self.actuator.send(safe)
         finally:
             self.send_started = None
+        if self.stopped:
+            # a stop (the watchdog's, a signal's) came while this command was on its way: it may have
+            # reached the actuator after the safe command, so the safe command goes out again
+            with self._stop_lock:
+                self.stop_confirmed = False
+                self._confirm_stop()
+            raise self._stopped_error()
         self.previous = safe
         self.last_send = self.clock()
         self.sent += 1
@@ -180,23 +208,42 @@ class SafetyLayer:
         return self.applied.copy()
 
     def poll_emergency_stop(self) -> bool:
-        """Call the e-stop hook; True (and the safe stop done) when it fires."""
+        """Call the e-stop hook; True (and the safe stop done) when it fires. A hook that raises is a
+        stop too (a broken e-stop must never be ignored)."""
         if self.emergency_stop is None or self.stopped:
             return False
-        if self.emergency_stop():
-            self.safe_stop("emergency stop")
-            return True
-        return False
+        try:
+            pressed = bool(self.emergency_stop())
+            reason = "emergency stop"
+        except Exception as error:  # noqa: BLE001 - any failure of the hook stops the rig
+            pressed, reason = True, f"emergency stop: its hook failed ({error!r})"
+        if pressed:
+            self.operator_stop = True
+            self.safe_stop(reason)
+        return pressed
 
     def set_laser(self, on: bool) -> None:
-        """The laser interlock: on only while tracking (never after a stop; see the module notes)."""
+        """The laser interlock: on only while tracking (never after a stop; see the module notes).
+
+        The interlock counts the laser as on *before* it is switched on, so a stop that comes while
+        it switches (a signal handler on this thread, an exception of the hook) switches it off."""
         with self._lock:
             on = bool(on) and not self.stopped
             if on == self.laser_on:
                 return
+            self.laser_on = on or self.laser_on  # on: counted before the call; off: after it
             if self.laser is not None:
                 self.laser(on)
             self.laser_on = on
+            if on and self.stopped:  # stopped while it switched on
+                self._laser_off_locked()
+
+    def _laser_off_locked(self) -> None:
+        try:
+            if self.laser is not None:
+                self.laser(False)
+        finally:
+            self.laser_on = False
 
     def laser_off(self) -> None:
         """Switch the laser off now, whatever the interlock believes its state is (start of a run)."""
@@ -211,6 +258,7 @@ class SafetyLayer:
         The first call's ``reason`` is kept; later calls retry what has not taken. Returns whether
         the stop is confirmed.
         """
+        first = False
         try:
             with self._stop_lock:  # not the laser's lock: a slow laser call never delays the actuator
                 first = not self.stopped
@@ -220,13 +268,18 @@ class SafetyLayer:
                 self._confirm_stop()
         finally:
             with self._lock:  # after a racing laser(True) has returned, never before
-                if self.laser_on:
-                    try:
-                        if self.laser is not None:
-                            self.laser(False)
-                    finally:
-                        self.laser_on = False
+                if first or self.laser_on:  # the first stop switches it off whatever the state was
+                    self._laser_off_locked()
         return self.stop_confirmed
+
+    def require_confirmed_stop(self) -> None:
+        """Raise :class:`StopNotConfirmed` (from the last error) when the stop never took."""
+        if self.stopped and not self.stop_confirmed:
+            raise StopNotConfirmed(
+                f"the actuator did not confirm the safe stop ({self.stop_failures} failed attempts"
+                f"{f'; last: {self.last_stop_error!r}' if self.last_stop_error else ''}): check the drives "
+                "now; they may not be in their safe state"
+            ) from self.last_stop_error
 
     def _ramp_down(self) -> None:
         """With ``stop_ramp``: steps of at most the rate limit from the last command to the safe one
@@ -308,13 +361,8 @@ class Watchdog:
                     return
                 safety.safe_stop(safety.stop_reason)  # retry until the actuator confirms it
                 continue
-            try:
-                if safety.poll_emergency_stop():
-                    self.fired = "emergency stop"
-                    continue
-            except Exception as error:  # a broken e-stop hook is a stop, not a silent thread death
-                self.fired = f"the emergency-stop hook failed ({error!r})"
-                safety.safe_stop("watchdog: " + self.fired)
+            if safety.poll_emergency_stop():  # a hook that raises is a stop too
+                self.fired = safety.stop_reason
                 continue
             if not self.stall_checks:
                 continue
