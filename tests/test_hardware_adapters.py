@@ -195,10 +195,10 @@ def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_
     for motor, motor_id in zip(values["actuator"]["motors"], (0x141, 0x142), strict=True):
         motor.pop("prefix", None)
         motor |= {
-            "template": [0xA1, 0, 0, 0, 0, 0, 0, 0xEE],
+            "template": [0xA1, 0x5A],  # the drive's command code and a fixed byte
             "value_offset": 4,
             "dlc": 8,
-            "counter_offset": 1,
+            "counter_offset": 7,
         }
         motor["arbitration_id"] = motor_id
     config = parse_hardware_config(values, "hw.toml")
@@ -215,12 +215,11 @@ def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_
         listener.shutdown()
     enable, first, _, again, _ = received
     assert enable.is_extended_id and enable.arbitration_id == 0x18FF0001  # a 29-bit id stays 29-bit
-    assert first.dlc == 8 and bytes(first.data) == bytes([0xA1, 0, 0, 0]) + (150).to_bytes(
-        2, "little"
-    ) + bytes([0, 0xEE])  # value at bytes 4-5 of an 8-byte frame, the fixed bytes kept, counter 0 at byte 1
-    assert again.data[1] == 1 and again.data[4:6] == first.data[4:6]  # the counter advances per command
+    value = (150).to_bytes(2, "little")  # 1.5 * 100 at bytes 4-5 of an 8-byte frame, counter 0 at byte 7
+    assert first.dlc == 8 and bytes(first.data) == bytes([0xA1, 0x5A, 0, 0]) + value + bytes([0, 0])
+    assert again.data[7] == 1 and again.data[:7] == first.data[:7]  # the counter advances per command
     frames = actuator.frames_for(np.array([0.0, 0.0]))  # what `ssmpc rig check` shows; nothing is sent
-    assert frames == ["141#A1020000000000EE", "142#A1020000000000EE"]  # counter 2, value 0, fixed bytes
+    assert frames == ["141#A15A000000000002", "142#A15A000000000002"]  # value 0, counter 2
 
 
 @pytest.mark.parametrize(
@@ -231,7 +230,7 @@ def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_
         (lambda c: c["actuator"]["motors"][0].update(scale=20000.0), r"cannot hold \(\[-32768, 32767\]\)"),
         (lambda c: c["actuator"]["motors"][0].update(dlc=3), r"must fit the frame's 3 bytes"),
         (
-            lambda c: c["actuator"]["motors"][0].update(counter_offset=5),
+            lambda c: c["actuator"]["motors"][0].update(counter_offset=0),
             r"`actuator.motors\[0\].counter_offset`",
         ),
         (lambda c: c["actuator"].update(resend_period_s=0.05), r"`actuator.resend_period_s` must be 0"),
@@ -241,6 +240,23 @@ def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_
             r"`safety.watchdog_s` must be longer than one sample",
         ),
         (lambda c: c["tracker"].update(tool=-1), r"`tracker.tool` must be the index of a tool"),
+        (
+            lambda c: c["actuator"].update(feedback=[{"input": "y_motor_cmd", "arbitration_id": 0x141}]),
+            r"`actuator.feedback\[0\].arbitration_id` 0x141 is a command frame's id",
+        ),
+        (
+            lambda c: c["actuator"].update(
+                feedback=[
+                    {"input": "y_motor_cmd", "arbitration_id": 0x241, "value_offset": 0},
+                    {"input": "z_motor_cmd", "arbitration_id": 0x241, "value_offset": 1},
+                ]
+            ),
+            r"read overlapping bytes of frame 0x241",
+        ),
+        (
+            lambda c: c["actuator"].update(feedback=[{"input": "y_motor_cmd", "arbitration_id": 0x7FFFF}]),
+            r"`actuator.feedback\[0\].arbitration_id` must be an integer in \[0, 0x7ff\]",
+        ),
         (lambda c: c.update(sil={"design": "diamond_70A"}), r"the `\[sil\]` table is used only with"),
         (
             lambda c: c.update(tracker={"kind": "sil", "port": "/dev/ttyUSB0"}, actuator={"kind": "sil"}),
@@ -259,6 +275,46 @@ def test_bad_can_and_safety_fields_are_refused_by_name(example, edit, match) -> 
     edit(values)
     with pytest.raises(ValueError, match=match):
         parse_hardware_config(values, "hw.toml")
+
+
+def test_a_default_frame_length_holds_the_counter_and_one_reply_may_carry_two_values(example) -> None:
+    values = copy.deepcopy(example)
+    for motor in values["actuator"]["motors"]:
+        for key in ("template", "value_offset", "dlc", "counter_offset"):
+            motor.pop(key, None)
+        motor |= {"prefix": [0xA1, 0x00], "counter_offset": 5}  # no dlc: the counter's byte counts
+    values["actuator"]["feedback"] = [
+        {"input": "y_motor_cmd", "arbitration_id": 0x241, "value_offset": 0},
+        {"input": "z_motor_cmd", "arbitration_id": 0x241, "value_offset": 2},
+    ]
+    config = parse_hardware_config(values, "hw.toml")
+    assert config.motors[0].dlc == 6 and len(config.feedback) == 2
+
+
+def test_the_can_actuator_sends_nothing_after_its_safe_stop(example) -> None:
+    can = pytest.importorskip("can", reason="python-can is in the [hardware] extra")
+    from ssmpc.hardware.can_bus import CANActuator
+
+    config = parse_hardware_config(_virtual(example, "ssmpc-latch", resend_period_s=0.005), "hw.toml")
+    listener = can.Bus(interface="virtual", channel="ssmpc-latch")
+    actuator = CANActuator(config)
+    try:
+        actuator.configure()
+        actuator.activate()
+        actuator.send(np.array([1.0, 1.0]))
+        actuator.safe_stop(np.array([0.0, 0.0]))
+        with pytest.raises(OSError, match="in its safe stop"):
+            actuator.send(np.array([2.0, 2.0]))  # e.g. a send that raced the stop
+        time.sleep(0.05)
+        frames = []
+        while (message := listener.recv(0.02)) is not None:
+            frames.append(message)
+    finally:
+        actuator.deactivate()
+        listener.shutdown()
+    commands = [m for m in frames if m.arbitration_id == 0x141]
+    assert commands and all(m.data[4:6] != (200).to_bytes(2, "little") for m in commands)  # 2.0 never sent
+    assert commands[-1].data[4:6] == bytes([0, 0])  # and the last one is the safe command, not repeated
 
 
 def test_can_feedback_frames_are_decoded_and_an_error_frame_stops_the_sends(example) -> None:

@@ -119,7 +119,10 @@ class CANActuator:
         self.error_frames = 0
         self._tasks: list[Any] = []
         self._feedback = np.full(len(self.motors), np.nan)
-        self._feedback_index = {(f.arbitration_id, f.extended_id): f for f in config.feedback}
+        self._feedback_index: dict[tuple[int, bool], list[FeedbackMapping]] = {}
+        for mapping in config.feedback:  # one reply frame may carry several inputs' values
+            self._feedback_index.setdefault((mapping.arbitration_id, mapping.extended_id), []).append(mapping)
+        self._stopped = False  # latched by safe_stop: nothing but safe frames until activate
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
 
@@ -136,7 +139,7 @@ class CANActuator:
 
     def activate(self) -> None:
         table = self.config.actuator
-        self.fault, self.counter = None, 0
+        self.fault, self.counter, self._stopped = None, 0, False
         self._stop.clear()
         self._reader = threading.Thread(target=self._read, name="ssmpc-can-reader", daemon=True)
         self._reader.start()
@@ -165,8 +168,7 @@ class CANActuator:
                 self.error_frames += 1
                 self.fault = self.fault or f"a CAN error frame (id {message.arbitration_id:#x})"
                 continue
-            mapping = self._feedback_index.get((message.arbitration_id, message.is_extended_id))
-            if mapping is not None:
+            for mapping in self._feedback_index.get((message.arbitration_id, message.is_extended_id), ()):
                 self._feedback[self.input_names.index(mapping.input)] = decode_feedback(mapping, message.data)
 
     # ------------------------------------------------------------------ commands
@@ -196,13 +198,13 @@ class CANActuator:
 
     def _send(self, command: np.ndarray) -> np.ndarray:
         messages, applied = self._frames(command)
-        if self.resend_period_s > 0 and len(self._tasks) == len(messages):
-            for task, message in zip(self._tasks, messages, strict=True):
-                task.modify_data(message)  # the cyclic task repeats the newest frame
-        else:
-            for message in messages:
-                self.bus.send(message, self.send_timeout_s)
-            if self.resend_period_s > 0:
+        for message in messages:  # at once (a cyclic task's modify_data waits for its next tick)
+            self.bus.send(message, self.send_timeout_s)
+        if self.resend_period_s > 0:
+            if len(self._tasks) == len(messages):
+                for task, message in zip(self._tasks, messages, strict=True):
+                    task.modify_data(message)  # the cyclic task repeats the newest frame
+            else:
                 self._tasks = [self.bus.send_periodic(m, self.resend_period_s) for m in messages]
         self.counter += 1
         self.last_applied = applied
@@ -212,6 +214,10 @@ class CANActuator:
         if self.fault is not None:
             raise OSError(f"CAN actuator fault: {self.fault}; nothing sent")
         with self._lock:
+            if self._stopped:  # a command after the safe stop: never sent, never repeated
+                raise OSError(
+                    "the CAN actuator is in its safe stop; nothing sent until it is activated again"
+                )
             return self._send(command)
 
     def feedback(self) -> np.ndarray | None:
@@ -230,6 +236,7 @@ class CANActuator:
         if self.bus is None:
             return  # never opened: nothing was sent, nothing moves
         # never blocked by a send that hangs: take the lock if it comes quickly, else go ahead
+        self._stopped = True  # before the lock: a send waiting for it finds the latch set
         locked = self._lock.acquire(timeout=self.send_timeout_s)
         try:
             self._stop_tasks()  # the cyclic task must not repeat the last command after the stop

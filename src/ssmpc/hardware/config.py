@@ -450,7 +450,9 @@ def _motors(source: str, actuator: dict[str, Any]) -> tuple[MotorMapping, ...]:
             raise ValueError(f"{source}: `{where}`: give `template` or `prefix`, not both")
         template = _bytes(source, f"{where}.template", table["template"]) if table["template"] else prefix
         value_offset = table["value_offset"] if table["value_offset"] is not None else len(prefix)
-        dlc = table["dlc"] if table["dlc"] is not None else max(len(template), value_offset + size)
+        counter_end = table["counter_offset"] + 1 if table["counter_offset"] is not None else 0
+        default_dlc = max(len(template), value_offset + size, counter_end)
+        dlc = table["dlc"] if table["dlc"] is not None else default_dlc
         if not 0 <= dlc <= 8:
             raise ValueError(f"{source}: `{where}.dlc` must be 0-8 bytes (classic CAN); received {dlc!r}")
         if value_offset < 0 or value_offset + size > dlc:
@@ -465,10 +467,12 @@ def _motors(source: str, actuator: dict[str, Any]) -> tuple[MotorMapping, ...]:
             )
         counter = table["counter_offset"]
         if counter is not None:
-            if not 0 <= counter < dlc or value_offset <= counter < value_offset + size:
+            inside_value = value_offset <= counter < value_offset + size
+            if not 0 <= counter < dlc or inside_value or counter < len(template):
                 raise ValueError(
                     f"{source}: `{where}.counter_offset` must be a byte of the frame (0-{dlc - 1}) outside "
-                    f"the value's bytes {value_offset}-{value_offset + size - 1}; received {counter!r}"
+                    f"the value's bytes {value_offset}-{value_offset + size - 1} and the template's fixed "
+                    f"bytes (0-{len(template) - 1}); received {counter!r}"
                 )
             if not 2 <= table["counter_modulo"] <= 256:
                 raise ValueError(
@@ -533,12 +537,32 @@ def _feedback(
             )
         if table["scale"] == 0:
             raise ValueError(f"{source}: `{where}.scale` must not be 0")
+        top = 0x1FFFFFFF if table["extended_id"] else 0x7FF
+        if not 0 <= table["arbitration_id"] <= top:
+            raise ValueError(
+                f"{source}: `{where}.arbitration_id` must be an integer in [0, {top:#x}]; "
+                f"received {table['arbitration_id']!r}"
+            )
+        key = (table["arbitration_id"], table["extended_id"])
+        if any((m.arbitration_id, m.extended_id) == key for m in motors):
+            raise ValueError(
+                f"{source}: `{where}.arbitration_id` {table['arbitration_id']:#x} is a command frame's id; "
+                "a reply must come on its own id"
+            )
         out.append(
             FeedbackMapping(**(table | {"scale": float(table["scale"]), "offset": float(table["offset"])}))
         )
     names = [f.input for f in out]
     if len(set(names)) != len(names):
         raise ValueError(f"{source}: `actuator.feedback[].input` must be unique; received {names}")
+    for a in out:  # one reply frame may carry several values, in bytes that do not overlap
+        for b in out:
+            if a is not b and (a.arbitration_id, a.extended_id) == (b.arbitration_id, b.extended_id):
+                if a.value_offset <= b.value_offset < a.value_offset + struct.calcsize(a.format):
+                    raise ValueError(
+                        f"{source}: `actuator.feedback[]` {a.input!r} and {b.input!r} read overlapping "
+                        f"bytes of frame {a.arbitration_id:#x}"
+                    )
     return tuple(out)
 
 
