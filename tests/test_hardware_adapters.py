@@ -572,7 +572,8 @@ def test_sil_server_streams_frames_at_the_tracker_rate_and_applies_the_safe_comm
         rig.actuator.send(np.full(4, 1.0))
         time.sleep(0.5)
         frames = rig.tracker.wait_frames(first.frame_number, 1.0)
-        rig.actuator.safe_stop(rig.input_lower)
+        with rig.actuator._lock:  # a command's send interrupted by a signal handler on this thread
+            rig.actuator.safe_stop(rig.input_lower)  # the safe line never waits for it
         sent = time.monotonic()
         time.sleep(0.1)
     finally:

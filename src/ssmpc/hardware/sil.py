@@ -7,8 +7,9 @@ controller polling its bus), simulates the period ``[t_k, t_k+1]`` and publishes
 ``t_k+1``. A command that arrives after the latch acts one period later, as on hardware. The
 client side is a :class:`SILTracker` (a reader thread stamps each frame with the host's receive
 time) and a :class:`SILActuator`; the frames carry the true tip (``SimulatedPlant``), which the
-closed loop only logs. ``safe_stop`` is a separate message the server applies at once and
-records (``server_events``), so tests can check when the safe command arrived.
+closed loop only logs. ``safe_stop`` goes on a separate pipe (a safe line, with its own lock, so a
+stop never waits for a command's send); the server applies it at once, after any command of the same
+period, and records it (``server_events``), so tests can check when the safe command arrived.
 
 Like a motor drive, the server has its own **command timeout** (``sil.command_timeout_s``, 0.25 s
 by default): once it has received a command, a gap longer than that puts it in its safe state (the
@@ -52,13 +53,16 @@ def _serve(
     command_timeout: float,
     frames: Any,
     commands: Any,
+    safe: Any,
 ) -> None:
     from ssmpc.hardware.interface import TestbedRig
     from ssmpc.hardware.realtime import realtime_priority
     from ssmpc.testbed import TestbedPlant
 
     with realtime_priority(priority):
-        _serve_loop(TestbedRig, TestbedPlant, design, seed, noise, phase, command_timeout, frames, commands)
+        _serve_loop(
+            TestbedRig, TestbedPlant, design, seed, noise, phase, command_timeout, frames, commands, safe
+        )
 
 
 def _serve_loop(
@@ -71,6 +75,7 @@ def _serve_loop(
     command_timeout: float,
     frames: Any,
     commands: Any,
+    safe: Any,
 ) -> None:
 
     rig = TestbedRig(TestbedPlant(design, seed=seed, sensor_noise_mm=noise))
@@ -103,13 +108,13 @@ def _serve_loop(
             if message[0] == "stop":
                 frames.send(("stopped",))
                 return
-            if message[0] == "safe":
-                command = np.asarray(message[1], float)
-                frames.send(("event", "safe", time.monotonic()))
-                last_command, timed_out = None, False  # in its safe state: nothing to time out
-            elif message[0] == "command":
+            if message[0] == "command":
                 command = np.asarray(message[1], float)
                 last_command, timed_out = time.monotonic(), False
+        while safe.poll():  # the safe line: read after the commands, so it wins over any of them
+            command = np.asarray(safe.recv()[1], float)
+            frames.send(("event", "safe", time.monotonic()))
+            last_command, timed_out = None, False  # in its safe state: nothing to time out
         now = time.monotonic()
         if last_command is not None and not timed_out and now - last_command > command_timeout:
             command, timed_out = rig.input_lower.copy(), True  # the drive's own safe state
@@ -165,7 +170,8 @@ class SILActuator:
         self.rig = rig
         self.input_names = rig.input_names
         self.input_lower, self.input_upper = rig.input_lower, rig.input_upper
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the command line
+        self._safe_lock = threading.Lock()  # the safe line (never held by a command's send)
         self.latest_feedback: np.ndarray | None = None
 
     def configure(self) -> None:
@@ -187,9 +193,17 @@ class SILActuator:
         return self.latest_feedback
 
     def safe_stop(self, command: np.ndarray) -> None:
-        if self.rig.running:
-            with self._lock:
-                self.rig.commands.send(("safe", np.asarray(command, float)))
+        """The safe command on its own line: a signal handler that interrupts a command's send never
+        waits for that send's lock. (A stop that interrupts a stop on this thread leaves the outer
+        one to finish.)"""
+        if not self.rig.running:
+            return
+        if not self._safe_lock.acquire(timeout=0.05):
+            raise OSError("the SIL safe line is busy (another stop is being sent)")
+        try:
+            self.rig.safe_line.send(("safe", np.asarray(command, float)))
+        finally:
+            self._safe_lock.release()
 
 
 class SILRig:
@@ -269,6 +283,7 @@ class SILRig:
         context = mp.get_context("spawn")
         frames_in, frames_out = context.Pipe(duplex=False)
         commands_in, self.commands = context.Pipe(duplex=False)
+        safe_in, self.safe_line = context.Pipe(duplex=False)
         self._frames_in = frames_in
         self._process = context.Process(
             target=_serve,
@@ -281,6 +296,7 @@ class SILRig:
                 self.command_timeout_s,
                 frames_out,
                 commands_in,
+                safe_in,
             ),
             daemon=True,
             name="ssmpc-sil",
@@ -288,6 +304,7 @@ class SILRig:
         self._process.start()
         frames_out.close()
         commands_in.close()
+        safe_in.close()
         if not frames_in.poll(timeout):
             self.close()
             raise RuntimeError(f"the SIL server did not start within {timeout:g} s")
