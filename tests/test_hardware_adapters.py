@@ -237,7 +237,7 @@ def test_can_frames_follow_the_payload_template_with_extended_ids_and_a_rolling_
         (lambda c: c["safety"].update(spike_n=1.5), r"`safety.spike_n` \(1.5\) must be above"),
         (
             lambda c: c["safety"].update(watchdog_s=0.02),
-            r"`safety.watchdog_s` must be longer than one sample",
+            r"`safety.watchdog_s` must be longer than \(1.5 \+ `runtime.frame_timeout`\)",
         ),
         (lambda c: c["tracker"].update(tool=-1), r"`tracker.tool` must be the index of a tool"),
         (

@@ -111,3 +111,11 @@ def test_the_ndi_adapter_reports_poses_in_the_robots_frame(tmp_path: Path) -> No
         tracker.deactivate()
     np.testing.assert_allclose(frame.measurement, TRUE_R @ tip + TRUE_T, atol=1e-8)
     np.testing.assert_allclose(frame.tissue_position, TRUE_R @ [0.0, 0.0, 100.0] + TRUE_T, atol=1e-8)
+
+
+def test_points_nearly_on_one_line_far_from_the_origin_are_refused() -> None:
+    rng = np.random.default_rng(1)
+    along = np.linspace(0.0, 100.0, 5)
+    tracker = np.column_stack([500.0 + along, 500.0 + 0.01 * rng.normal(size=5), 500.0 * np.ones(5)])
+    with pytest.raises(ValueError, match="nearly\\) on one line"):
+        fit_registration(tracker, tracker @ TRUE_R.T + TRUE_T)

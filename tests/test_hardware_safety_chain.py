@@ -420,3 +420,44 @@ def test_an_emergency_stop_hook_that_raises_stops_as_the_operator_would() -> Non
     with pytest.raises(OperatorStop):
         safety.send(np.full(4, 1.0))
     assert actuator.received == [] and len(actuator.safe) == 1 and "hook failed" in safety.stop_reason
+
+
+def test_collected_rows_pair_each_frame_with_the_command_that_acted_over_its_slot(tmp_path) -> None:
+    """A frame that came while the loop was busy was measured under the command held before."""
+    from ssmpc.closed_loop.rig_collect import _Recorder
+    from ssmpc.datasets import read_hdf5
+
+    clock = Clock()
+    rig = ScheduledRig(clock)
+    runtime = wallclock(rig, clock)
+    recorder = _Recorder(runtime, runtime.reset())
+
+    class SlowOnce:
+        """The loop stalls 2.5 periods before its 4th command: frames 5 and 6 come meanwhile."""
+
+        def __init__(self) -> None:
+            self.calls = 0
+
+        def __call__(self) -> None:
+            self.calls += 1
+            if self.calls == 4:
+                clock.now += 2.5 * DT
+
+    stall = SlowOnce()
+    original = runtime.step
+
+    def step(command):
+        stall()
+        return original(command)
+
+    runtime.step = step  # type: ignore[method-assign]
+    commands = np.arange(1.0, 9.0)[:, None] * np.ones(4)  # command k is k + 1 N
+    recorder.record(commands, tmp_path / "run.h5", tmp_path / "log.h5", {"name": "run"}, {})
+    (run,) = read_hdf5(tmp_path / "run.h5")
+    first = run.inputs[:, 0]
+    # rows 0-2: commands 1-3; the 4th command went out after frames 5 and 6 had come, so rows 3 and
+    # 4 (frames 4 and 5, the skipped one) were measured under command 3; the next step sends the
+    # command of its own slot (6, row 5): the schedule follows the slots, not the steps
+    assert first[:6].tolist() == [1.0, 2.0, 3.0, 3.0, 3.0, 6.0]
+    assert runtime.counts["skipped_frames"] == 1 and runtime.counts["overruns"] == 1
+    assert np.all(np.diff(run.time) == pytest.approx(DT)) and run.n_samples == 8

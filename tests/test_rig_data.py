@@ -64,3 +64,11 @@ def test_protocol_commands_move_toward_either_bound_and_ramp_within_a_step() -> 
     steps = ramp(np.array([0.0, 0.5]), np.array([-1.5, 4.25]), max_step=1.0)
     assert len(steps) == 4 and np.all(np.abs(np.diff(np.vstack([[0.0, 0.5], steps]), axis=0)) <= 1.0 + 1e-12)
     np.testing.assert_allclose(steps[-1], [-1.5, 4.25])
+
+
+def test_a_load_cell_offset_is_not_taken_for_an_actuator_that_never_lets_go() -> None:
+    safe = np.array([0.3, 0.3])
+    applied = np.vstack([np.tile([1.3, 0.3], (20, 1)), np.tile(safe, (60, 1))])  # input 2 never held
+    feedback = applied + np.array([0.0, 0.05])  # input 2's load cell reads 50 mN high, noise-free
+    released, how = release_time(applied, feedback, safe, DT, latency_s=0.0, release_s=0.1)
+    assert how == "feedback" and released == pytest.approx(20 * DT)

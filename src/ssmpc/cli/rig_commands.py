@@ -357,7 +357,7 @@ def run_tune_on_rig(args: argparse.Namespace, grid: dict[str, Any]) -> int:
     from ssmpc.closed_loop.settings_file import file_sha256, write_settings
     from ssmpc.closed_loop.tuning import TUNING_BASE, tune_controller
     from ssmpc.hardware.rigs import runtime_policy, safety_limits
-    from ssmpc.hardware.safety import EmergencyStop
+    from ssmpc.hardware.safety import EmergencyStop, OperatorStop
     from ssmpc.models import load_model
 
     if getattr(args, "data", None) is None:
@@ -394,10 +394,10 @@ def run_tune_on_rig(args: argparse.Namespace, grid: dict[str, Any]) -> int:
                 laser_after_steps=int(config.safety["laser_after_steps"]),
                 max_predict_s=float(config.runtime["max_predict_s"]),
             )
-        except EmergencyStop as error:
-            if "emergency stop" in str(error) or "signal" in str(error):
-                raise CommandError(f"tuning stopped by the operator ({error}); nothing written") from error
-            raise ValueError(f"the run stopped safely: {error}") from error  # this setting failed
+        except OperatorStop as error:  # the e-stop (or its hook failed): the tuning ends here
+            raise CommandError(f"tuning stopped by the operator ({error}); nothing written") from error
+        except EmergencyStop as error:  # a policy stop (overruns, tracking lost): this setting failed
+            raise ValueError(f"the run stopped safely: {error}") from error
         if not args.json and not args.no_progress:
             print(
                 f"  setting {runs}: measured error {result.metrics['measured_mean_error_mm']:.3f} mm",

@@ -74,12 +74,16 @@ def _smooth(commands: np.ndarray, max_step: float) -> np.ndarray:
 
 
 class _Recorder:
-    """Rows as the module notes say: the frame before each command, the command applied."""
+    """Rows as the module notes say: each slot's frame with the command applied over that slot.
+
+    A command acts on a slot if it was sent before the slot's *next* frame arrived; frames that came
+    while the loop was busy (skipped, an overrun) were measured under the command held before it.
+    Commands are taken from the schedule by slot, so a run that loses slots stays on its clock."""
 
     def __init__(self, runtime: RigRuntime, first: np.ndarray) -> None:
         self.runtime = runtime
-        self.z = np.asarray(first, float)  # the newest frame, not yet recorded
-        self.held: np.ndarray | None = None
+        self.z = np.asarray(first, float)  # the newest frame, not yet recorded (its slot is open)
+        self.held = np.asarray(runtime.safety.previous, float).copy()  # the command acting now
 
     def record(
         self,
@@ -92,7 +96,7 @@ class _Recorder:
         latency_s: float = 0.0,
         release_s: float = 0.0,
     ) -> np.ndarray:
-        """Send ``commands`` one per slot; returns the applied commands of the rows recorded.
+        """Send ``commands[slot]`` for each slot of the run; returns the rows' applied commands.
 
         ``safe`` (a decay): its ``released_at_s`` is stored (:func:`release_time`)."""
         runtime = self.runtime
@@ -113,19 +117,21 @@ class _Recorder:
             slot0 = runtime.slot
             feedback_rows: list[np.ndarray] = []
             nan = np.full(len(runtime.input_names), np.nan)
-            for command in commands:
-                before = runtime.slot
-                z = runtime.step(command)
+            while (row := runtime.slot - slot0) < len(commands):
+                z = runtime.step(commands[row])
                 applied = np.asarray(runtime.applied_command, float)
-                # the drives' feedback read right after the command: at the frame before it (row k)
+                sent_at = runtime.last_sent_at
+                # the drives' feedback, read right after the command: at the open slot's frame
                 reported = nan if runtime.feedback is None else runtime.feedback
-                rows = [self.z, *runtime.skipped_measurements]  # one per slot of this step
-                for i, measured in enumerate(rows):
-                    writer.append((before - slot0 + i) * dt, measured, applied)
-                    applied_rows.append(applied)
+                measured = [self.z, *runtime.skipped_measurements]  # the slots this step closes
+                for i, (frame, arrival) in enumerate(zip(measured, runtime.slot_arrivals, strict=True)):
+                    # the slot's command: the new one if it was sent before the next frame came
+                    acting = applied if arrival is None or sent_at < arrival else self.held
+                    writer.append((row + i) * dt, frame, acting)
+                    applied_rows.append(acting)
                     feedback_rows.append(reported if i == 0 else nan)
                 log.append((runtime.slot - slot0) * dt, runtime.last_row, applied)
-                self.z = z
+                self.z, self.held = z, applied
             done = np.array(applied_rows).reshape(-1, len(runtime.input_names))
             if safe is not None:
                 released, how = release_time(done, np.array(feedback_rows), safe, dt, latency_s, release_s)
@@ -145,9 +151,10 @@ def release_time(
 
     The actuators let go after the command reached the safe one (the last row whose applied command
     is not safe, plus one): with feedback, once every input's reported value is back within
-    ``max(10 % of its hold's excursion, 4 standard deviations of its reading at rest)`` of the safe
-    command for good; without, ``release_s`` later (``actuator.release_s``). The tracker latency is
-    added (frames before it still show the held pose).
+    ``max(10 % of its hold's excursion, 4 standard deviations of its reading at rest)`` of where it
+    settles (its median over the decay's second half: a load cell's offset is no excursion) for good;
+    without, ``release_s`` later (``actuator.release_s``). The tracker latency is added (frames before
+    it still show the held pose).
     """
     moving = np.flatnonzero(np.any(np.abs(applied - safe) > 1e-9, axis=1))
     commanded = int(moving[-1]) + 1 if moving.size else 0
@@ -157,9 +164,10 @@ def release_time(
     if usable:
         with np.errstate(invalid="ignore"):
             noise = np.nanstd(tail, axis=0)
+            settled = np.nanmedian(tail, axis=0)  # where the reading rests (a load cell's offset too)
         tolerance = np.maximum(0.1 * held, 4 * noise)
         after = feedback[commanded:]
-        away = np.flatnonzero(np.any(np.abs(after - safe) > tolerance, axis=1))  # NaN rows are not away
+        away = np.flatnonzero(np.any(np.abs(after - settled) > tolerance, axis=1))  # NaN rows are not away
         free = commanded + (int(away[-1]) + 1 if away.size else 0)
         return float(free * dt + latency_s), "feedback"
     return float(commanded * dt + release_s + latency_s), "actuator.release_s"

@@ -144,6 +144,10 @@ class RigRuntime:
         self.applied_command: np.ndarray | None = None
         #: what the drives reported in the latest step (``actuator.feedback()``; None without it)
         self.feedback: np.ndarray | None = None
+        #: host time the latest command was sent, and the arrival of each slot's frame of that step
+        #: (``skipped_measurements``' slots, then the newest; None: missing), on the runtime's clock
+        self.last_sent_at = -math.inf
+        self.slot_arrivals: list[float | None] = []
         #: the log's channels: the base ones, the laser state, the requested command, the feedback
         self.log_names = (
             RUNTIME_LOG_NAMES
@@ -255,6 +259,7 @@ class RigRuntime:
         previous = self._frame
         requested = np.asarray(command, float)
         sent_at = self.clock()
+        self.last_sent_at = sent_at
         applied = self.safety.send(command)
         self.applied_command = applied.copy()
         feedback = self.actuator.feedback()
@@ -296,11 +301,13 @@ class RigRuntime:
             self.skipped_measurements = [
                 by_number[n].measurement.copy() if n in by_number else nan.copy() for n in numbers[:-1]
             ]
+            self.slot_arrivals = [by_number[n].host_time if n in by_number else None for n in numbers]
             self.counts["skipped_frames"] += len(frames) - 1
             self.counts["missing_frames"] += len(numbers) - len(frames)  # never delivered by the tracker
             self._slot += len(numbers)
             self._expected = numbers[-1] + 1
-            if wallclock and frames[0].host_time - due > LATE_FRAME * period:
+            first_due = due + (int(frames[0].frame_number) - numbers[0]) * period  # its own slot's due
+            if wallclock and frames[0].host_time - first_due > LATE_FRAME * period:
                 self.counts["late_frames"] += 1  # arrived late (but before it counted as missing)
             frame = frames[-1]
             self._use(frame)
@@ -317,6 +324,7 @@ class RigRuntime:
             # no new frame in time: a dropped frame for the loop (it predicts with the model); its
             # slot passes, and the frame is stale if it comes later
             self.skipped_measurements = []
+            self.slot_arrivals = [None]
             self.counts["missing_frames"] += 1
             self._slot += 1
             self._expected += 1

@@ -337,11 +337,13 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
         if safety[key] is not None and not safety[key] > 0:
             raise ValueError(f"{source}: `safety.{key}` must be positive; received {safety[key]!r}")
     period = 1.0 / float(rig["sample_rate_hz"])
-    if safety["watchdog_s"] is not None and safety["watchdog_s"] <= period:
+    # a missing frame leaves (1 + frame_timeout) periods between two commands, plus the compute time
+    gap = (1.5 + float(tables["runtime"]["frame_timeout"])) * period
+    if safety["watchdog_s"] is not None and safety["watchdog_s"] <= gap:
         raise ValueError(
-            f"{source}: `safety.watchdog_s` must be longer than one sample period ({period:g} s at "
-            f"`rig.sample_rate_hz` = {rig['sample_rate_hz']:g}), or every step would stop the rig; "
-            f"received {safety['watchdog_s']!r}"
+            f"{source}: `safety.watchdog_s` must be longer than (1.5 + `runtime.frame_timeout`) sample "
+            f"periods ({gap:g} s at `rig.sample_rate_hz` = {rig['sample_rate_hz']:g}): a missing frame "
+            f"already leaves that long between two commands; received {safety['watchdog_s']!r}"
         )
     if safety["send_timeout_s"] is not None and safety["send_timeout_s"] > period:
         raise ValueError(
@@ -361,9 +363,10 @@ def parse_hardware_config(values: dict[str, Any], source: str = "<config>") -> H
             f"laser may go on); received {safety['laser_after_steps']!r}"
         )
     timeout = tables["sil"]["command_timeout_s"]
-    if not timeout > period:
+    if not timeout > gap:
         raise ValueError(
-            f"{source}: `sil.command_timeout_s` must be longer than one sample period ({period:g} s); "
+            f"{source}: `sil.command_timeout_s` must be longer than (1.5 + `runtime.frame_timeout`) "
+            f"sample periods ({gap:g} s): a missing frame already leaves that long between two commands; "
             f"received {timeout!r}"
         )
     for key, value in tables["runtime"].items():

@@ -25,6 +25,8 @@ import numpy as np
 __all__ = ["Registration", "fit_registration", "read_registration_points", "load_registration"]
 
 COLUMNS = ("tracker_x", "tracker_y", "tracker_z", "robot_x", "robot_y", "robot_z")
+#: The points' second principal extent must be at least this fraction of the first.
+MIN_SPREAD_RATIO = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,8 +67,13 @@ def fit_registration(tracker: np.ndarray, robot: np.ndarray) -> Registration:
     if a.shape[0] < 3 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         raise ValueError(f"a registration needs at least 3 finite point pairs; received {a.shape[0]}")
     ca, cb = a.mean(axis=0), b.mean(axis=0)
-    if np.linalg.matrix_rank(a - ca, tol=1e-6 * max(1.0, float(np.abs(a).max()))) < 2:
-        raise ValueError("the tracker points lie on one line (or one point): the rotation is undefined")
+    spread = np.linalg.svd(a - ca, compute_uv=False)  # the points' extent along their principal axes
+    if spread[0] == 0 or spread[1] / spread[0] < MIN_SPREAD_RATIO:
+        raise ValueError(
+            "the tracker points lie (nearly) on one line: their second principal extent is "
+            f"{spread[1] / spread[0] if spread[0] else 0:.3g} of the first (at least {MIN_SPREAD_RATIO:g} "
+            "needed); the rotation about that line is undefined, spread the points out"
+        )
     u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
     d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
     rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
