@@ -159,8 +159,6 @@ def tune_controller(
             if run is not None:
                 metrics = dict(run(settings))
             else:
-                if plant is None:
-                    raise TypeError("`plant` must be given unless `run` runs the settings")
                 metrics = track(plant, model, reference, settings, duration, seed, latency_s).metrics
             score = float(metrics[OBJECTIVE])
         except (ValueError, FloatingPointError, ArithmeticError) as error:
