@@ -103,6 +103,14 @@ def build_rig(args: argparse.Namespace, model: Any | None = None) -> tuple[Any, 
     return config, rig
 
 
+def run_options(config: Any) -> dict[str, Any]:
+    """What a rig's configuration sets for every run (:func:`~ssmpc.closed_loop.runtime.run_on_rig`)."""
+    return {
+        "laser_after_steps": int(config.safety["laser_after_steps"]),
+        "max_predict_s": float(config.runtime["max_predict_s"]),
+    }
+
+
 def _writer_factory(path: Path | None, kind: str, writers: list[Any], root: dict[str, Any]) -> Any:
     from ssmpc.datasets import IncrementalTrajectoryWriter
 
@@ -155,8 +163,7 @@ def run_track_on_rig(args: argparse.Namespace, settings: Any) -> int:
             seed=args.seed,
             log_to=_writer_factory(partial, "closed_loop", writers, root),
             runtime_log_to=_writer_factory(runtime_log, "runtime", writers, root),
-            laser_after_steps=int(config.safety["laser_after_steps"]),
-            max_predict_s=float(config.runtime["max_predict_s"]),
+            **run_options(config),
         )
     except BaseException as error:
         for writer in writers:
@@ -391,8 +398,7 @@ def run_tune_on_rig(args: argparse.Namespace, grid: dict[str, Any]) -> int:
                 policy=policy,
                 duration=args.duration,
                 seed=args.seed,
-                laser_after_steps=int(config.safety["laser_after_steps"]),
-                max_predict_s=float(config.runtime["max_predict_s"]),
+                **run_options(config),
             )
         except OperatorStop as error:  # the e-stop (or its hook failed): the tuning ends here
             raise CommandError(f"tuning stopped by the operator ({error}); nothing written") from error

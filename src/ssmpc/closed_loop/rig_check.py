@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy, stopping
-from ssmpc.hardware.safety import SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
+from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy, rig_safety, stopping
+from ssmpc.hardware.safety import SafetyLimits, Watchdog, stop_on_signals
 
 __all__ = ["check_rig", "RATE_TOLERANCE", "MIN_RESPONSE_MM"]
 
@@ -51,13 +51,7 @@ def check_rig(
     step_fraction: float | None = 0.25,
 ) -> dict[str, Any]:
     """Run the checks of the module notes on ``rig``; returns their figures and verdicts."""
-    safety = SafetyLayer(
-        rig.actuator,
-        limits,
-        rig.sample_period,
-        emergency_stop=getattr(rig, "emergency_stop", None),
-        laser=getattr(rig, "laser", None),
-    )
+    safety = rig_safety(rig, limits)
     runtime = RigRuntime(rig, safety, "wallclock", policy, laser_after_steps=None)
     names = tuple(runtime.measurement_names)
     checks: dict[str, Any] = {}

@@ -41,9 +41,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy, stopping
+from ssmpc.closed_loop.runtime import RigRuntime, RuntimePolicy, rig_safety, stopping
 from ssmpc.datasets import IncrementalTrajectoryWriter, Trajectory
-from ssmpc.hardware.safety import SafetyLayer, SafetyLimits, Watchdog, stop_on_signals
+from ssmpc.hardware.safety import SafetyLimits, Watchdog, stop_on_signals
 from ssmpc.testbed.protocols import ProtocolConfig, multisine, smooth_random
 
 __all__ = ["collect_on_rig", "toward_bounds", "ramp", "release_time"]
@@ -195,13 +195,7 @@ def collect_on_rig(
     config = config or ProtocolConfig()
     axes = check_input_axes(input_axes, tuple(rig.actuator.input_names))
     out = Path(out_dir)
-    safety = SafetyLayer(
-        rig.actuator,
-        limits,
-        rig.sample_period,
-        emergency_stop=getattr(rig, "emergency_stop", None),
-        laser=getattr(rig, "laser", None),
-    )
+    safety = rig_safety(rig, limits)
     plant = RigRuntime(rig, safety, runtime, policy, laser_after_steps=None)  # the laser stays off
     dt = plant.sample_period
     lower, upper = np.asarray(limits.lower, float), np.asarray(limits.upper, float)

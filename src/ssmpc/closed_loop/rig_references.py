@@ -90,17 +90,11 @@ def reference_commands(
     axes: Sequence[str],
 ) -> np.ndarray:
     """(samples, inputs) commands tracing ``spec`` (a :class:`~ssmpc.testbed.references.ReferenceSpec`)."""
-    from ssmpc.testbed.references import lujan_phase
+    from ssmpc.testbed.references import path_direction
 
-    theta = lujan_phase(np.asarray(time, float), spec.period_s, spec.lujan_n)
-    if spec.shape == "circle":
-        dy, dz = np.cos(theta), np.sin(theta)
-    elif spec.shape == "figure8":
-        dy, dz = np.sin(theta), 0.5 * np.sin(2.0 * theta)
-    else:
-        raise ValueError(f"`shape` must be 'circle' or 'figure8'; received {spec.shape!r}")
+    dy, dz = path_direction(spec, np.asarray(time, float))
     lower, upper, safe = (np.asarray(v, float) for v in (lower, upper, safe))
-    out = np.empty((theta.size, len(axes)))
+    out = np.empty((dy.size, len(axes)))
     for i, axis in enumerate(axes):
         signal = dy if axis[0] == "y" else dz
         if len(axis) == 1:  # a signed input about the safe command

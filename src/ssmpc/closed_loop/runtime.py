@@ -69,7 +69,15 @@ from ssmpc.hardware.safety import (
     stop_on_signals,
 )
 
-__all__ = ["RuntimePolicy", "RigRuntime", "run_on_rig", "stopping", "RUNTIME_LOG_NAMES", "RUNTIMES"]
+__all__ = [
+    "RuntimePolicy",
+    "RigRuntime",
+    "run_on_rig",
+    "rig_safety",
+    "stopping",
+    "RUNTIME_LOG_NAMES",
+    "RUNTIMES",
+]
 
 RUNTIMES = ("simulated", "wallclock")
 
@@ -426,6 +434,17 @@ class RigRuntime:
         return out | {f"safety_{k}": v for k, v in self.safety.counts().items()}
 
 
+def rig_safety(rig: Any, limits: SafetyLimits) -> SafetyLayer:
+    """The safety layer of ``rig``'s actuator, with the rig's e-stop and laser hooks where it has them."""
+    return SafetyLayer(
+        rig.actuator,
+        limits,
+        rig.sample_period,
+        emergency_stop=getattr(rig, "emergency_stop", None),
+        laser=getattr(rig, "laser", None),
+    )
+
+
 @contextmanager
 def stopping(plant: RigRuntime) -> Iterator[None]:
     """Stop ``plant`` on the way out (the reason: the exception, or the end of the run); enter it
@@ -479,13 +498,7 @@ def run_on_rig(
             watchdog_s=4 * rig.sample_period,
             send_timeout_s=0.8 * rig.sample_period,
         )
-    safety = SafetyLayer(
-        actuator,
-        limits,
-        rig.sample_period,
-        emergency_stop=getattr(rig, "emergency_stop", None),
-        laser=getattr(rig, "laser", None),
-    )
+    safety = rig_safety(rig, limits)
     plant = RigRuntime(
         rig, safety, runtime, policy, log_to=runtime_log_to, laser_after_steps=laser_after_steps
     )

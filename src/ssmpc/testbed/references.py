@@ -26,6 +26,7 @@ __all__ = [
     "ReferenceSpec",
     "reference_spec",
     "lujan_phase",
+    "path_direction",
     "reference_tensions",
     "generate_reference",
     "load_reference",
@@ -72,17 +73,21 @@ def lujan_phase(time: np.ndarray, period: float, n: int = 2, eps: float = 0.35) 
     return 2.0 * np.pi * (whole + np.interp(tau - whole, grid, cumulative))
 
 
+def path_direction(spec: ReferenceSpec, time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The (y, z) differential pull of ``spec``'s shape over ``time``, each in [-1, 1]."""
+    theta = lujan_phase(time, spec.period_s, spec.lujan_n)
+    if spec.shape == "circle":
+        return np.cos(theta), np.sin(theta)
+    if spec.shape == "figure8":
+        return np.sin(theta), 0.5 * np.sin(2.0 * theta)
+    raise ValueError(f"`shape` must be 'circle' or 'figure8'; received {spec.shape!r}")
+
+
 def reference_tensions(spec: ReferenceSpec, time: np.ndarray, design: Design) -> np.ndarray:
     """(samples, 4) cable tensions tracing ``spec`` over ``time``."""
     act = design.actuation
     span = act.max_tension_n - act.pretension_n
-    theta = lujan_phase(time, spec.period_s, spec.lujan_n)
-    if spec.shape == "circle":
-        dy, dz = np.cos(theta), np.sin(theta)
-    elif spec.shape == "figure8":
-        dy, dz = np.sin(theta), 0.5 * np.sin(2.0 * theta)
-    else:
-        raise ValueError(f"`shape` must be 'circle' or 'figure8'; received {spec.shape!r}")
+    dy, dz = path_direction(spec, time)
     amp = spec.amplitude * span
     base = act.pretension_n + spec.bias * span
     tensions = np.column_stack(
