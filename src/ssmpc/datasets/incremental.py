@@ -6,7 +6,8 @@ trajectory, group ``trajectories/000000``) with resizable, chunked datasets, so
 
 Rows are buffered in memory and committed to the file whenever the buffer spans
 ``flush_interval_s`` of *data* time (1 s by default): the datasets are resized, the rows
-written, the committed row count stored in the group attribute ``rows`` and the file flushed.
+written and the file flushed, then the committed row count is stored in the group attribute
+``rows`` and the file flushed again (so a count never reaches the file before its rows).
 Between commits the file on disk is not touched, so a crash (even ``SIGKILL``) loses at most the
 rows of the last ``flush_interval_s`` and leaves a file that reads up to the last commit. While
 the writer is open the root attribute ``writer_state`` is ``"open"``; :meth:`close` commits the
@@ -226,6 +227,9 @@ class IncrementalTrajectoryWriter:
             item[name].resize(stop, axis=0)
             item[name][start:stop] = block
             self._hashes[name].update(block.tobytes())
+        # two phases: the rows reach the file (the OS keeps what a killed process wrote) before the
+        # count that makes them visible; one flush may write the count first (HDF5 does not order them)
+        self._file.flush()
         item.attrs["rows"] = stop
         self._file.flush()
         self._rows = stop
