@@ -128,7 +128,7 @@ def test_models_fitted_on_rig_decays_use_them_from_the_release(tmp_path: Path) -
         d.replace(metadata={k: v for k, v in d.metadata.items() if k != "released_at_s"}) for d in decays
     ]
     bad = model_class("ssm")(n_state=4, order=1, alpha=1e-3).fit(whole, forced)
-    assert np.all(bad.input_rest_ > np.asarray(lower) + 0.05)
+    assert np.all(bad.input_rest_ > np.asarray(lower) + 0.01)  # the hold counted as rest
     _, warning = training_fit_warning(bad, forced)
     assert warning is not None and "NMTE" in warning
 

@@ -72,3 +72,20 @@ def test_a_load_cell_offset_is_not_taken_for_an_actuator_that_never_lets_go() ->
     feedback = applied + np.array([0.0, 0.05])  # input 2's load cell reads 50 mN high, noise-free
     released, how = release_time(applied, feedback, safe, DT, latency_s=0.0, release_s=0.1)
     assert how == "feedback" and released == pytest.approx(20 * DT)
+
+
+def test_rig_decay_holds_are_the_testbeds_cable_release_and_never_pull_a_pair_against_itself() -> None:
+    from ssmpc.closed_loop.rig_references import decay_holds
+    from ssmpc.testbed.design import resolve_design
+    from ssmpc.testbed.protocols import decay_tensions
+
+    design = resolve_design("diamond_70A")
+    lower = np.full(4, design.actuation.pretension_n)
+    upper = np.full(4, design.actuation.max_tension_n)
+    holds = decay_holds(18, 3, (0.15, 0.6), lower, upper, lower, ("y+", "y-", "z+", "z-"))
+    np.testing.assert_array_equal(holds, decay_tensions(design, 18, 3, (0.15, 0.6)))
+    pulled = holds > lower + 1e-12
+    assert not np.any(pulled[:, 0] & pulled[:, 1]) and not np.any(pulled[:, 2] & pulled[:, 3])
+    signed = decay_holds(8, 0, (0.2, 0.6), np.full(2, -3.0), np.full(2, 3.0), np.zeros(2), ("y", "z"))
+    radius = np.linalg.norm(signed, axis=1) / 3.0
+    assert np.all((radius > 0.2 - 1e-9) & (radius < 0.6 + 1e-9))  # all directions, sized by the fraction

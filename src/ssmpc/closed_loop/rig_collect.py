@@ -1,13 +1,15 @@
 """Decays and forced runs recorded through a rig (``ssmpc collect --plant``), written as they happen.
 
 The protocol sizes are :class:`~ssmpc.testbed.protocols.ProtocolConfig`'s. A rig cannot push its
-tip by hand, so its decays are released by the actuators: each ramps to a hold command (a pull of
-``decay_fraction`` of the way from the safe command to a bound, on each input, different per
-decay), holds it for ``hold_s``, ramps back to the safe command as fast as the safety layer allows
-and records ``decay_duration_s`` from there. Forced runs drive every input with smooth random /
-multisine signals (the testbed's generators) around ``forced_amplitudes`` of the range from the
-safe command. Every command is shaped to pass the safety layer unchanged (steps below its rate
-limit and spike threshold), and what is recorded is what the actuators received anyway.
+tip by hand, so its decays are released by the actuators: each ramps to a hold command (a pull in
+a direction spread over 360 deg with a magnitude over ``decay_fraction`` of the range, as the
+testbed's cable release: :func:`~ssmpc.closed_loop.rig_references.decay_holds`; antagonistic
+inputs never pull against each other), holds it for ``hold_s``, ramps back to the safe command as
+fast as the safety layer allows and records ``decay_duration_s`` from there. Forced runs drive
+every input with smooth random / multisine signals (the testbed's generators) around
+``forced_amplitudes`` of the range from the safe command. Every command is shaped to pass the
+safety layer unchanged (steps below its rate limit and spike threshold), and what is recorded is
+what the actuators received anyway.
 
 **What is recorded is what happened.** Row ``k`` holds the frame measured before command ``k``
 and that command as the safety layer passed it to the actuators (``inputs``, held to the next
@@ -190,7 +192,7 @@ def collect_on_rig(
     module notes; ``input_axes``: which way each input pulls, :mod:`~ssmpc.closed_loop.rig_references`;
     ``metadata`` goes into every file's root metadata and ``collection.json``; ``release_s``: how long
     the actuators take to let go when they report no feedback, :func:`release_time`)."""
-    from ssmpc.closed_loop.rig_references import check_input_axes
+    from ssmpc.closed_loop.rig_references import check_input_axes, decay_holds
 
     config = config or ProtocolConfig()
     axes = check_input_axes(input_axes, tuple(rig.actuator.input_names))
@@ -219,11 +221,8 @@ def collect_on_rig(
             recorder = _Recorder(plant, first)
             hold_steps = max(1, int(round(config.hold_s / dt)))
             decay_steps = int(round(config.decay_duration_s / dt)) + 1
-            low, high = config.decay_fraction
-            for index in range(config.n_decays):
-                # a pull toward the upper bound (toward either bound where the safe command is inside)
-                sign = np.where((safe > lower) & (rng.uniform(size=len(safe)) < 0.5), -1.0, 1.0)
-                hold = toward_bounds(safe, lower, upper, sign * rng.uniform(low, high, len(safe)))
+            holds = decay_holds(config.n_decays, seed, config.decay_fraction, lower, upper, safe, axes)
+            for index, hold in enumerate(holds):
                 commands = np.vstack(
                     [
                         ramp(safe, hold, max_step),

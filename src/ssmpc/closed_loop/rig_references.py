@@ -39,7 +39,9 @@ __all__ = [
     "WORKSPACE_MARGIN_MM",
     "default_input_axes",
     "check_input_axes",
+    "pull_commands",
     "reference_commands",
+    "decay_holds",
     "average_periods",
     "measured_workspace",
     "write_collection_summary",
@@ -81,6 +83,36 @@ def check_input_axes(
     return axes
 
 
+def pull_commands(
+    dy: np.ndarray,
+    dz: np.ndarray,
+    amplitude: np.ndarray | float,
+    bias: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    safe: np.ndarray,
+    axes: Sequence[str],
+) -> np.ndarray:
+    """(samples, inputs) commands for a differential pull ``(dy, dz)`` in [-1, 1] per sample, at
+    ``amplitude`` of each input's range from the safe command: a one-sided input ("y+") pulls toward
+    its side on top of ``bias``, a signed one ("y") both ways. On four antagonistic cables this is
+    the testbed's tension pattern (:func:`ssmpc.testbed.references.reference_tensions`)."""
+    lower, upper, safe = (np.asarray(v, float) for v in (lower, upper, safe))
+    dy, dz = np.atleast_1d(np.asarray(dy, float)), np.atleast_1d(np.asarray(dz, float))
+    amplitude = np.broadcast_to(np.asarray(amplitude, float), dy.shape)
+    out = np.empty((dy.size, len(axes)))
+    for i, axis in enumerate(axes):
+        signal = dy if axis[0] == "y" else dz
+        if len(axis) == 1:  # a signed input about the safe command
+            half = min(upper[i] - safe[i], safe[i] - lower[i])
+            out[:, i] = safe[i] + amplitude * half * signal
+        else:  # one-sided (a cable): bias, then the pull toward its side
+            span = upper[i] - safe[i]
+            pull = np.maximum(signal if axis[1] == "+" else -signal, 0)
+            out[:, i] = safe[i] + bias * span + amplitude * span * pull
+    return np.clip(out, lower, upper)
+
+
 def reference_commands(
     spec: Any,
     time: np.ndarray,
@@ -93,18 +125,28 @@ def reference_commands(
     from ssmpc.testbed.references import path_direction
 
     dy, dz = path_direction(spec, np.asarray(time, float))
-    lower, upper, safe = (np.asarray(v, float) for v in (lower, upper, safe))
-    out = np.empty((dy.size, len(axes)))
-    for i, axis in enumerate(axes):
-        signal = dy if axis[0] == "y" else dz
-        if len(axis) == 1:  # a signed input about the safe command
-            half = min(upper[i] - safe[i], safe[i] - lower[i])
-            out[:, i] = safe[i] + spec.amplitude * half * signal
-        else:  # one-sided (a cable): bias, then the pull toward its side
-            span = upper[i] - safe[i]
-            pull = np.maximum(signal if axis[1] == "+" else -signal, 0)
-            out[:, i] = safe[i] + spec.bias * span + spec.amplitude * span * pull
-    return np.clip(out, lower, upper)
+    return pull_commands(dy, dz, spec.amplitude, spec.bias, lower, upper, safe, axes)
+
+
+def decay_holds(
+    n: int,
+    seed: int,
+    fraction: tuple[float, float],
+    lower: np.ndarray,
+    upper: np.ndarray,
+    safe: np.ndarray,
+    axes: Sequence[str],
+) -> np.ndarray:
+    """(n, inputs) distinct decay holds: pull directions spread over 360 deg, magnitudes over
+    ``fraction`` of the range (as the testbed's cable release,
+    :func:`ssmpc.testbed.protocols.decay_tensions`), so that antagonistic inputs never pull against
+    each other and the deflections span the workspace."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1]))
+    k = np.arange(n)
+    angle = 2 * np.pi * k / max(n, 1) + rng.uniform(-0.15, 0.15, n)
+    levels = (k * 7) % max(n, 1) / max(n - 1, 1)
+    magnitude = fraction[0] + (fraction[1] - fraction[0]) * levels
+    return pull_commands(np.cos(angle), np.sin(angle), magnitude, 0.0, lower, upper, safe, axes)
 
 
 def average_periods(measured: np.ndarray, period_samples: int) -> np.ndarray:
