@@ -164,7 +164,7 @@ def test_collection_never_switches_the_laser_on() -> None:
     runtime.reset()
     for _ in range(30):
         runtime.step(np.full(4, 1.0))
-    assert True not in laser
+    assert laser and not any(laser)  # switched off at the start, never on
 
 
 def test_a_stop_racing_a_slow_laser_switch_on_leaves_the_laser_off() -> None:

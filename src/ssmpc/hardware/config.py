@@ -436,12 +436,7 @@ def _motors(source: str, actuator: dict[str, Any]) -> tuple[MotorMapping, ...]:
         for key in ("input", "arbitration_id"):
             if table[key] is None:
                 raise ValueError(f"{source}: `{where}.{key}` is missing")
-        top = 0x1FFFFFFF if table["extended_id"] else 0x7FF
-        if not 0 <= table["arbitration_id"] <= top:
-            raise ValueError(
-                f"{source}: `{where}.arbitration_id` must be an integer in [0, {top:#x}]; "
-                f"received {table['arbitration_id']!r}"
-            )
+        _check_can_id(source, where, table)
         if table["format"] not in PAYLOAD_FORMATS:
             raise ValueError(
                 f"{source}: `{where}.format` must be one of {list(PAYLOAD_FORMATS)}; "
@@ -512,6 +507,16 @@ def _motors(source: str, actuator: dict[str, Any]) -> tuple[MotorMapping, ...]:
     return tuple(motors)
 
 
+def _check_can_id(source: str, where: str, table: dict[str, Any]) -> None:
+    """``arbitration_id`` within an 11-bit (standard) or 29-bit (``extended_id``) CAN id."""
+    top = 0x1FFFFFFF if table["extended_id"] else 0x7FF
+    if not 0 <= table["arbitration_id"] <= top:
+        raise ValueError(
+            f"{source}: `{where}.arbitration_id` must be an integer in [0, {top:#x}]; "
+            f"received {table['arbitration_id']!r}"
+        )
+
+
 def _feedback(
     source: str, actuator: dict[str, Any], motors: tuple[MotorMapping, ...]
 ) -> tuple[FeedbackMapping, ...]:
@@ -540,12 +545,7 @@ def _feedback(
             )
         if table["scale"] == 0:
             raise ValueError(f"{source}: `{where}.scale` must not be 0")
-        top = 0x1FFFFFFF if table["extended_id"] else 0x7FF
-        if not 0 <= table["arbitration_id"] <= top:
-            raise ValueError(
-                f"{source}: `{where}.arbitration_id` must be an integer in [0, {top:#x}]; "
-                f"received {table['arbitration_id']!r}"
-            )
+        _check_can_id(source, where, table)
         key = (table["arbitration_id"], table["extended_id"])
         if any((m.arbitration_id, m.extended_id) == key for m in motors):
             raise ValueError(
